@@ -7,7 +7,7 @@ TRAIN_TIMESTEPS ?= 1000000
 TRAIN_WORKERS ?= 2
 TRAIN_ARGS ?=
 
-.PHONY: install train test learning clean
+.PHONY: install train test learning bench reproduce report clean
 
 $(STAMP): pyproject.toml
 	$(PYTHON) -m venv $(VENV)
@@ -28,6 +28,28 @@ test: install
 ## The learning benchmark of experiments/learning.py (about an hour on 2 cores).
 learning: install
 	$(BIN)/python experiments/learning.py --jobs 2
+
+## Trainer env-steps/s against the raw MuJoCo ceiling (README, Performance), about 15 minutes.
+bench: install
+	$(BIN)/meps-dist bench --task HalfCheetah-v5 --task Swimmer-v5 --task Hopper-v5 --workers 1,2 --iterations 20 --json experiments/results/bench/meps.json
+	$(BIN)/meps-dist bench --task Hopper-v5 --workers 1,2 --iterations 20 --set alpha=0 --json experiments/results/bench/meps_hopper_alpha0.json
+	$(BIN)/meps-dist bench --task Ant-v5 --workers 1,2 --iterations 4 --json experiments/results/bench/meps_ant.json
+
+## The paper reproduction (experiments/REPRODUCTION.md): many hours on 2 cores, resumable (rerun
+## to continue). Swimmer and HalfCheetah first, then Fig. 3, then Hopper, then Ant.
+reproduce: install
+	$(BIN)/meps-dist sweep experiments/specs/fig2.toml --only 'Swimmer-v5__*' --only 'HalfCheetah-v5__*'
+	$(BIN)/meps-dist sweep experiments/specs/fig3-alpha.toml
+	$(BIN)/meps-dist sweep experiments/specs/fig3-v.toml
+	$(BIN)/meps-dist sweep experiments/specs/fig2.toml --only 'Hopper-v5__*'
+	$(BIN)/meps-dist sweep experiments/specs/fig2.toml
+	$(MAKE) report
+
+## Figures and tables of whatever runs exist (experiments/results/fig2, fig3).
+report: install
+	$(BIN)/meps-dist report experiments/specs/fig2.toml -o experiments/results/fig2
+	-$(BIN)/meps-dist report experiments/specs/fig3-alpha.toml -o experiments/results/fig3/alpha
+	-$(BIN)/meps-dist report experiments/specs/fig3-v.toml -o experiments/results/fig3/v
 
 clean:
 	rm -rf $(VENV) *.egg-info .pytest_cache

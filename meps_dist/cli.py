@@ -1,4 +1,4 @@
-"""The `meps-dist` command line: train, presets."""
+"""The `meps-dist` command line: train, eval, plot, bench, sweep, report, presets."""
 
 from __future__ import annotations
 
@@ -97,6 +97,46 @@ def build_parser() -> argparse.ArgumentParser:
     plot.add_argument("--smooth", type=int, default=50, help="moving-average window in iterations (default 50; 1 for none)")
     plot.add_argument("--group-by", action="append", default=[], metavar="KEY", help="also split lines by a config key, e.g. algo.alpha (repeatable)")
     plot.add_argument("--title", default=None)
+
+    bench = sub.add_parser(
+        "bench", help="trainer env-steps/s against the raw MuJoCo ceiling",
+        description="On the same Ray worker processes: the raw simulator rate (mj_step with the task's frame_skip, "
+        "every worker at once, before and after) and a real training run of K iterations with the paper preset, "
+        "evaluation included; prints both rates, their ratio, the workers' idle fraction, the learner's share and "
+        "the share of worker time inside mj_step, and writes them to a JSON file.",
+    )
+    bench.add_argument("--task", action="append", default=[], metavar="ENV_ID", help="MuJoCo task (repeatable; default HalfCheetah-v5)")
+    bench.add_argument("--algo", choices=list(ALGORITHMS), default="meps", help="algorithm (default meps)")
+    bench.add_argument("--workers", default="2", metavar="W[,W...]", help="worker counts, comma-separated; with several, "
+                       "the speedup is against the first (default 2; e.g. 1,2)")
+    bench.add_argument("--iterations", type=int, default=20, metavar="K", help="training iterations per row (default 20)")
+    bench.add_argument("--seconds", type=float, default=5.0, help="seconds of each ceiling probe (default 5)")
+    bench.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE", help="config override for the training run (repeatable)")
+    bench.add_argument("--json", default="bench.json", metavar="OUT.json", help="where the results go (default bench.json)")
+
+    sweep = sub.add_parser(
+        "sweep", help="run every run of an experiment spec on a Ray cluster",
+        description="Run every (task, algorithm, override, seed) of an experiment spec (experiments/specs/*.toml) as "
+        "`meps-dist train` runs on one Ray cluster (RAY_ADDRESS or --ray-address, else a local one), as many at once as "
+        "its CPUs allow, each into ROOT/SPEC/RUN. Rerunning resumes: finished runs are skipped, interrupted ones "
+        "continue from their checkpoint.",
+    )
+    sweep.add_argument("spec", metavar="SPEC", help="an experiment spec, e.g. experiments/specs/fig2.toml")
+    sweep.add_argument("--only", action="append", default=[], metavar="PATTERN", help="only runs whose name matches this glob, e.g. 'Swimmer-v5__*' (repeatable)")
+    sweep.add_argument("--max-concurrent", type=int, default=None, metavar="K", help="runs at a time (default: the cluster's CPUs / --workers-per-run)")
+    sweep.add_argument("--workers-per-run", type=int, default=1, metavar="W", help="Ray workers of each run (default 1)")
+    sweep.add_argument("--root", default="experiments/runs", metavar="DIR", help="where run directories go (default experiments/runs)")
+    sweep.add_argument("--ray-address", default=None, metavar="HOST:PORT", help="the cluster to use (default RAY_ADDRESS, else a local cluster)")
+    sweep.add_argument("--dry-run", action="store_true", help="list the runs, their state and their commands; run nothing")
+
+    report = sub.add_parser(
+        "report", help="figures and tables of an experiment spec's runs",
+        description="From the runs' logs: the Fig. 2/3-style plot, per_seed.csv, and summary.csv/.md per task and "
+        "algorithm (final return mean and std over seeds, best, episodes to the ARS paper's thresholds).",
+    )
+    report.add_argument("spec", metavar="SPEC", help="an experiment spec")
+    report.add_argument("-o", "--out", required=True, metavar="DIR", help="output directory")
+    report.add_argument("--root", default="experiments/runs", metavar="DIR", help="where the run directories are (default experiments/runs)")
 
     presets = sub.add_parser("presets", help="list hyperparameter presets", description="List the hyperparameter presets by algorithm and task.")
     presets.add_argument("--algo", choices=list(ALGORITHMS), default=None, help="only this algorithm")
@@ -202,12 +242,13 @@ def cmd_train(args: argparse.Namespace) -> int:
                         start_iteration=start["iteration"], start_timesteps=start["timesteps"])
 
     table = NoiseTable(run.noise_seed, run.noise_table_size)
-    spec = WorkerSpec(run.env_id, run.noise_seed, run.noise_table_size, run.max_episode_steps)
+    spec = WorkerSpec(run.env_id, run.noise_seed, run.noise_table_size, run.max_episode_steps, run.rollout_backend)
     executor = _make_executor(run, spec, table, progress.message)  # a cluster that cannot be reached fails here
     learner = Learner(run, session.algo_config, session.task, executor, table)
     if state:
         restore(learner, state)
         run_dir.truncate_metrics(learner.counters.iteration)
+        run_dir.write_final_eval(None)  # an extended run is not finished until it ends again
     else:
         run_dir.clear()  # --overwrite: the old run goes only now that the new one can start
     run_dir.write_config(session.config)
@@ -243,10 +284,13 @@ def cmd_train(args: argparse.Namespace) -> int:
         obs_mean, obs_std = learner.normaliser()
         run_dir.save_policy(name, learner.strategy.mean, obs_mean, obs_std, run.env_id, run.algo)
 
+    final = None
     try:
         with executor:
             try:
                 learner.train(on_metrics, should_stop=lambda: bool(stop_signal))
+                if learner.done():
+                    final = _final_evaluation(learner, progress.message, run_dir.path)
             except BaseException:
                 # Learner.step undoes an iteration that raised: the learner holds the last whole one
                 checkpoint()
@@ -270,11 +314,23 @@ def cmd_train(args: argparse.Namespace) -> int:
               f"continue with: meps-dist train --resume {run_dir.path}", file=sys.stderr)
         return 128 + stop_signal[0]
     save_policy(POLICY_FINAL)
+    run_dir.write_final_eval(final)
     (run_dir.path / POLICY_LAST).unlink(missing_ok=True)
+    scored = f"; final mean: eval return {final['eval_return']:.1f}" if final else ""
     progress.message(f"done: {c.iteration} iterations, {c.timesteps:,} steps, {c.episodes:,} episodes in "
-                     f"{time.perf_counter() - t0:.0f} s")
+                     f"{time.perf_counter() - t0:.0f} s{scored}")
     print(f"results: {run_dir.path}", flush=True)
     return 0
+
+
+def _final_evaluation(learner, say, path) -> dict | None:
+    """The final mean's evaluation; a failure of it is reported, and the run still ends finished."""
+    try:
+        return learner.final_evaluation()
+    except MepsError as exc:
+        say(f"meps-dist: the final evaluation failed ({exc}); the run is finished and saved: "
+            f"score its policy with `meps-dist eval {path}`")
+        return None
 
 
 def _make_executor(run, spec, table, say):
@@ -331,6 +387,53 @@ def cmd_plot(args: argparse.Namespace) -> int:
     return 0
 
 
+def cmd_bench(args: argparse.Namespace) -> int:
+    try:
+        workers = [int(w) for w in args.workers.split(",") if w.strip()]
+    except ValueError:
+        raise MepsError(f"--workers takes worker counts separated by commas, e.g. 1,2; got {args.workers!r}") from None
+    if not workers or min(workers) < 1:
+        raise MepsError(f"--workers needs counts >= 1, got {args.workers!r}")
+    if args.iterations < 1 or args.seconds <= 0:
+        raise MepsError("--iterations must be >= 1 and --seconds > 0")
+    tasks = args.task or ["HalfCheetah-v5"]
+    from meps_dist.core.envs import task_info
+
+    for task in tasks:
+        task_info(task)  # an unknown task id fails here, before Ray starts
+    if not os.environ.get("RAY_ADDRESS"):
+        os.environ.setdefault("RAY_ENABLE_WINDOWS_OR_OSX_CLUSTER", "0")  # a local cluster on 127.0.0.1
+    from meps_dist.bench import format_table, run_bench
+
+    rows = run_bench(tasks, args.algo, workers, args.iterations, args.seconds, args.overrides, Path(args.json),
+                     say=lambda m: print(m, flush=True))
+    print()
+    print(format_table(rows))
+    print(f"\nworker niceness {rows[0].worker_niceness} (RAY_worker_niceness={os.environ.get('RAY_worker_niceness', 'unset: 15')}); "
+          f"{os.cpu_count()} CPUs; results: {args.json}")
+    return 0
+
+
+def cmd_sweep(args: argparse.Namespace) -> int:
+    from meps_dist.sweep import load_spec, sweep
+
+    if args.max_concurrent is not None and args.max_concurrent < 1:
+        raise MepsError(f"--max-concurrent must be >= 1, got {args.max_concurrent}")
+    spec = load_spec(args.spec)
+    return sweep(spec, Path(args.root), args.only, args.max_concurrent, args.workers_per_run, args.ray_address,
+                 args.dry_run, say=lambda m: print(m, flush=True))
+
+
+def cmd_report(args: argparse.Namespace) -> int:
+    from meps_dist.report import report
+    from meps_dist.sweep import load_spec
+
+    spec = load_spec(args.spec)
+    command = f"meps-dist report {args.spec} -o {args.out}" + (f" --root {args.root}" if args.root != "experiments/runs" else "")
+    report(spec, Path(args.root), Path(args.out), command)
+    return 0
+
+
 def cmd_presets(args: argparse.Namespace) -> int:
     from meps_dist.presets import list_presets
 
@@ -354,6 +457,12 @@ def main(argv: Sequence[str] | None = None) -> int:
             return cmd_eval(args)
         if args.command == "plot":
             return cmd_plot(args)
+        if args.command == "bench":
+            return cmd_bench(args)
+        if args.command == "sweep":
+            return cmd_sweep(args)
+        if args.command == "report":
+            return cmd_report(args)
     except MepsError as exc:
         print(f"meps-dist: error: {exc}", file=sys.stderr)
         return 2

@@ -69,12 +69,19 @@ class RunConfig:
     timesteps: int | None = doc_field(
         None, "stop once this many environment steps (training and evaluation) are done"
     )
-    eval_episodes: int = doc_field(1, "episodes of the mean policy (no noise) scored after each update")
-    eval_every: int = doc_field(1, "evaluate every this many iterations (and always the last)")
+    eval_episodes: int = doc_field(
+        1, "episodes of the mean policy (no noise) scored in an evaluated iteration (the mean it starts from) and at the end (final_eval.json)"
+    )
+    eval_every: int = doc_field(1, "evaluate every this many iterations (the final mean is always scored)")
     noise_table_size: int = doc_field(25_000_000, "float32 entries in the shared noise table (100 MB)")
     noise_seed: int = doc_field(12345, "seed of the shared noise table (independent of the run seed)")
     clip_actions: bool = doc_field(True, "clip actions into the task's action bounds before stepping")
     max_episode_steps: int | None = doc_field(None, "episode time limit; default: the task's own")
+    rollout_backend: str = doc_field(
+        "auto",
+        "how rollouts step the task: 'auto' (the fast MuJoCo path where the task has one, else gymnasium) "
+        "or 'gymnasium' (gymnasium's own step everywhere); both give bit-identical results",
+    )
     nan_policy: str = doc_field(
         "stop",
         "on a NaN/inf rollout result: 'stop' the run (mu not updated), or 'skip' the affected directions",
@@ -103,6 +110,7 @@ class RunConfig:
         if self.max_episode_steps is not None:
             require(self.max_episode_steps >= 1, "max_episode_steps", self.max_episode_steps, "an integer >= 1")
         require_choice("nan_policy", self.nan_policy, ("stop", "skip"))
+        require_choice("rollout_backend", self.rollout_backend, ("auto", "gymnasium"))
         require(self.checkpoint_every >= 1, "checkpoint_every", self.checkpoint_every, "an integer >= 1")
         require(self.keep_checkpoints >= 1, "keep_checkpoints", self.keep_checkpoints, "an integer >= 1")
         require_choice("executor", self.executor, ("serial", "ray"))
@@ -124,6 +132,7 @@ RUN_SETTABLE = (
     "noise_seed",
     "clip_actions",
     "max_episode_steps",
+    "rollout_backend",
     "nan_policy",
     "worker_timeout_s",
     "checkpoint_every",
@@ -132,8 +141,8 @@ RUN_SETTABLE = (
 
 
 # Run settings that --resume may change: they decide what happens on errors and how often state
-# is saved, never a number of the run.
-RESUME_SETTABLE = ("nan_policy", "worker_timeout_s", "checkpoint_every", "keep_checkpoints")
+# is saved, or how fast rollouts run, never a number of the run.
+RESUME_SETTABLE = ("nan_policy", "worker_timeout_s", "checkpoint_every", "keep_checkpoints", "rollout_backend")
 
 
 def field_docs(cls) -> dict[str, tuple[Any, str]]:

@@ -24,7 +24,7 @@ def make_learner(algo, env_id=TOY, overrides=(), preset=None, **run_fields):
     run, algo_config = build_configs(algo, env_id, preset, overrides, **run_fields)
     task = task_info(run.env_id, run.max_episode_steps)
     table = NoiseTable(run.noise_seed, run.noise_table_size)
-    executor = SerialExecutor(WorkerSpec(run.env_id, run.noise_seed, run.noise_table_size, run.max_episode_steps), table)
+    executor = SerialExecutor(WorkerSpec(run.env_id, run.noise_seed, run.noise_table_size, run.max_episode_steps, run.rollout_backend), table)
     return Learner(run, algo_config, task, executor, table)
 
 

@@ -40,7 +40,9 @@ def test_train_end_to_end_writes_config_metrics_and_a_usable_policy(tmp_path):
 
     policy = np.load(logdir / "policy_final.npz")
     assert policy["mu"].shape == (8, 2) and str(policy["env_id"]) == "Swimmer-v5" and str(policy["algo"]) == "meps"
-    # A user runs the policy without the trainer and gets the run's last evaluation exactly.
+    # A user runs the policy without the trainer and gets the run's final evaluation exactly.
+    final = json.loads((logdir / "final_eval.json").read_text())
+    assert final["iteration"] == 2 and final["eval_episode_length"] == 1000
     env = make_env("Swimmer-v5")
     obs, _ = env.reset(seed=eval_seed(1, 0))
     total, done = 0.0, False
@@ -49,7 +51,7 @@ def test_train_end_to_end_writes_config_metrics_and_a_usable_policy(tmp_path):
         obs, reward, terminated, truncated, _ = env.step(action)
         total += reward
         done = terminated or truncated
-    assert total == pytest.approx(rows[-1]["eval_return"], rel=1e-9)
+    assert total == final["eval_return"]
 
 
 def test_presets_lists_every_algorithm_for_the_paper_tasks(capsys):

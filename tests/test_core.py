@@ -11,7 +11,8 @@ from meps_dist.core.envs import make_env
 from meps_dist.core.messages import RolloutContext, RolloutJob
 from meps_dist.core.noise import NoiseTable
 from meps_dist.core.policy import policy_theta
-from meps_dist.core.rollout import rollout, run_job
+from meps_dist.core.rollout import run_jobs
+from meps_dist.core.sims import make_sims
 from meps_dist.core.running_stats import ObsStats, merge_all
 from meps_dist.core.seeding import eval_seed, generator, rollout_seeds
 
@@ -117,11 +118,12 @@ def test_policy_theta_builds_mu_plus_noise_plus_draw():
 
 
 def test_rollout_on_mujoco_counts_steps_and_returns_the_env_return():
-    env = make_env("Swimmer-v5")
-    theta = np.zeros((8, 2))
-    out = rollout(env, theta, np.zeros(8), np.ones(8), env_seed=3, track_entropy=True)
-    assert out.steps == 1000 and out.observations.shape == (1000, 8)
+    sims = make_sims(lambda: make_env("Swimmer-v5"))
+    ctx = RolloutContext(0, np.zeros((8, 2)), 0.0, np.zeros(8), np.ones(8))
+    (out,) = run_jobs(sims, NoiseTable(0, 1000), ctx, [RolloutJob(0, 0, -1, 0, None, 0.0, draw_seed=0, env_seed=3)])
+    assert out.steps == 1000 and out.obs_stats.count == 1000
     # the same seed and actions give the same return as plain gymnasium stepping
+    env = make_env("Swimmer-v5")
     obs, _ = env.reset(seed=3)
     total = 0.0
     for _ in range(1000):
@@ -134,15 +136,18 @@ def test_rollout_on_mujoco_counts_steps_and_returns_the_env_return():
 
 
 def test_run_job_result_is_scalars_and_a_picklable_stats_delta():
-    env = make_env("Hopper-v5")
+    sims = make_sims(lambda: make_env("Hopper-v5"))
     table = NoiseTable(0, 10_000)
     ctx = RolloutContext(0, np.zeros((11, 3)), 0.05, np.zeros(11), np.ones(11), reward_shift=1.0)
     job = RolloutJob(0, 0, 100, +1, None, 0.01, draw_seed=4, env_seed=5)
-    result = run_job(env, table, ctx, job)
+    (result,) = run_jobs(sims, table, ctx, [job])
     assert result.steps < 1000  # a random Hopper falls
     assert result.shaped_return == pytest.approx(result.env_return - result.steps)
     assert result.entropy_sum != 0.0 and result.obs_stats.count == result.steps
     restored = pickle.loads(pickle.dumps(result))
     assert restored.env_return == result.env_return
     assert np.array_equal(restored.obs_stats.m2, result.obs_stats.m2)
-    env.close()
+    # a training job without seeds gets them from the seed plan, on the worker
+    plain = RolloutJob(3, 0, 100, +1, None, 0.01)
+    assert plain.seeds(7, 2) == rollout_seeds(7, 2, 3)
+    sims.close()

@@ -44,9 +44,9 @@ def test_every_step_is_counted_and_budgets_stop_the_run():
     assert by_steps[-1]["timesteps"] >= 1000 > by_steps[-2]["timesteps"]
 
 
-def test_eval_every_scores_every_kth_and_the_last_iteration():
+def test_eval_every_scores_every_kth_iteration():
     rows = train_rows(make_learner("ars", overrides=["N=2", "b=1", "eval_every=3"], iterations=5))
-    assert [r["eval_return"] is not None for r in rows] == [True, False, False, True, True]
+    assert [r["eval_return"] is not None for r in rows] == [True, False, False, True, False]
 
 
 class RecordingExecutor:
@@ -70,31 +70,32 @@ def test_normaliser_is_frozen_during_an_iteration_and_only_training_rollouts_upd
     learner = make_learner("meps", overrides=["N=2", "b=1", "eval_episodes=3"], iterations=3)
     learner.executor = RecordingExecutor(learner.executor)
     train_rows(learner)
-    calls = learner.executor.calls  # per iteration: the training call, then the evaluation call
-    assert len(calls) == 6
-    train_contexts = [ctx for ctx, _ in calls[0::2]]
-    eval_contexts = [ctx for ctx, _ in calls[1::2]]
-    # one context per call: every job of an iteration sees one frozen (mean, std)
-    assert np.array_equal(train_contexts[0].obs_std, np.ones(4))  # no data yet: the identity
-    # the evaluation of iteration k uses the normaliser after k's update, which iteration k + 1 trains with
-    for k in range(2):
-        assert np.array_equal(eval_contexts[k].obs_mean, train_contexts[k + 1].obs_mean)
-        assert not np.array_equal(train_contexts[k].obs_mean, train_contexts[k + 1].obs_mean)
-    assert all(all(flags) for _, flags in calls[0::2]) and not any(any(flags) for _, flags in calls[1::2])
+    calls = learner.executor.calls  # one call per iteration: its training rollouts and the evaluation of its mean
+    assert len(calls) == 3
+    contexts = [ctx for ctx, _ in calls]
+    assert np.array_equal(contexts[0].obs_std, np.ones(4))  # no data yet: the identity
+    for k in range(2):  # each iteration's update moves the normaliser the next one uses
+        assert not np.array_equal(contexts[k].obs_mean, contexts[k + 1].obs_mean)
+    # 2 directions x 2 signs collect statistics; the 3 evaluation episodes do not
+    assert all(flags == [True] * 4 + [False] * 3 for _, flags in calls)
     # 3 iterations x 2 directions x 2 signs x 50 steps; evaluation episodes are not counted
     assert learner.obs_stats.count == 3 * 2 * 2 * 50
+    # the final mean is scored apart, under the normaliser the run ends with
+    final = learner.final_evaluation()
+    assert final["iteration"] == 3 and len(final["eval_returns"]) == 3
+    assert np.array_equal(learner.executor.calls[-1][0].obs_mean, learner.normaliser()[0])
 
 
-def test_a_failure_during_the_evaluation_leaves_nothing_half_applied():
+def test_a_failed_executor_call_leaves_nothing_half_applied():
     for algo in ("ars", "cmaes"):
         straight = make_learner(algo, iterations=3)
         train_rows(straight)
         learner = make_learner(algo, iterations=3)
-        learner.executor = RecordingExecutor(learner.executor, fail_call=4)  # iteration 2's evaluation
+        learner.executor = RecordingExecutor(learner.executor, fail_call=2)  # iteration 2's rollouts
         learner.step()
         mean, stats, counters = learner.strategy.mean.copy(), learner.obs_stats, dataclasses.asdict(learner.counters)
         with pytest.raises(WorkersLostError):
-            learner.step()  # its update ran, then the evaluation failed
+            learner.step()
         assert np.array_equal(learner.strategy.mean, mean)
         assert learner.obs_stats is stats and dataclasses.asdict(learner.counters) == counters
         learner.executor.fail_call = None

@@ -29,7 +29,7 @@ def cheetah_run(tmp_path_factory):
 def test_eval_reproduces_the_runs_own_evaluation(cheetah_run, capsys):
     assert main(["eval", str(cheetah_run), "--episodes", "1"]) == 0  # a logdir brings its run's seed
     out = capsys.readouterr().out
-    expected = read_metrics(cheetah_run)[-1]["eval_return"]
+    expected = json.loads((cheetah_run / "final_eval.json").read_text())["eval_return"]
     assert f"return: {expected:.1f} +/- 0.0" in out and "length: 1000" in out
 
 

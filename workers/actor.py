@@ -1,6 +1,6 @@
 """The Ray actor that runs rollouts on a worker node.
 
-It holds one environment and the noise table, which it rebuilds locally from the table's seed:
+It holds the task's simulations (core/sims.py) and the noise table, which it rebuilds locally from the table's seed:
 only the seed crosses the network, and a worker never depends on the object store holding a
 100 MB table (see the README's network section for the measurement behind this choice).
 """
@@ -13,7 +13,6 @@ import time
 
 import ray
 
-from meps_dist.core.envs import make_env
 from meps_dist.core.noise import NoiseTable
 from meps_dist.core.rollout import JobFailure, run_jobs
 
@@ -26,7 +25,8 @@ class RolloutWorker:
         node_ip = ray.util.get_node_ip_address()
         self.name = f"worker {worker_index} ({socket.gethostname()} {node_ip}, pid {os.getpid()})"
         self.table = NoiseTable(spec.noise_seed, spec.noise_table_size)
-        self.env = make_env(spec.env_id, spec.max_episode_steps)
+        self.sims = spec.make_sims()
+        self.busy_s = 0.0
 
     def info(self) -> dict:
         """Who and where this worker is (its pid lets tests kill it)."""
@@ -35,8 +35,26 @@ class RolloutWorker:
     def run(self, context, jobs):
         """(results or a JobFailure, seconds spent computing)."""
         start = time.perf_counter()
-        out = run_jobs(self.env, self.table, context, jobs, worker=self.name)
-        return out, time.perf_counter() - start
+        out = run_jobs(self.sims, self.table, context, jobs, worker=self.name)
+        busy = time.perf_counter() - start
+        self.busy_s += busy
+        return out, busy
+
+    def counters(self) -> dict:
+        """Cumulative seconds computing and inside the simulator, the backend and the niceness."""
+        return {"busy_s": self.busy_s, "physics_s": self.sims.physics_s, "backend": self.sims.backend, "niceness": os.nice(0)}
+
+    def record(self) -> None:
+        """Record from now on every episode (first state, actions), for ceiling(replay=True)."""
+        self.sims.recorded = []
+
+    def ceiling(self, seconds: float, replay: bool = False) -> dict:
+        """The raw simulator rate of the task on this worker's core (meps_dist.bench.raw_ceiling):
+        replaying the recorded episodes, or with random actions."""
+        from meps_dist.bench import raw_ceiling
+
+        episodes = self.sims.recorded if replay else None
+        return raw_ceiling(self.spec.env_id, seconds, max_episode_steps=self.spec.max_episode_steps, episodes=episodes)
 
 
 RemoteRolloutWorker = ray.remote(num_cpus=1, max_restarts=0, max_task_retries=0)(RolloutWorker)

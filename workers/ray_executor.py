@@ -1,10 +1,16 @@
 """The Ray executor: rollout jobs on Ray actors, one CPU each, anywhere in a cluster.
 
 Per iteration the context (mu and the frozen normaliser) goes into the object store once; jobs
-go out in chunks by guided self-scheduling (a chunk is 1/(2W) of what is left, so chunks start
-large, against Ray's per-call overhead, and end small, so no worker idles while another finishes
-a long one), two chunks in flight per worker. Results come back keyed by job id, so completion
-order, worker count and retries never change a number.
+go out in chunks: a worker with nothing to do gets its share of what is left (the queue over the
+workers with nothing to do, at most MAX_CHUNK_JOBS), so a call of J jobs on W workers is dealt
+as one chunk of J/W per worker. A worker steps a chunk's episodes in lockstep (core/rollout.py),
+where the Python cost of a step is shared by all the chunk's episodes, so one large chunk per
+worker beats many small ones even where episode lengths vary (Hopper): holding back a tail of
+small chunks for balance cut the idle time from 13% to 5% there but lowered the throughput by
+10%, the extra lockstep steps costing more than the idling. A second chunk is queued on a
+worker only while the queue holds more than a full chunk for every worker (a call of more than
+W * MAX_CHUNK_JOBS jobs), so no worker waits on a round trip then. Results
+come back keyed by job id, so completion order, worker count and retries never change a number.
 
 A worker that dies (killed, crashed, its node gone) has its unfinished chunks put back in the
 queue for the live workers, and is replaced by a new actor that starts when a CPU is free. When
@@ -42,10 +48,10 @@ WORKER_LOST = (
     ray_errors.OutOfMemoryError,
     ray_errors.ActorUnschedulableError,
 )
-# A chunk holds at most this many jobs: long enough that Ray's ~1 ms per call is noise against
-# rollouts of 0.01-1 s each, short enough that a healthy chunk always answers well within
-# worker_timeout_s, whatever N and M are.
-MAX_CHUNK_JOBS = 16
+# A chunk holds at most this many jobs: as many as a worker steps in lockstep (sims.MAX_SLOTS),
+# and few enough that a healthy chunk always answers well within worker_timeout_s (64 Ant
+# episodes take about 25 s on one core), whatever N and M are.
+MAX_CHUNK_JOBS = 64
 # A worker slot whose replacement fails to start this many times in a row gives up.
 MAX_FAILED_STARTS = 3
 # Workers get at least this long to start (a loaded machine, a cluster still adding nodes).
@@ -230,7 +236,7 @@ class RayExecutor(Executor):
                         raise RolloutError(
                             f"iteration {context.iteration + 1}: the worker running job {job.job_id} died "
                             f"{MAX_ATTEMPTS_PER_JOB} times; the job itself probably crashes the worker process "
-                            f"(env seed {job.env_seed}, noise offset {job.noise_offset}, sign {job.sign:+d})"
+                            f"(env seed {job.seeds(context.run_seed, context.iteration)[0]}, noise offset {job.noise_offset}, sign {job.sign:+d})"
                         )
                 queue.extendleft(reversed(chunk))
                 return
@@ -248,9 +254,15 @@ class RayExecutor(Executor):
             if failure:
                 raise RolloutError(failure[0].message(context.iteration))
             ready_slots = [s for s in self._slots if s.ready]
+            idle = [s for s in ready_slots if self._in_flight(s) == 0]
             for slot in ready_slots:
-                while queue and self._in_flight(slot) < IN_FLIGHT_PER_WORKER:
-                    size = min(MAX_CHUNK_JOBS, max(1, math.ceil(len(queue) / (IN_FLIGHT_PER_WORKER * len(ready_slots)))))
+                while queue and self._in_flight(slot) < (
+                    IN_FLIGHT_PER_WORKER if len(queue) > MAX_CHUNK_JOBS * len(ready_slots) else 1
+                ):
+                    share = math.ceil(len(queue) / max(1, len(idle)))
+                    if slot in idle:
+                        idle.remove(slot)
+                    size = min(MAX_CHUNK_JOBS, share)
                     chunk = [queue.popleft() for _ in range(min(size, len(queue)))]
                     self.bytes_sent += len(pickle.dumps(chunk, protocol=pickle.HIGHEST_PROTOCOL))
                     self._pending[slot.handle.run.remote(context_ref, chunk)] = ("chunk", slot, slot.handle, chunk, self._call)

@@ -29,6 +29,7 @@ class Strategy(ABC):
         self.run_seed = int(run_seed)
         self.table = table
         self._mean = np.zeros(self.param_shape, dtype=np.float64)
+        self._dim = int(np.prod(self.param_shape))
 
     # What the engine needs to build a rollout context.
     @property
@@ -37,7 +38,7 @@ class Strategy(ABC):
 
     @property
     def dim(self) -> int:
-        return int(np.prod(self.param_shape))
+        return self._dim
 
     @property
     def sigma(self) -> float:

@@ -7,11 +7,13 @@ scalars and the observation-statistics delta of the rollout.
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import numpy as np
 
 from meps_dist.core.running_stats import ObsStats
+from meps_dist.core.seeding import rollout_seeds
 
 NO_OFFSET = -1
 
@@ -33,7 +35,10 @@ class Candidate:
 
 @dataclass(frozen=True)
 class RolloutJob:
-    """One rollout of one parameter draw of a candidate."""
+    """One rollout of one parameter draw of a candidate.
+
+    A training job leaves its seeds out: the worker derives them from (run seed, iteration,
+    job id) with the seed plan (`seeds`), which costs the learner nothing per job."""
 
     job_id: int
     candidate_id: int
@@ -41,9 +46,15 @@ class RolloutJob:
     sign: int
     params: np.ndarray | None
     param_std: float
-    draw_seed: int
-    env_seed: int
+    draw_seed: int | None = None
+    env_seed: int | None = None
     collect_obs_stats: bool = True
+
+    def seeds(self, run_seed: int, iteration: int) -> tuple[int, int]:
+        """(env_seed, draw_seed): the job's own, else rollout_seeds(run_seed, iteration, job_id)."""
+        if self.env_seed is not None and self.draw_seed is not None:
+            return self.env_seed, self.draw_seed
+        return rollout_seeds(run_seed, iteration, self.job_id)
 
 
 @dataclass(frozen=True)
@@ -58,6 +69,7 @@ class RolloutContext:
     reward_shift: float = 0.0  # subtracted from every step's reward in shaped_return (ARS)
     entropy_mode: str = "eq19"
     clip_actions: bool = True
+    run_seed: int = 0  # for the seeds of jobs that leave theirs out
 
 
 @dataclass(frozen=True)
@@ -73,7 +85,7 @@ class RolloutResult:
 
     @property
     def finite(self) -> bool:
-        return bool(np.isfinite(self.env_return) and np.isfinite(self.shaped_return) and np.isfinite(self.entropy_sum))
+        return math.isfinite(self.env_return) and math.isfinite(self.shaped_return) and math.isfinite(self.entropy_sum)
 
 
 @dataclass(frozen=True)

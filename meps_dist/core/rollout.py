@@ -1,106 +1,27 @@
-"""One rollout of a linear policy on a gymnasium task, and a batch of jobs on one worker.
+"""Rollouts of linear policies, many at once, and the batch of jobs one worker runs.
 
-`run_jobs` is what every executor runs where the environment lives: the serial executor in
-process, a Ray actor on a node. It needs the environment, the noise table and the call's
-context, and returns only scalars and observation-statistics deltas.
+`run_jobs` is what every executor runs where the environments live: the serial executor in
+process, a Ray actor on a node. It runs a call's jobs on the slots of a `Sims` in lockstep: each
+slot plays one job's episode, and a slot whose episode ends takes the next job. The policy, the
+normalisation and the entropy term are computed for all slots in one numpy expression a step,
+row by row, so a job's numbers do not depend on which jobs share its call, on the number of slots
+or on the backend (tests/test_sims.py). It returns only scalars and observation-statistics deltas.
 """
 
 from __future__ import annotations
 
-import math
 import traceback
 from dataclasses import dataclass
 from typing import Sequence
 
-import gymnasium as gym
 import numpy as np
 
 from meps_dist.core.entropy import MIN_SQ_NORM, entropy_sum
 from meps_dist.core.messages import NO_OFFSET, RolloutContext, RolloutJob, RolloutResult
 from meps_dist.core.noise import NoiseTable
-from meps_dist.core.policy import act, normalise, policy_theta
+from meps_dist.core.policy import policy_theta
 from meps_dist.core.running_stats import ObsStats
-
-
-@dataclass(frozen=True)
-class RolloutOutcome:
-    env_return: float
-    steps: int
-    sum_log_sq_norm: float  # sum_t log(s_t^T s_t) over the normalised states acted on
-    observations: np.ndarray | None  # raw observations acted on, (steps, obs_dim), if collected
-
-
-def rollout(
-    env: gym.Env,
-    theta: np.ndarray,
-    obs_mean: np.ndarray,
-    obs_std: np.ndarray,
-    env_seed: int,
-    clip_actions: bool = True,
-    track_entropy: bool = False,
-    collect_obs: bool = True,
-) -> RolloutOutcome:
-    """Run a = theta^T ((obs - mean) / std) from env.reset(seed=env_seed) to termination or truncation."""
-    act_space = env.action_space
-    low, high = act_space.low, act_space.high
-    obs, _ = env.reset(seed=int(env_seed))
-    observations = [] if collect_obs else None
-    total, steps, sum_log_sq = 0.0, 0, 0.0
-    while True:
-        if observations is not None:
-            observations.append(obs)
-        # NOTE: policy.normalise is the expression policy_final.npz documents, so that a user's own
-        # loop (and meps-dist eval) reproduces the trainer's evaluation to the bit
-        s = normalise(obs, obs_mean, obs_std)
-        action = act(theta, s)
-        if track_entropy:
-            sum_log_sq += math.log(max(float(s @ s), MIN_SQ_NORM))
-        if clip_actions:
-            np.clip(action, low, high, out=action)
-        obs, reward, terminated, truncated, _ = env.step(action)
-        total += float(reward)
-        steps += 1
-        if terminated or truncated:
-            break
-    obs_array = np.asarray(observations, dtype=np.float64) if observations is not None else None
-    return RolloutOutcome(total, steps, sum_log_sq, obs_array)
-
-
-def run_job(env: gym.Env, table: NoiseTable, context: RolloutContext, job: RolloutJob) -> RolloutResult:
-    """Build the job's theta from (mu, offset, sign, seeds), roll it out, return its scalars."""
-    mu = context.mu
-    noise = table.get(job.noise_offset, mu.size) if job.noise_offset != NO_OFFSET else None
-    theta = policy_theta(mu, noise, job.sign, context.sigma, job.params, job.param_std, job.draw_seed)
-    stochastic = job.param_std > 0
-    outcome = rollout(
-        env,
-        theta,
-        context.obs_mean,
-        context.obs_std,
-        job.env_seed,
-        clip_actions=context.clip_actions,
-        track_entropy=stochastic,
-        collect_obs=job.collect_obs_stats,
-    )
-    entropy = (
-        entropy_sum(context.entropy_mode, job.param_std, mu.shape[1], outcome.steps, outcome.sum_log_sq_norm)
-        if stochastic
-        else 0.0
-    )
-    stats = None
-    if outcome.observations is not None:
-        # NOTE: a rollout with non-finite observations yields no statistics, so one bad episode
-        # cannot poison the normaliser of the whole run.
-        finite = np.isfinite(outcome.observations).all()
-        stats = ObsStats.from_batch(outcome.observations) if finite else ObsStats.empty(mu.shape[0])
-    return RolloutResult(
-        job_id=job.job_id,
-        env_return=outcome.env_return,
-        shaped_return=outcome.env_return - context.reward_shift * outcome.steps,
-        entropy_sum=entropy,
-        steps=outcome.steps,
-        obs_stats=stats,
-    )
+from meps_dist.core.sims import SimStepError, Sims
 
 
 @dataclass(frozen=True)
@@ -119,15 +40,199 @@ class JobFailure:
         )
 
 
+MAX_RECORDED = 5000  # episodes a worker records for the bench's ceiling
+
+
+def job_theta(table: NoiseTable, context: RolloutContext, job: RolloutJob, draw_seed: int) -> np.ndarray:
+    """The parameters job `job` runs, from (mu, offset, sign, draw seed)."""
+    mu = context.mu
+    noise = table.get(job.noise_offset, mu.size) if job.noise_offset != NO_OFFSET else None
+    return policy_theta(mu, noise, job.sign, context.sigma, job.params, job.param_std, draw_seed)
+
+
+class _Slots:
+    """Per-slot state of the jobs in flight, in arrays allocated once per call."""
+
+    def __init__(self, sims: Sims, n: int, obs_dim: int, act_dim: int, collect: bool, horizon: int):
+        self.n = n
+        self.job = np.full(n, -1, dtype=np.int64)  # index into the call's jobs, -1: free
+        self.theta = np.zeros((n, obs_dim, act_dim))
+        self.stochastic = np.zeros(n, dtype=bool)
+        self.total = np.zeros(n)
+        self.steps = np.zeros(n, dtype=np.int64)
+        self.sum_log_sq = np.zeros(n)
+        self.s = np.zeros((n, obs_dim))
+        self.s_rows = self.s[:, None, :]  # (n, 1, obs_dim) for the row-by-row matmul
+        self.s_sq = np.zeros((n, obs_dim))
+        self.log_sq = np.zeros(n)
+        # the actions of all the sims' slots; this call's jobs use the first n
+        self.all_actions = np.zeros((sims.capacity, act_dim))
+        self.actions = self.all_actions[:n]
+        self.action_rows = self.actions.reshape(n, 1, act_dim)
+        self.done = np.zeros(n, dtype=bool)
+        self.ids = np.arange(n)
+        self.obs_buf = np.zeros((n, horizon, obs_dim)) if collect else None
+
+    def grow(self) -> None:
+        old = self.obs_buf
+        self.obs_buf = np.zeros((old.shape[0], 2 * old.shape[1], old.shape[2]))
+        self.obs_buf[:, : old.shape[1]] = old
+
+
 def run_jobs(
-    env: gym.Env, table: NoiseTable, context: RolloutContext, jobs: Sequence[RolloutJob], worker: str = "the serial executor"
+    sims: Sims, table: NoiseTable, context: RolloutContext, jobs: Sequence[RolloutJob], worker: str = "the serial executor"
 ) -> list[RolloutResult] | JobFailure:
-    """Run `jobs` in order on one environment; an exception becomes a JobFailure naming the job
-    and the worker, with the original traceback, instead of an opaque remote error."""
-    results = []
-    for job in jobs:
-        try:
-            results.append(run_job(env, table, context, job))
-        except Exception as exc:  # noqa: BLE001 - reported whole to the learner
-            return JobFailure(job.job_id, worker, f"{type(exc).__name__}: {exc}", traceback.format_exc())
-    return results
+    """Run `jobs` on `sims`, results in job order; an exception becomes a JobFailure naming the
+    job and the worker, with the original traceback, instead of an opaque remote error."""
+    if not jobs:
+        return []
+    obs_dim, act_dim = context.mu.shape
+    n = min(len(jobs), sims.capacity)
+    collect = any(job.collect_obs_stats for job in jobs)
+    b = _Slots(sims, n, obs_dim, act_dim, collect, horizon=min(sims.max_episode_steps or 1000, 1000))
+    limit = sims.time_limit
+    mean, std = context.obs_mean, context.obs_std
+    low, high = sims.act_low, sims.act_high
+    results: list[RolloutResult | None] = [None] * len(jobs)
+    next_job = 0
+    current = -1  # the job being started or finished, for error reports
+
+    # `meps-dist bench` records every episode (first state, actions) for its ceiling to replay
+    recording = sims.recorded is not None and len(sims.recorded) < MAX_RECORDED and sims.state(0) is not None
+    tick_actions: list[np.ndarray] = []
+    first_tick, first_state = [0] * n, [None] * n
+
+    def record(slot: int) -> None:
+        actions = np.array([row[slot] for row in tick_actions[first_tick[slot]:]])
+        sims.recorded.append((*first_state[slot], actions))
+
+    def start(slots: np.ndarray) -> None:
+        nonlocal next_job, current
+        seeds = []
+        for slot in slots:
+            current = next_job
+            job = jobs[next_job]
+            b.job[slot] = next_job
+            env_seed, draw_seed = job.seeds(context.run_seed, context.iteration)
+            b.theta[slot] = job_theta(table, context, job, draw_seed)
+            b.stochastic[slot] = job.param_std > 0
+            b.total[slot] = b.sum_log_sq[slot] = 0.0
+            b.steps[slot] = 0
+            seeds.append(env_seed)
+            next_job += 1
+        sims.reset(slots, seeds)
+        if recording:
+            for slot in slots:
+                first_tick[slot], first_state[slot] = len(tick_actions), sims.state(int(slot))
+
+    def finish(slot: int) -> None:
+        nonlocal current
+        index = current = int(b.job[slot])
+        job = jobs[index]
+        steps = int(b.steps[slot])
+        entropy = (
+            entropy_sum(context.entropy_mode, job.param_std, act_dim, steps, float(b.sum_log_sq[slot]))
+            if job.param_std > 0
+            else 0.0
+        )
+        stats = None
+        if job.collect_obs_stats:
+            observations = b.obs_buf[slot, :steps]
+            # NOTE: a rollout with non-finite observations yields no statistics, so one bad episode
+            # cannot poison the normaliser of the whole run.
+            stats = ObsStats.from_batch(observations) if np.isfinite(observations).all() else ObsStats.empty(obs_dim)
+        total = float(b.total[slot])
+        results[index] = RolloutResult(
+            job_id=job.job_id,
+            env_return=total,
+            shaped_return=total - context.reward_shift * steps,
+            entropy_sum=entropy,
+            steps=steps,
+            obs_stats=stats,
+        )
+        b.job[slot] = -1
+
+    try:
+        start(b.ids)
+        all_active, active, rows = True, b.job >= 0, slice(0, n)
+        entropy_rows = b.stochastic.copy()
+        any_stochastic = bool(entropy_rows.any())
+        # the tick at which the next slot reaches the time limit; `synced`: every slot is at step `tick`
+        tick, synced = 0, True
+        next_limit = limit if limit is not None else -1
+        obs = sims.obs[:n]
+        with np.errstate(invalid="ignore", divide="ignore", over="ignore"):
+            while True:
+                if collect:
+                    if tick >= b.obs_buf.shape[1] and int(b.steps.max()) >= b.obs_buf.shape[1]:
+                        b.grow()
+                    if synced:
+                        b.obs_buf[:, tick] = obs
+                    elif all_active:
+                        b.obs_buf[b.ids, b.steps] = obs
+                    else:
+                        b.obs_buf[rows, b.steps[rows]] = obs[rows]
+                # NOTE: the expressions of policy.normalise and policy.act, row by row: a row's
+                # numbers do not depend on the other rows
+                np.subtract(obs, mean, out=b.s)
+                np.divide(b.s, std, out=b.s)
+                np.matmul(b.s_rows, b.theta, out=b.action_rows)
+                if any_stochastic:
+                    np.square(b.s, out=b.s_sq)
+                    np.add.reduce(b.s_sq, axis=1, out=b.log_sq)
+                    np.maximum(b.log_sq, MIN_SQ_NORM, out=b.log_sq)
+                    np.log(b.log_sq, out=b.log_sq)
+                    np.add(b.sum_log_sq, b.log_sq, out=b.sum_log_sq, where=entropy_rows)
+                if context.clip_actions:
+                    np.maximum(b.actions, low, out=b.actions)
+                    np.minimum(b.actions, high, out=b.actions)
+                if recording:
+                    tick_actions.append(b.actions.copy())
+                current = -1
+                sims.step(rows, b.all_actions)
+                if all_active:
+                    np.add(b.total, sims.reward[:n], out=b.total)
+                    b.steps += 1
+                else:
+                    np.add(b.total, sims.reward[:n], out=b.total, where=active)
+                    b.steps += active
+                tick += 1
+                if sims.can_terminate or limit is None:
+                    np.logical_or(sims.terminated[:n], sims.truncated[:n], out=b.done)
+                    ending = np.count_nonzero(b.done)
+                else:
+                    ending = 0
+                if tick == next_limit:  # gymnasium's TimeLimit
+                    np.logical_or(b.done, b.steps >= limit, out=b.done)
+                    ending = True
+                if ending:
+                    if not all_active:
+                        b.done &= active
+                    ended = np.flatnonzero(b.done)
+                    for slot in ended:
+                        if recording:
+                            record(int(slot))
+                        finish(int(slot))
+                    refill = ended[: len(jobs) - next_job]
+                    if len(refill):
+                        start(refill)
+                        synced = False
+                    b.done[:] = False
+                    active = b.job >= 0
+                    if not active.any():
+                        break
+                    all_active = bool(active.all())
+                    rows = slice(0, n) if all_active else np.flatnonzero(active)
+                    entropy_rows = active & b.stochastic
+                    any_stochastic = bool(entropy_rows.any())
+                    if limit is not None:
+                        next_limit = tick + int(limit - b.steps[active].max())
+    except SimStepError as exc:
+        index = int(b.job[exc.slot]) if exc.slot < n and b.job[exc.slot] >= 0 else max(current, 0)
+        cause = exc.__cause__ or exc
+        return JobFailure(jobs[index].job_id, worker, str(exc), "".join(traceback.format_exception(cause)))
+    except Exception as exc:  # noqa: BLE001 - reported whole to the learner
+        index = current if current >= 0 else int(np.flatnonzero(b.job >= 0)[0]) if (b.job >= 0).any() else 0
+        return JobFailure(jobs[index].job_id, worker, f"{type(exc).__name__}: {exc}", traceback.format_exc())
+    return results  # type: ignore[return-value]
+

@@ -65,8 +65,16 @@ class ObsStats:
 
 
 def merge_all(start: ObsStats, deltas) -> ObsStats:
-    """Merge `deltas` into `start` in the order given (callers pass job-id order)."""
-    stats = start
-    for delta in deltas:
-        stats = stats.merge(delta)
-    return stats
+    """Merge `deltas` into `start`, in one step: the batch form of Chan's update,
+    mean = sum_i n_i mean_i / n and M2 = sum_i (M2_i + n_i (mean_i - mean)^2), in the order given
+    (callers pass job-id order), so the same inputs always give the same bits."""
+    parts = [s for s in (start, *deltas) if s.count > 0]
+    if len(parts) <= 1:
+        return parts[0] if parts else start
+    # NOTE: numpy reductions, not BLAS products, whose summation order may follow the thread count
+    counts = np.array([s.count for s in parts], dtype=np.float64)[:, None]
+    means = np.stack([s.mean for s in parts])
+    count = int(sum(s.count for s in parts))
+    mean = (counts * means).sum(axis=0) / count
+    m2 = np.stack([s.m2 for s in parts]).sum(axis=0) + (counts * np.square(means - mean)).sum(axis=0)
+    return ObsStats(count, mean, m2)

@@ -13,6 +13,7 @@ from meps_dist.core.envs import make_env
 from meps_dist.core.messages import RolloutContext, RolloutJob, RolloutResult
 from meps_dist.core.noise import NoiseTable
 from meps_dist.core.rollout import JobFailure, run_jobs
+from meps_dist.core.sims import Sims, make_sims
 from meps_dist.errors import RolloutError
 
 
@@ -24,6 +25,10 @@ class WorkerSpec:
     noise_seed: int
     noise_table_size: int
     max_episode_steps: int | None = None
+    backend: str = "auto"  # RunConfig.rollout_backend
+
+    def make_sims(self) -> Sims:
+        return make_sims(lambda: make_env(self.env_id, self.max_episode_steps), self.backend)
 
 
 class Executor(ABC):
@@ -62,7 +67,7 @@ class SerialExecutor(Executor):
     def __init__(self, spec: WorkerSpec, table: NoiseTable | None = None):
         self.spec = spec
         self.table = table if table is not None else NoiseTable(spec.noise_seed, spec.noise_table_size)
-        self.env = make_env(spec.env_id, spec.max_episode_steps)
+        self.sims = spec.make_sims()
         self.bytes_sent = 0
         self.bytes_received = 0
 
@@ -71,7 +76,7 @@ class SerialExecutor(Executor):
         self.bytes_sent += len(sent)
         context, jobs = pickle.loads(sent)
         start = time.perf_counter()
-        results = run_jobs(self.env, self.table, context, jobs)
+        results = run_jobs(self.sims, self.table, context, jobs)
         if isinstance(results, JobFailure):
             raise RolloutError(results.message(context.iteration))
         self.busy_s += time.perf_counter() - start
@@ -80,4 +85,4 @@ class SerialExecutor(Executor):
         return sorted(pickle.loads(received), key=lambda r: r.job_id)
 
     def close(self):
-        self.env.close()
+        self.sims.close()

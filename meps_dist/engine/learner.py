@@ -17,7 +17,7 @@ from meps_dist.core.envs import TaskInfo
 from meps_dist.core.messages import NO_OFFSET, Candidate, CandidateResult, RolloutContext, RolloutJob, RolloutResult
 from meps_dist.core.noise import NoiseTable
 from meps_dist.core.running_stats import ObsStats, merge_all
-from meps_dist.core.seeding import eval_seed, rollout_seeds
+from meps_dist.core.seeding import eval_seed
 from meps_dist.engine.executor import Executor
 from meps_dist.errors import NonFiniteReturnError
 
@@ -26,7 +26,6 @@ WALL_CLOCK_FIELDS = (
     "wall_time_s",
     "iteration_s",
     "rollout_s",
-    "eval_s",
     "learner_s",
     "steps_per_s",
     "idle_fraction",
@@ -48,26 +47,30 @@ class Counters:
 
 def expand_jobs(candidates: Sequence[Candidate], iteration: int, run_seed: int, collect_obs_stats: bool) -> list[RolloutJob]:
     """One job per rollout: candidate c gets c.n_rollouts consecutive job ids, each with its own
-    seeds from the seed plan (so + and - draw fresh parameters and fresh resets)."""
+    seeds from the seed plan (so + and - draw fresh parameters and fresh resets), which the
+    worker derives from (run seed, iteration, job id): RolloutJob.seeds."""
     jobs = []
     for candidate_id, candidate in enumerate(candidates):
         for _ in range(candidate.n_rollouts):
-            job_id = len(jobs)
-            env_seed, draw_seed = rollout_seeds(run_seed, iteration, job_id)
             jobs.append(
                 RolloutJob(
-                    job_id=job_id,
+                    job_id=len(jobs),
                     candidate_id=candidate_id,
                     noise_offset=candidate.noise_offset,
                     sign=candidate.sign,
                     params=candidate.params,
                     param_std=candidate.param_std,
-                    draw_seed=draw_seed,
-                    env_seed=env_seed,
                     collect_obs_stats=collect_obs_stats,
                 )
             )
     return jobs
+
+
+def _mean(values: list[float]) -> float:
+    total = 0.0
+    for value in values:  # in job order
+        total += value
+    return total / len(values)
 
 
 def aggregate(n_candidates: int, jobs: Sequence[RolloutJob], results: Sequence[RolloutResult]) -> list[CandidateResult]:
@@ -77,27 +80,32 @@ def aggregate(n_candidates: int, jobs: Sequence[RolloutJob], results: Sequence[R
         groups[job.candidate_id].append(result)
     out = []
     for candidate_id, group in enumerate(groups):
+        if len(group) == 1:
+            r = group[0]
+            out.append(CandidateResult(candidate_id, r.env_return, r.shaped_return, r.entropy_sum, r.steps, r.finite))
+            continue
         out.append(
             CandidateResult(
                 candidate_id=candidate_id,
-                env_return=float(np.mean([r.env_return for r in group])),
-                shaped_return=float(np.mean([r.shaped_return for r in group])),
-                entropy_sum=float(np.mean([r.entropy_sum for r in group])),
-                steps=int(sum(r.steps for r in group)),
+                env_return=_mean([r.env_return for r in group]),
+                shaped_return=_mean([r.shaped_return for r in group]),
+                entropy_sum=_mean([r.entropy_sum for r in group]),
+                steps=sum(r.steps for r in group),
                 valid=all(r.finite for r in group),
             )
         )
     return out
 
 
-def describe_nonfinite(iteration: int, job: RolloutJob, result: RolloutResult) -> str:
+def describe_nonfinite(iteration: int, job: RolloutJob, result: RolloutResult, run_seed: int) -> str:
     where = (
         f"direction offset {job.noise_offset}, sign {job.sign:+d}"
         if job.noise_offset != NO_OFFSET
         else ("an explicit parameter vector" if job.params is not None else "the mean policy")
     )
+    env_seed, draw_seed = job.seeds(run_seed, iteration - 1)
     return (
-        f"iteration {iteration}: job {job.job_id} ({where}, env seed {job.env_seed}, draw seed {job.draw_seed}) "
+        f"iteration {iteration}: job {job.job_id} ({where}, env seed {env_seed}, draw seed {draw_seed}) "
         f"returned env_return={result.env_return}, entropy_sum={result.entropy_sum} after {result.steps} steps"
     )
 
@@ -142,6 +150,7 @@ class Learner:
             reward_shift=reward_shift,
             entropy_mode=self.strategy.entropy_mode,
             clip_actions=self.run.clip_actions,
+            run_seed=self.run.seed,
         )
 
     # --- one iteration ------------------------------------------------------------------------
@@ -166,17 +175,25 @@ class Learner:
 
         candidates = strategy.ask(iteration)
         jobs = expand_jobs(candidates, iteration, self.run.seed, strategy.normalize_obs)
+        # NOTE: the mean this iteration starts from is scored in the same executor call as the
+        # training rollouts (they share mu and the normaliser), so no worker idles through a
+        # separate evaluation call. The final mean is scored by final_evaluation().
+        scoring = iteration % self.run.eval_every == 0
+        eval_jobs = self._eval_jobs(self.run.eval_episodes, first_job_id=len(jobs)) if scoring else []
         context = self._context(strategy.sigma, strategy.reward_shift)
         t_ask = time.perf_counter()
-        results = self.executor.evaluate(context, jobs)
+        all_results = self.executor.evaluate(context, jobs + eval_jobs)
         t_rollouts = time.perf_counter()
-        if [r.job_id for r in results] != [j.job_id for j in jobs]:
+        if [r.job_id for r in all_results] != [j.job_id for j in jobs + eval_jobs]:
             raise RuntimeError(f"iteration {iteration}: the executor returned results for the wrong jobs")
+        results, eval_results = all_results[: len(jobs)], all_results[len(jobs) :]
+        eval_returns = [r.env_return for r in eval_results]
+        eval_lengths = [r.steps for r in eval_results]
 
         bad = [(job, result) for job, result in zip(jobs, results) if not result.finite]
         if bad and self.run.nan_policy == "stop":
             raise NonFiniteReturnError(
-                f"{describe_nonfinite(iteration + 1, *bad[0])}"
+                f"{describe_nonfinite(iteration + 1, *bad[0], self.run.seed)}"
                 + (f" (and {len(bad) - 1} more jobs)" if len(bad) > 1 else "")
                 + ". The iteration was not applied: mu is as after the previous iteration. "
                 "Check the task, or drop such directions and go on with --set nan_policy=skip "
@@ -188,23 +205,19 @@ class Learner:
             self.obs_stats = merge_all(
                 self.obs_stats, (r.obs_stats for r in results if r.finite and r.obs_stats is not None)
             )
-        t_tell = time.perf_counter()
 
         train_steps = sum(r.steps for r in results)
         c = self.counters
         c.train_timesteps += train_steps
         c.train_episodes += len(results)
-        last = self.run.budget_spent(iteration + 1, c.timesteps + train_steps)
-        eval_returns, eval_lengths = [], []
-        if last or iteration % self.run.eval_every == 0:
-            eval_returns, eval_lengths = self.evaluate(self.run.eval_episodes)
-        t_eval = time.perf_counter()
+        eval_steps, eval_episodes = int(sum(eval_lengths)), len(eval_lengths)
 
         c.iteration += 1
-        c.timesteps += train_steps + int(sum(eval_lengths))
-        c.eval_timesteps += int(sum(eval_lengths))
-        c.episodes += len(results) + len(eval_returns)
-        iteration_s = t_eval - t_start
+        c.timesteps += train_steps + eval_steps
+        c.eval_timesteps += eval_steps
+        c.episodes += len(results) + eval_episodes
+        t_end = time.perf_counter()
+        iteration_s = t_end - t_start
         c.wall_time_s += iteration_s
 
         finite = [r for r in results if r.finite]
@@ -236,12 +249,11 @@ class Learner:
                 "wall_time_s": c.wall_time_s,
                 "iteration_s": iteration_s,
                 "rollout_s": t_rollouts - t_ask,
-                "eval_s": t_eval - t_tell,
-                "learner_s": (t_ask - t_start) + (t_tell - t_rollouts),
-                "steps_per_s": (train_steps + sum(eval_lengths)) / iteration_s if iteration_s > 0 else None,
-                # the share of worker time spent waiting while rollouts of this iteration ran
-                "idle_fraction": 1.0 - (executor.busy_s - busy0) / (executor.workers * ((t_rollouts - t_ask) + (t_eval - t_tell)))
-                if t_eval > t_tell
+                "learner_s": (t_ask - t_start) + (t_end - t_rollouts),
+                "steps_per_s": (train_steps + eval_steps) / iteration_s if iteration_s > 0 else None,
+                # the share of worker time spent waiting while the rollouts of this iteration ran
+                "idle_fraction": 1.0 - (executor.busy_s - busy0) / (executor.workers * (t_rollouts - t_ask))
+                if t_rollouts > t_ask
                 else None,
                 "bytes_sent": executor.bytes_sent - sent0,
                 "bytes_received": executor.bytes_received - received0,
@@ -249,12 +261,11 @@ class Learner:
         )
         return row
 
-    def evaluate(self, episodes: int) -> tuple[list[float], list[int]]:
-        """Score mu without parameter noise on the run's fixed evaluation seeds (environment return only)."""
-        jobs = [
+    def _eval_jobs(self, episodes: int, first_job_id: int = 0) -> list[RolloutJob]:
+        return [
             RolloutJob(
-                job_id=k,
-                candidate_id=k,
+                job_id=first_job_id + k,
+                candidate_id=-1,
                 noise_offset=NO_OFFSET,
                 sign=0,
                 params=None,
@@ -265,8 +276,29 @@ class Learner:
             )
             for k in range(episodes)
         ]
-        results = self.executor.evaluate(self._context(0.0, 0.0), jobs)
+
+    def evaluate(self, episodes: int) -> tuple[list[float], list[int]]:
+        """Score mu without parameter noise on the run's fixed evaluation seeds (environment return only)."""
+        results = self.executor.evaluate(self._context(0.0, 0.0), self._eval_jobs(episodes))
         return [r.env_return for r in results], [r.steps for r in results]
+
+    def final_evaluation(self) -> dict[str, Any]:
+        """Score the mean the run ends with (what policy_final.npz holds) on the evaluation seeds.
+        Its steps are not in the counters: a run extended later has the same rows as one that
+        ran longer from the start."""
+        returns, lengths = self.evaluate(self.run.eval_episodes)
+        c = self.counters
+        return {
+            "iteration": c.iteration,
+            "timesteps": c.timesteps,
+            "episodes": c.episodes,
+            "eval_return": float(np.mean(returns)),
+            "eval_return_std": float(np.std(returns)),
+            "eval_episode_length": float(np.mean(lengths)),
+            "eval_returns": [float(r) for r in returns],
+            "eval_lengths": [int(n) for n in lengths],
+            "eval_timesteps": int(sum(lengths)),
+        }
 
     def train(
         self,

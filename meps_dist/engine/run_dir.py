@@ -1,5 +1,6 @@
-"""A run's directory: config.json, metrics.jsonl, policy_final.npz (and policy_last.npz when a
-run stops early). A directory holding a run is never overwritten unless asked."""
+"""A run's directory: config.json, metrics.jsonl, policy_final.npz and final_eval.json (and
+policy_last.npz when a run stops early). A directory holding a run is never overwritten unless
+asked."""
 
 from __future__ import annotations
 
@@ -19,8 +20,9 @@ CONFIG = "config.json"
 METRICS = "metrics.jsonl"
 POLICY_FINAL = "policy_final.npz"
 POLICY_LAST = "policy_last.npz"
+FINAL_EVAL = "final_eval.json"
 CHECKPOINT_DIR = "checkpoints"
-RUN_FILES = (CONFIG, METRICS, POLICY_FINAL, POLICY_LAST, CHECKPOINT_DIR)
+RUN_FILES = (CONFIG, METRICS, POLICY_FINAL, POLICY_LAST, FINAL_EVAL, CHECKPOINT_DIR)
 
 
 def default_logdir(env_id: str, algo: str, seed: int) -> Path:
@@ -129,6 +131,16 @@ class RunDir:
         tmp = self.path / (CONFIG + ".tmp")
         tmp.write_text(json.dumps(_json_safe(config), indent=2) + "\n")
         os.replace(tmp, self.path / CONFIG)
+
+    def write_final_eval(self, result: dict[str, Any] | None) -> None:
+        """final_eval.json, the evaluation of the final mean (atomically); None removes it."""
+        target = self.path / FINAL_EVAL
+        if result is None:
+            target.unlink(missing_ok=True)
+            return
+        tmp = target.with_name(FINAL_EVAL + ".tmp")
+        tmp.write_text(json.dumps(_json_safe(result), indent=2) + "\n")
+        os.replace(tmp, target)
 
     def append_metrics(self, row: dict[str, Any]) -> None:
         if self._metrics is None:

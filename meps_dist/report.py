@@ -1,0 +1,190 @@
+"""`meps-dist report SPEC -o DIR`: the spec's figure and tables, from the runs' logs.
+
+Per spec it writes into DIR:
+
+- `<name>.png`: one panel per task, one line per algorithm (and grid value), the mean over seeds
+  with a band of one std, each seed's eval return smoothed by a moving average over 50
+  iterations, against episodes (the paper's Fig. 2 and 3);
+- `per_seed.csv`: one row per run: how far it got, its final return (the mean eval return of
+  its last 10 iterations), its best eval return and the episodes it took to reach the ARS
+  paper's threshold for the task;
+- `summary.csv` and `summary.md`: per task and algorithm (and grid value), over the seeds that
+  ran: the final return's mean and std (the std across seeds is the stability measure the paper
+  argues about), the best, and the episodes to the threshold (median over the seeds that got
+  there, and how many did).
+
+Every number comes from metrics.jsonl; runs not started yet are counted, not invented.
+"""
+
+from __future__ import annotations
+
+import csv
+import math
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any, Sequence
+
+import numpy as np
+
+from meps_dist.sweep import RunSpec, Spec
+
+# The ARS paper's reward thresholds (Mania et al. 2018, Table 1), by task family.
+THRESHOLDS = {"Swimmer": 325.0, "Hopper": 3120.0, "HalfCheetah": 3430.0, "Ant": 3580.0}
+FINAL_ITERATIONS = 10
+
+
+@dataclass
+class RunResult:
+    run: RunSpec
+    label: str
+    iterations: int
+    timesteps: int
+    episodes: int
+    finished: bool
+    final: float | None  # mean eval return over the last FINAL_ITERATIONS evaluated iterations
+    best: float | None
+    episodes_to_threshold: int | None
+
+
+def label_of(run: RunSpec) -> str:
+    return " ".join([run.name.split("__")[1], *(f"{k}={v}" for k, v in run.grid)])
+
+
+def threshold_of(env_id: str) -> float | None:
+    from meps_dist.presets import task_family
+
+    return THRESHOLDS.get(task_family(env_id))
+
+
+def collect(spec: Spec, root: Path) -> list[RunResult]:
+    from meps_dist.engine.run_dir import POLICY_FINAL, read_metrics
+
+    out = []
+    for run in spec.runs(root):
+        try:
+            rows = read_metrics(run.logdir) if (run.logdir / "metrics.jsonl").is_file() else []
+        except (OSError, ValueError):
+            rows = []
+        evaluated = [r for r in rows if r.get("eval_return") is not None]
+        returns = [r["eval_return"] for r in evaluated]
+        threshold = threshold_of(run.env_id)
+        reached = next((r["episodes"] for r in evaluated if threshold is not None and r["eval_return"] >= threshold), None)
+        out.append(RunResult(
+            run=run,
+            label=label_of(run),
+            iterations=rows[-1]["iteration"] if rows else 0,
+            timesteps=rows[-1]["timesteps"] if rows else 0,
+            episodes=rows[-1]["episodes"] if rows else 0,
+            finished=(run.logdir / POLICY_FINAL).exists() and bool(rows) and rows[-1]["timesteps"] >= run.timesteps,
+            final=float(np.mean(returns[-FINAL_ITERATIONS:])) if returns else None,
+            best=float(max(returns)) if returns else None,
+            episodes_to_threshold=reached,
+        ))
+    return out
+
+
+def summarize(results: Sequence[RunResult]) -> list[dict[str, Any]]:
+    groups: dict[tuple[str, str], list[RunResult]] = {}
+    for r in results:
+        groups.setdefault((r.run.env_id, r.label), []).append(r)
+    rows = []
+    for (env_id, label), members in groups.items():
+        ran = [m for m in members if m.final is not None]
+        finals = np.array([m.final for m in ran], dtype=np.float64)
+        reached = [m.episodes_to_threshold for m in ran if m.episodes_to_threshold is not None]
+        rows.append({
+            "task": env_id,
+            "run": label,
+            "seeds": len(members),
+            "seeds_run": len(ran),
+            "seeds_finished": sum(m.finished for m in members),
+            "budget_steps": members[0].run.timesteps,
+            "mean_steps": int(np.mean([m.timesteps for m in ran])) if ran else 0,
+            "final_mean": float(finals.mean()) if ran else None,
+            "final_std": float(finals.std()) if ran else None,  # across seeds (numpy's population std)
+            "final_min": float(finals.min()) if ran else None,
+            "final_max": float(finals.max()) if ran else None,
+            "best": float(max(m.best for m in ran)) if ran else None,
+            "threshold": threshold_of(env_id),
+            "seeds_reaching_threshold": len(reached),
+            "median_episodes_to_threshold": float(np.median(reached)) if reached else None,
+        })
+    return rows
+
+
+def _fmt(value: Any, digits: int = 1) -> str:
+    if value is None or (isinstance(value, float) and math.isnan(value)):
+        return "-"
+    if isinstance(value, float):
+        return f"{value:,.{digits}f}"
+    if isinstance(value, int):
+        return f"{value:,d}"
+    return str(value)
+
+
+def _write_csv(path: Path, rows: Sequence[dict[str, Any]]) -> None:
+    with open(path, "w", newline="") as fh:
+        writer = csv.DictWriter(fh, fieldnames=list(rows[0]))
+        writer.writeheader()
+        for row in rows:
+            writer.writerow({k: ("" if v is None else v) for k, v in row.items()})
+
+
+def markdown(spec: Spec, summary: Sequence[dict[str, Any]], command: str) -> str:
+    lines = [
+        f"# {spec.name}: {spec.description}".rstrip(": "),
+        "",
+        f"Written by `{command}` from the runs' metrics.jsonl. *final*: mean eval return of a seed's last "
+        f"{FINAL_ITERATIONS} iterations, then mean and std over the seeds that ran (the std across seeds is the "
+        f"stability measure); *best*: the highest eval return of any seed at any iteration; *threshold*: the ARS "
+        f"paper's, with the median episodes the seeds that reached it took. Per-run numbers: per_seed.csv.",
+        "",
+        "| task | run | seeds run (finished) / all | steps (mean of runs / budget) | final mean | final std | final min .. max | best | threshold | reached | median episodes to it |",
+        "|---|---|---|---|---:|---:|---|---:|---:|---|---:|",
+    ]
+    for r in summary:
+        lines.append(
+            f"| {r['task']} | {r['run']} | {r['seeds_run']} ({r['seeds_finished']}) / {r['seeds']} | "
+            f"{_fmt(r['mean_steps'])} / {_fmt(r['budget_steps'])} | {_fmt(r['final_mean'])} | {_fmt(r['final_std'])} | "
+            f"{_fmt(r['final_min'])} .. {_fmt(r['final_max'])} | {_fmt(r['best'])} | {_fmt(r['threshold'], 0)} | "
+            f"{r['seeds_reaching_threshold']}/{r['seeds_run']} | {_fmt(r['median_episodes_to_threshold'], 0)} |"
+        )
+    return "\n".join(lines) + "\n"
+
+
+def report(spec: Spec, root: Path, out: Path, command: str, say=print) -> dict[str, Path]:
+    from meps_dist.errors import LogdirError
+    from meps_dist.observe.plots import RunData, plot_runs
+
+    results = collect(spec, root)
+    ran = [r for r in results if r.final is not None]
+    if not ran:
+        raise LogdirError(f"no run of {spec.name} has evaluated anything yet under {root / spec.name}; "
+                          f"run `meps-dist sweep {spec.path}` first")
+    out.mkdir(parents=True, exist_ok=True)
+    per_seed = [{
+        "run": r.run.name, "task": r.run.env_id, "algo": r.run.algo, "label": r.label, "seed": r.run.seed,
+        "finished": r.finished, "iterations": r.iterations, "timesteps": r.timesteps, "budget_steps": r.run.timesteps,
+        "episodes": r.episodes, "final": r.final, "best": r.best, "threshold": threshold_of(r.run.env_id),
+        "episodes_to_threshold": r.episodes_to_threshold,
+    } for r in results]
+    summary = summarize(results)
+    paths = {"per_seed": out / "per_seed.csv", "summary_csv": out / "summary.csv", "summary_md": out / "summary.md",
+             "figure": out / f"{spec.name}.png"}
+    _write_csv(paths["per_seed"], per_seed)
+    _write_csv(paths["summary_csv"], summary)
+    paths["summary_md"].write_text(markdown(spec, summary, command))
+    from meps_dist.engine.run_dir import read_metrics
+    import json
+
+    runs = []
+    for r in ran:
+        config = json.loads((r.run.logdir / "config.json").read_text())
+        runs.append(RunData(r.run.logdir, config, read_metrics(r.run.logdir)))
+    group_by = list(spec.plot.get("group_by", []))
+    smooth = int(spec.plot.get("smooth", 50))
+    x = str(spec.plot.get("x", "episodes"))
+    plot_runs(runs, paths["figure"], x=x, smooth=smooth, group_by=group_by,
+              title=spec.plot.get("title") or f"{spec.name}: mean over seeds, band = 1 std, moving average {smooth} it.")
+    say(f"report {spec.name}: {len(ran)} of {len(results)} runs have results; wrote " + ", ".join(str(p) for p in paths.values()))
+    return paths

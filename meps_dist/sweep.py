@@ -1,0 +1,357 @@
+"""Experiment specs and the sweep runner: every (task, algorithm, override, seed) of a spec as a
+`meps-dist train` run on one Ray cluster, as many at once as its CPUs allow.
+
+A spec is a small TOML file (experiments/specs/*.toml):
+
+    name = "fig2"                       # runs go to ROOT/NAME/<run name>
+    seeds = [1, 2, 3, 4, 5]
+    preset = "paper"                    # optional
+    [budget]                            # environment steps per task, in the order to run them
+    "Swimmer-v5" = 1_000_000
+    [[runs]]                            # one entry per algorithm setting
+    algo = "meps"
+    set = { max_episode_steps = 500 }   # optional fixed --set overrides
+    grid = { alpha = [0, 0.1] }         # optional: one run per value (per combination)
+    [plot]                              # optional: how `meps-dist report` draws it
+    group_by = ["algo.alpha"]
+
+Each run is a child process `meps-dist train --executor ray --workers W --ray-address ADDR`,
+logging to LOGDIR/train.log. Resumable: a finished run with at least the spec's budget is
+skipped, a run with a checkpoint resumes from it (and a finished one with a smaller budget is
+extended), anything else starts afresh.
+"""
+
+from __future__ import annotations
+
+import fnmatch
+import itertools
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+import tomllib
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, Callable, Sequence
+
+from meps_dist.errors import ConfigError, MepsError
+
+SPEC_KEYS = {"name", "description", "seeds", "preset", "budget", "runs", "plot", "root"}
+RUN_KEYS = {"algo", "set", "grid", "label"}
+
+
+def _format_value(value: Any) -> str:
+    return repr(value) if isinstance(value, str) else str(value)
+
+
+@dataclass(frozen=True)
+class RunSpec:
+    """One training run of a spec."""
+
+    name: str
+    env_id: str
+    algo: str
+    seed: int
+    timesteps: int
+    overrides: tuple[str, ...]  # "key=value", fixed ones then the grid's
+    grid: tuple[tuple[str, Any], ...]  # the grid values of this run
+    preset: str | None
+    logdir: Path
+
+    def train_args(self) -> list[str]:
+        args = ["--algo", self.algo, "--env", self.env_id, "--seed", str(self.seed), "--timesteps", str(self.timesteps),
+                "--logdir", str(self.logdir)]
+        if self.preset:
+            args += ["--preset", self.preset]
+        for override in self.overrides:
+            args += ["--set", override]
+        return args
+
+
+@dataclass
+class Spec:
+    name: str
+    path: Path
+    description: str
+    seeds: list[int]
+    preset: str | None
+    budget: dict[str, int]
+    entries: list[dict[str, Any]]
+    plot: dict[str, Any] = field(default_factory=dict)
+
+    def runs(self, root: Path) -> list[RunSpec]:
+        """Every run, tasks in the budget's order, then entries, grid values and seeds."""
+        out = []
+        for env_id, timesteps in self.budget.items():
+            for entry in self.entries:
+                fixed = [f"{k}={_format_value(v)}" for k, v in entry.get("set", {}).items()]
+                grid = entry.get("grid", {})
+                keys = list(grid)
+                for values in itertools.product(*(grid[k] for k in keys)) if keys else [()]:
+                    combo = tuple(zip(keys, values))
+                    tag = ",".join(f"{k}={v}" for k, v in combo)
+                    label = entry.get("label")
+                    for seed in self.seeds:
+                        parts = [env_id.replace("/", "-"), label or entry["algo"], *([tag] if tag else []), f"s{seed}"]
+                        name = "__".join(parts)
+                        out.append(RunSpec(
+                            name=name, env_id=env_id, algo=entry["algo"], seed=seed, timesteps=timesteps,
+                            overrides=tuple(fixed + [f"{k}={_format_value(v)}" for k, v in combo]), grid=combo,
+                            preset=self.preset, logdir=root / self.name / name,
+                        ))
+        return out
+
+
+def load_spec(path: str | Path) -> Spec:
+    """Read and check a spec; a ConfigError says what is wrong in it."""
+    path = Path(path)
+    if not path.is_file():
+        specs = sorted(p.stem for p in (Path("experiments") / "specs").glob("*.toml"))
+        hint = f" (experiments/specs has: {', '.join(specs)})" if specs else ""
+        raise ConfigError(f"no experiment spec at {str(path)!r}{hint}")
+    try:
+        data = tomllib.loads(path.read_text())
+    except tomllib.TOMLDecodeError as exc:
+        raise ConfigError(f"{path}: not valid TOML: {exc}") from None
+
+    def bad(message: str) -> ConfigError:
+        return ConfigError(f"{path}: {message}")
+
+    unknown = set(data) - SPEC_KEYS
+    if unknown:
+        raise bad(f"unknown keys {sorted(unknown)}; a spec has {sorted(SPEC_KEYS)}")
+    seeds = data.get("seeds")
+    if not isinstance(seeds, list) or not seeds or not all(isinstance(s, int) and s >= 0 for s in seeds):
+        raise bad("`seeds` must be a non-empty list of integers >= 0")
+    budget = data.get("budget")
+    if not isinstance(budget, dict) or not budget or not all(isinstance(v, int) and v >= 1 for v in budget.values()):
+        raise bad("`[budget]` must map each task id to its environment steps (an integer >= 1)")
+    entries = data.get("runs")
+    if not isinstance(entries, list) or not entries:
+        raise bad("a spec needs at least one [[runs]] entry with an `algo`")
+    for entry in entries:
+        if set(entry) - RUN_KEYS or "algo" not in entry:
+            raise bad(f"a [[runs]] entry has `algo` and optionally {sorted(RUN_KEYS - {'algo'})}; got {sorted(entry)}")
+        grid = entry.get("grid", {})
+        if not all(isinstance(v, list) and v for v in grid.values()):
+            raise bad(f"`grid` values must be non-empty lists, got {grid}")
+    spec = Spec(
+        name=str(data.get("name") or path.stem), path=path, description=str(data.get("description", "")),
+        seeds=seeds, preset=data.get("preset"), budget=dict(budget), entries=entries, plot=dict(data.get("plot", {})),
+    )
+    check_runs(spec)
+    return spec
+
+
+def check_runs(spec: Spec) -> None:
+    """Build every run's config (no rollout), so a bad task, key or value fails before any run starts."""
+    from meps_dist.core.envs import task_info
+    from meps_dist.engine.configure import build_configs
+
+    for env_id in spec.budget:
+        task_info(env_id)
+    seen = set()
+    for run in spec.runs(Path(".")):
+        key = (run.env_id, run.algo, run.overrides)
+        if key in seen:
+            continue
+        seen.add(key)
+        try:
+            build_configs(run.algo, run.env_id, run.preset, run.overrides, timesteps=run.timesteps)
+        except MepsError as exc:
+            raise ConfigError(f"{spec.path}: run {run.name}: {exc}") from None
+
+
+# --- the state of a run on disk ------------------------------------------------------------------
+
+
+def run_status(run: RunSpec) -> str:
+    """'finished', 'extend' (finished with a smaller budget), 'resume' (has a checkpoint) or 'new'."""
+    from meps_dist.engine.checkpoint import checkpoint_files
+    from meps_dist.engine.run_dir import CONFIG, POLICY_FINAL
+
+    logdir = run.logdir
+    if not (logdir / CONFIG).is_file():
+        return "new"
+    try:
+        config = json.loads((logdir / CONFIG).read_text())
+        budget = config["run"].get("timesteps")
+    except (OSError, ValueError, KeyError, TypeError):
+        return "new"
+    has_checkpoint = bool(checkpoint_files(logdir))
+    if (logdir / POLICY_FINAL).exists():
+        if budget is not None and budget >= run.timesteps:
+            return "finished"
+        return "extend" if has_checkpoint else "new"
+    return "resume" if has_checkpoint else "new"
+
+
+def run_summary(run: RunSpec) -> dict[str, Any]:
+    """What the run's files say: iterations, steps, the last evaluation and the final one."""
+    from meps_dist.engine.run_dir import FINAL_EVAL, read_metrics
+
+    out: dict[str, Any] = {"iterations": 0, "timesteps": 0, "eval_return": None, "final_eval": None, "wall_time_s": None}
+    try:
+        rows = read_metrics(run.logdir)
+    except (OSError, ValueError):
+        rows = []
+    if rows:
+        evals = [r["eval_return"] for r in rows if r.get("eval_return") is not None]
+        out.update(iterations=rows[-1]["iteration"], timesteps=rows[-1]["timesteps"], wall_time_s=rows[-1].get("wall_time_s"),
+                   eval_return=evals[-1] if evals else None)
+    final = run.logdir / FINAL_EVAL
+    if final.is_file():
+        try:
+            out["final_eval"] = json.loads(final.read_text())["eval_return"]
+        except (OSError, ValueError, KeyError):
+            pass
+    return out
+
+
+# --- the runner ------------------------------------------------------------------------------------
+
+
+def _cluster(address: str | None, say: Callable[[str], None]) -> tuple[str, int, bool]:
+    """(address, CPUs, started here): join `address`/RAY_ADDRESS, else start a local cluster."""
+    if not (address or os.environ.get("RAY_ADDRESS")):
+        os.environ.setdefault("RAY_ENABLE_WINDOWS_OR_OSX_CLUSTER", "0")  # a local cluster on 127.0.0.1 (DESIGN.md)
+    import ray
+
+    from workers.ray_executor import connect
+
+    started = connect(address, os.cpu_count() or 1)
+    cpus = int(ray.cluster_resources().get("CPU", 0))
+    gcs = ray.get_runtime_context().gcs_address
+    say(f"sweep: Ray cluster at {gcs} with {cpus} CPUs ({'started here' if started else 'joined'})")
+    return gcs, cpus, started
+
+
+@dataclass
+class _Running:
+    run: RunSpec
+    process: subprocess.Popen
+    log: Any
+    started: float
+    status: str
+
+
+def _format_row(run: RunSpec, status: str, info: dict[str, Any], seconds: float | None) -> str:
+    final = info["final_eval"] if info["final_eval"] is not None else info["eval_return"]
+    final_text = f"{final:10.1f}" if final is not None else f"{'-':>10s}"
+    took = f"{seconds:7.0f} s" if seconds is not None else f"{'':9s}"
+    return f"{status:9s} {run.name:52s} {info['iterations']:6d} it. {info['timesteps']:11,d} steps  eval {final_text}  {took}"
+
+
+def sweep(spec: Spec, root: Path, only: Sequence[str] = (), max_concurrent: int | None = None, workers_per_run: int = 1,
+          address: str | None = None, dry_run: bool = False, say: Callable[[str], None] = print) -> int:
+    """Run the spec's runs; returns 0 when every selected run finished, 1 if some failed, 128+n on a signal."""
+    runs = [r for r in spec.runs(root) if not only or any(fnmatch.fnmatch(r.name, p) for p in only)]
+    if not runs:
+        raise ConfigError(f"no run of {spec.name} matches --only {' '.join(only)}; names look like {spec.runs(root)[0].name}")
+    statuses = {r.name: run_status(r) for r in runs}
+    todo = [r for r in runs if statuses[r.name] != "finished"]
+    say(f"sweep {spec.name}: {len(runs)} runs selected, {len(runs) - len(todo)} finished, {len(todo)} to run "
+        f"({sum(statuses[r.name] in ('resume', 'extend') for r in todo)} resume from a checkpoint); logdirs under {root / spec.name}")
+    if dry_run:
+        for r in runs:
+            say(f"  {statuses[r.name]:9s} {r.name}   meps-dist train {' '.join(r.train_args())}")
+        return 0
+    if not todo:
+        return 0
+    if workers_per_run < 1:
+        raise ConfigError(f"--workers-per-run must be >= 1, got {workers_per_run}")
+    gcs, cpus, started = _cluster(address, say)
+    if cpus < workers_per_run:
+        raise MepsError(f"the cluster has {cpus} CPUs, fewer than --workers-per-run {workers_per_run}")
+    limit = max(1, cpus // workers_per_run)
+    concurrent = min(max_concurrent or limit, limit)
+    if max_concurrent and max_concurrent > limit:
+        say(f"sweep: --max-concurrent {max_concurrent} would oversubscribe {cpus} CPUs at {workers_per_run} worker(s) a run; using {limit}")
+    say(f"sweep: {concurrent} run(s) at a time, {workers_per_run} Ray worker(s) each")
+
+    env = dict(os.environ)
+    env.pop("RAY_ADDRESS", None)  # the children join through --ray-address
+    cli = [sys.executable, "-m", "meps_dist.cli"]
+    pending = list(todo)
+    running: dict[int, _Running] = {}
+    failed: list[str] = []
+    stop: list[int] = []
+    previous = {}
+
+    def on_signal(signum, _frame):
+        if not stop:
+            say(f"sweep: {signal.Signals(signum).name}: stopping the running runs (they checkpoint); rerun the same "
+                f"command to resume")
+        stop.append(signum)
+        for job in running.values():
+            if job.process.poll() is None:
+                job.process.send_signal(signal.SIGTERM)
+
+    for sig in (signal.SIGINT, signal.SIGTERM):
+        previous[sig] = signal.signal(sig, on_signal)
+    try:
+        while pending or running:
+            while pending and len(running) < concurrent and not stop:
+                run = pending.pop(0)
+                status = run_status(run)
+                run.logdir.mkdir(parents=True, exist_ok=True)
+                if status in ("resume", "extend"):
+                    args = ["train", "--resume", str(run.logdir), "--timesteps", str(run.timesteps)]
+                else:
+                    args = ["train", *run.train_args(), "--overwrite"]
+                args += ["--executor", "ray", "--workers", str(workers_per_run), "--ray-address", gcs, "--quiet"]
+                log = open(run.logdir / "train.log", "a")
+                log.write(f"\n# {time.strftime('%Y-%m-%d %H:%M:%S')} sweep {spec.name}: meps-dist {' '.join(args)}\n")
+                log.flush()
+                process = subprocess.Popen(cli + args, stdout=log, stderr=subprocess.STDOUT, env=env, start_new_session=True)
+                running[process.pid] = _Running(run, process, log, time.monotonic(), status)
+                say(f"start     {run.name} ({status})")
+            time.sleep(0.5)
+            for pid, job in list(running.items()):
+                rc = job.process.poll()
+                if rc is None:
+                    continue
+                job.log.close()
+                del running[pid]
+                info = run_summary(job.run)
+                seconds = time.monotonic() - job.started
+                if rc == 0:
+                    say(_format_row(job.run, "done", info, seconds))
+                elif stop:
+                    say(_format_row(job.run, "stopped", info, seconds))
+                else:
+                    failed.append(job.run.name)
+                    tail = (job.run.logdir / "train.log").read_text().strip().splitlines()[-3:]
+                    say(_format_row(job.run, f"failed", info, seconds) + f"  (exit {rc}; {job.run.logdir / 'train.log'}: "
+                        + " / ".join(tail) + ")")
+    finally:
+        for sig, handler in previous.items():
+            signal.signal(sig, handler)
+        for job in running.values():  # only on an exception here: end the children we started
+            if job.process.poll() is None:
+                job.process.terminate()
+                job.process.wait(timeout=60)
+        if started:
+            import ray
+
+            ray.shutdown()
+    say(summary_table(spec, runs))
+    if stop:
+        return 128 + stop[0]
+    if failed:
+        say(f"sweep: {len(failed)} run(s) failed: {', '.join(failed)}; their train.log says why; rerun to retry them")
+        return 1
+    return 0
+
+
+def summary_table(spec: Spec, runs: Sequence[RunSpec]) -> str:
+    lines = [f"sweep {spec.name}: {len(runs)} runs (eval: the final mean's evaluation, else the last one)"]
+    for run in runs:
+        info = run_summary(run)
+        status = run_status(run)
+        status = {"new": "not run", "resume": "partial", "extend": "partial"}.get(status, status)
+        lines.append(_format_row(run, status, info, None))
+    return "\n".join(lines)
+

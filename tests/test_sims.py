@@ -1,0 +1,134 @@
+"""The fast MuJoCo rollout path against gymnasium: the same observations, rewards, terminations
+and truncations step by step, the same job results, the same training run to the bit."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from conftest import make_learner, strip_wall_clock, train_rows
+
+from meps_dist.core.envs import make_env
+from meps_dist.core.messages import RolloutContext, RolloutJob
+from meps_dist.core.noise import NoiseTable
+from meps_dist.core.rollout import run_jobs
+from meps_dist.core.sims import GymSims, MujocoSims, fast_path_for, make_sims
+
+# Every task the presets name. Humanoid has no fast path: it must fall back to gymnasium.
+FAST_TASKS = ["HalfCheetah-v5", "Hopper-v5", "Swimmer-v5", "Walker2d-v5", "Ant-v5"]
+FALLBACK_TASKS = ["Humanoid-v5", "InvertedPendulum-v5"]  # the second is outside the presets
+
+
+@pytest.mark.parametrize("task", FAST_TASKS)
+def test_fast_path_steps_exactly_as_gymnasium(task):
+    """Three slots against three gymnasium environments under random actions, some steps on a
+    subset of slots, each ended episode restarted with a fresh seed: every observation, reward
+    and termination flag equal, bit for bit."""
+    env = make_env(task)
+    kind, why = fast_path_for(env)
+    assert kind is not None, why
+    n = 3
+    sims = MujocoSims(env, kind, capacity=n)
+    envs = [make_env(task) for _ in range(n)]
+    rng = np.random.default_rng(0)
+    sims.reset(np.arange(n), [11, 12, 13])
+    ref = [e.reset(seed=s)[0] for e, s in zip(envs, [11, 12, 13])]
+    next_seed, resets, steps = 100, 0, 300 if task == "Ant-v5" else 600
+    for t in range(steps):
+        for i in range(n):
+            assert np.array_equal(ref[i], sims.obs[i]), (task, t, i)
+        actions = np.clip(rng.normal(0.0, 0.7, (n, sims.act_dim)), sims.act_low, sims.act_high)
+        rows = slice(0, n) if t % 3 else np.array([0, 2])
+        sims.step(rows, actions)
+        for i in range(n) if isinstance(rows, slice) else rows:
+            obs, reward, terminated, truncated, _ = envs[i].step(actions[i].copy())
+            assert reward == sims.reward[i] and terminated == sims.terminated[i], (task, t, i)
+            assert np.array_equal(obs, sims.obs[i]), (task, t, i)
+            ref[i] = obs
+            if terminated:
+                ref[i] = envs[i].reset(seed=next_seed)[0]
+                sims.reset(np.array([i]), [next_seed])
+                next_seed, resets = next_seed + 1, resets + 1
+    if task in ("Hopper-v5", "Walker2d-v5", "Ant-v5"):
+        assert resets > 0  # the comparison went through terminations and resets
+    for e in envs:
+        e.close()
+
+
+@pytest.mark.parametrize("task", FALLBACK_TASKS)
+def test_tasks_without_a_fast_path_step_through_gymnasium(task):
+    sims = make_sims(lambda: make_env(task))
+    assert isinstance(sims, GymSims) and sims.backend == "gymnasium"
+    _, why = fast_path_for(make_env(task))
+    assert "gymnasium" in why
+    od, ad = sims.obs_dim, sims.act_dim
+    ctx = RolloutContext(0, np.zeros((od, ad)), 0.0, np.zeros(od), np.ones(od))
+    (result,) = run_jobs(sims, NoiseTable(0, 1000), ctx, [RolloutJob(0, 0, -1, 0, None, 0.0, 0, 5)])
+    env = make_env(task)
+    env.reset(seed=5)
+    total, steps, done = 0.0, 0, False
+    while not done:
+        _, reward, terminated, truncated, _ = env.step(np.zeros(ad))
+        total, steps, done = total + float(reward), steps + 1, terminated or truncated
+    assert (result.env_return, result.steps) == (total, steps)
+
+
+def _key(result):
+    stats = result.obs_stats
+    return (result.job_id, result.env_return, result.shaped_return, result.entropy_sum, result.steps,
+            None if stats is None else (stats.count, stats.mean.tobytes(), stats.m2.tobytes()))
+
+
+@pytest.mark.parametrize("task", FAST_TASKS)
+def test_job_results_are_the_same_on_every_backend_and_slot_count(task):
+    """Training and evaluation jobs (noise, parameter draws, a normaliser, a time limit that
+    truncates some episodes): identical results from the fast path with 64 or 3 slots (so slots
+    are refilled mid-call) and from gymnasium."""
+    table = NoiseTable(0, 100_000)
+    limit = {"Hopper-v5": 40, "Walker2d-v5": 12, "Ant-v5": 15}.get(task, 150)
+    fast = make_sims(lambda: make_env(task, limit))
+    gym_sims = make_sims(lambda: make_env(task, limit), "gymnasium")
+    few = MujocoSims(make_env(task, limit), fast.kind, capacity=3)
+    od, ad = fast.obs_dim, fast.act_dim
+    rng = np.random.default_rng(1)
+    ctx = RolloutContext(4, rng.normal(0, 0.1, (od, ad)), 0.03, rng.normal(0, 0.1, od), np.exp(rng.normal(0, 0.3, od)),
+                         reward_shift=1.0, run_seed=9)
+    jobs = [RolloutJob(i, i, 10 * i, 1 if i % 2 else -1, None, 0.01 if i % 3 else 0.0, collect_obs_stats=i % 4 != 0)
+            for i in range(8)]
+    jobs.append(RolloutJob(8, -1, -1, 0, None, 0.0, draw_seed=0, env_seed=77, collect_obs_stats=False))
+    a, b, c = (run_jobs(s, table, ctx, jobs) for s in (fast, gym_sims, few))
+    assert [_key(r) for r in a] == [_key(r) for r in b] == [_key(r) for r in c]
+    assert any(r.steps == limit for r in a)  # some episodes were truncated
+    alone = run_jobs(fast, table, ctx, jobs[3:4])
+    assert [_key(r) for r in alone] == [_key(a[3])]  # a job's numbers do not depend on its company
+
+
+def test_full_length_episodes_end_at_the_task_time_limit():
+    table = NoiseTable(0, 10_000)
+    ctx = RolloutContext(0, np.zeros((8, 2)), 0.03, np.zeros(8), np.ones(8))
+    jobs = [RolloutJob(i, i, i, 1, None, 0.0) for i in range(2)]
+    fast = run_jobs(make_sims(lambda: make_env("Swimmer-v5")), table, ctx, jobs)
+    slow = run_jobs(make_sims(lambda: make_env("Swimmer-v5"), "gymnasium"), table, ctx, jobs)
+    assert [r.steps for r in fast] == [1000, 1000]
+    assert [_key(r) for r in fast] == [_key(r) for r in slow]
+
+
+@pytest.mark.parametrize(
+    "algo,task",
+    [("meps", "HalfCheetah-v5"), ("ars", "Hopper-v5"), ("cmaes", "Swimmer-v5"), ("ves", "Ant-v5")],
+)
+def test_a_training_run_gives_bit_identical_mu_on_the_fast_path_and_on_gymnasium(algo, task):
+    out = {}
+    extra = ["max_episode_steps=60", "n_directions=8"] if task == "Ant-v5" else ["max_episode_steps=120"]
+    for backend in ("auto", "gymnasium"):
+        learner = make_learner(algo, task, preset="paper", overrides=[f"rollout_backend={backend}", *extra], iterations=2)
+        rows = train_rows(learner)
+        out[backend] = (learner.strategy.mean.copy(), learner.obs_stats, strip_wall_clock(rows))
+    (mu_fast, stats_fast, rows_fast), (mu_gym, stats_gym, rows_gym) = out["auto"], out["gymnasium"]
+    assert np.array_equal(mu_fast, mu_gym)
+    assert np.array_equal(stats_fast.m2, stats_gym.m2)
+    assert rows_fast == rows_gym
+
+
+def test_unknown_backend_is_refused():
+    with pytest.raises(ValueError, match="rollout backend"):
+        make_sims(lambda: make_env("Swimmer-v5"), "fastest")

@@ -1,0 +1,97 @@
+"""Experiment specs, `meps-dist sweep` and `meps-dist report` on the smoke spec: the outputs exist
+and hold the numbers of the runs' logs; a rerun skips finished runs and extends short ones."""
+
+from __future__ import annotations
+
+import csv
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+from cluster_util import ray_env
+
+from meps_dist.engine.run_dir import read_metrics
+from meps_dist.errors import ConfigError
+from meps_dist.sweep import load_spec
+
+REPO = Path(__file__).resolve().parents[1]
+SPECS = REPO / "experiments" / "specs"
+CLI = [sys.executable, "-m", "meps_dist.cli"]
+
+
+def cli(*args, timeout=600):
+    return subprocess.run([*CLI, *args], capture_output=True, text=True, timeout=timeout, cwd=REPO, env=ray_env())
+
+
+@pytest.mark.parametrize("name", ["fig2", "fig3-alpha", "fig3-v", "smoke"])
+def test_the_shipped_specs_load_and_name_their_runs(name):
+    spec = load_spec(SPECS / f"{name}.toml")
+    runs = spec.runs(Path("root"))
+    assert len({r.name for r in runs}) == len(runs)  # every run has its own logdir
+    if name == "fig2":
+        assert len(runs) == 4 * 4 * 5 and list(spec.budget) == ["Swimmer-v5", "HalfCheetah-v5", "Hopper-v5", "Ant-v5"]
+        assert spec.budget["HalfCheetah-v5"] == 5_000_000 and spec.budget["Swimmer-v5"] == 1_000_000
+    if name.startswith("fig3"):
+        assert len(runs) == 4 * 5 and all(r.env_id == "HalfCheetah-v5" for r in runs)
+
+
+def test_a_bad_spec_is_refused_before_anything_runs(tmp_path):
+    bad = tmp_path / "bad.toml"
+    bad.write_text('seeds = [1]\n[budget]\n"HalfCheetah-v5" = 1000\n[[runs]]\nalgo = "meps"\nset = { top_b = 99 }\n')
+    with pytest.raises(ConfigError, match="top_b"):
+        load_spec(bad)
+    bad.write_text('seeds = [1]\n[budget]\n"HalfCheetah-v9" = 1000\n[[runs]]\nalgo = "meps"\n')
+    with pytest.raises(Exception, match="HalfCheetah-v9"):
+        load_spec(bad)
+    with pytest.raises(ConfigError, match="no experiment spec"):
+        load_spec(tmp_path / "missing.toml")
+
+
+def test_sweep_and_report_on_the_smoke_spec(tmp_path):
+    root, out = tmp_path / "runs", tmp_path / "report"
+    spec = load_spec(SPECS / "smoke.toml")
+    runs = spec.runs(root)
+    # one run exists already with half the budget: the sweep must extend it, not redo it
+    short = runs[0]
+    first = subprocess.run([*CLI, "train", *short.train_args(), "--timesteps", "1500", "--quiet"], capture_output=True,
+                           text=True, timeout=300, cwd=REPO, env=ray_env())
+    assert first.returncode == 0, first.stderr
+    done = cli("sweep", str(SPECS / "smoke.toml"), "--root", str(root), "--max-concurrent", "2")
+    assert done.returncode == 0, done.stdout[-3000:] + done.stderr[-3000:]
+    assert "4 to run (1 resume from a checkpoint)" in done.stdout and "2 run(s) at a time" in done.stdout
+    assert done.stdout.count("\ndone ") == 4
+    for run in runs:
+        rows = read_metrics(run.logdir)
+        assert rows[-1]["timesteps"] >= run.timesteps > rows[-2]["timesteps"]
+        assert (run.logdir / "policy_final.npz").exists() and (run.logdir / "final_eval.json").exists()
+    assert "resuming" in (short.logdir / "train.log").read_text()
+
+    again = cli("sweep", str(SPECS / "smoke.toml"), "--root", str(root))
+    assert again.returncode == 0 and "4 finished, 0 to run" in again.stdout
+
+    reported = cli("report", str(SPECS / "smoke.toml"), "-o", str(out), "--root", str(root))
+    assert reported.returncode == 0, reported.stderr
+    assert (out / "smoke.png").stat().st_size > 10_000
+    per_seed = {row["run"]: row for row in csv.DictReader(open(out / "per_seed.csv"))}
+    summary = list(csv.DictReader(open(out / "summary.csv")))
+    assert len(per_seed) == 4 and len(summary) == 2
+    finals = {}
+    for run in runs:
+        rows = read_metrics(run.logdir)
+        evals = [r["eval_return"] for r in rows if r["eval_return"] is not None]
+        row = per_seed[run.name]
+        assert float(row["final"]) == pytest.approx(np.mean(evals[-10:]), rel=1e-12)
+        assert float(row["best"]) == pytest.approx(max(evals), rel=1e-12)
+        assert int(row["timesteps"]) == rows[-1]["timesteps"] and row["finished"] == "True"
+        finals.setdefault(run.name.split("__")[1], []).append(np.mean(evals[-10:]))
+    for row in summary:
+        values = finals[row["run"]]
+        assert float(row["final_mean"]) == pytest.approx(np.mean(values), rel=1e-12)
+        assert float(row["final_std"]) == pytest.approx(np.std(values), rel=1e-9, abs=1e-12)
+        assert row["seeds_run"] == "2" and row["seeds_finished"] == "2"
+    md = (out / "summary.md").read_text()
+    assert "| meps_dist/LinearTarget-v0 | ars |" in md and "meps-dist report" in md
+    json.dumps(per_seed)  # plain values only
