@@ -18,16 +18,21 @@ FAST_TASKS = ["HalfCheetah-v5", "Hopper-v5", "Swimmer-v5", "Walker2d-v5", "Ant-v
 FALLBACK_TASKS = ["Humanoid-v5", "InvertedPendulum-v5"]  # the second is outside the presets
 
 
-@pytest.mark.parametrize("task", FAST_TASKS)
-def test_fast_path_steps_exactly_as_gymnasium(task):
+@pytest.mark.parametrize(
+    "task,use_batch",
+    [(task, None) for task in FAST_TASKS] + [("HalfCheetah-v5", False), ("Hopper-v5", False)],
+)
+def test_fast_path_steps_exactly_as_gymnasium(task, use_batch):
     """Three slots against three gymnasium environments under random actions, some steps on a
     subset of slots, each ended episode restarted with a fresh seed: every observation, reward
-    and termination flag equal, bit for bit."""
+    and termination flag equal, bit for bit. use_batch=False is the per-MjData loop that a
+    mujoco without mujoco.batch gets."""
     env = make_env(task)
     kind, why = fast_path_for(env)
     assert kind is not None, why
     n = 3
-    sims = MujocoSims(env, kind, capacity=n)
+    sims = MujocoSims(env, kind, capacity=n, use_batch=use_batch)
+    assert sims.use_batch == (use_batch is None and task != "Ant-v5")
     envs = [make_env(task) for _ in range(n)]
     rng = np.random.default_rng(0)
     sims.reset(np.arange(n), [11, 12, 13])

@@ -13,9 +13,9 @@ Two kinds, one meaning:
 - `MujocoSims`: gymnasium's MuJoCo v5 locomotion tasks re-expressed over raw MuJoCo, every
   slot's observation, reward and termination computed in one numpy expression per step, with no
   wrapper stack and no per-step dicts. The planar tasks (HalfCheetah, Hopper, Swimmer, Walker2d)
-  step all slots in one `mujoco.batch.Batch.step` call; Ant reads contact forces, which only
-  `mj_rnePostConstraint` on an `MjData` computes, so it keeps one `MjData` per slot and calls the
-  same two MuJoCo functions gymnasium calls. Observations, rewards, terminations and truncations
+  step all slots in one `mujoco.batch.Batch.step` call (mujoco >= 4); Ant reads contact forces,
+  which only `mj_rnePostConstraint` on an `MjData` computes, so it keeps one `MjData` per slot and
+  calls the same two MuJoCo functions gymnasium calls (as the planar tasks do on an older mujoco). Observations, rewards, terminations and truncations
   are bit-identical to gymnasium's for the same seeds and actions (tests/test_sims.py checks every
   step); `fast_path_for` says which tasks have this path and why a task does not.
 """
@@ -27,9 +27,13 @@ from typing import Callable
 
 import gymnasium as gym
 import mujoco
-import mujoco.batch
 import numpy as np
 from gymnasium.utils import seeding
+
+try:  # mujoco >= 4: many simulations of one model stepped in one call
+    from mujoco import batch as mujoco_batch
+except ImportError:  # older mujoco: the per-MjData loop below, with the same results
+    mujoco_batch = None
 
 # Slots per worker: enough that numpy's per-call cost is shared by many simulations, few enough
 # that a worker's buffers stay in cache-sized memory.
@@ -177,19 +181,25 @@ def fast_path_for(env: gym.Env) -> tuple[str | None, str]:
     u = env.unwrapped
     if u.render_mode is not None:
         return None, "rendering goes through gymnasium"
-    if kind == "ant" and (u._main_body != 1 or not u._exclude_current_positions_from_observation):
-        return None, "this Ant configuration is reproduced through gymnasium"
-    if kind != "ant" and not u._exclude_current_positions_from_observation:
-        return None, "observations with the current position are reproduced through gymnasium"
+    try:
+        if kind == "ant" and (u._main_body != 1 or not u._exclude_current_positions_from_observation):
+            return None, "this Ant configuration is reproduced through gymnasium"
+        if kind != "ant" and not u._exclude_current_positions_from_observation:
+            return None, "observations with the current position are reproduced through gymnasium"
+    except AttributeError:
+        return None, f"this gymnasium's {type(u).__name__} keeps its settings where the fast path does not look"
     return kind, ""
 
 
 class MujocoSims(Sims):
-    """gymnasium's MuJoCo v5 tasks, every slot's step in a few numpy expressions (see module doc)."""
+    """gymnasium's MuJoCo v5 tasks, every slot's step in a few numpy expressions (see module doc).
+
+    `use_batch`: step the slots in one mujoco.batch call (planar tasks, where available); else
+    one MjData per slot in a loop, which is what Ant needs for its contact forces."""
 
     backend = "mujoco"
 
-    def __init__(self, env: gym.Env, kind: str, capacity: int = MAX_SLOTS):
+    def __init__(self, env: gym.Env, kind: str, capacity: int = MAX_SLOTS, use_batch: bool | None = None):
         u = env.unwrapped
         self.kind = kind
         self.capacity = capacity
@@ -226,18 +236,20 @@ class MujocoSims(Sims):
         self._init_buffers()
         self._prefix = [np.arange(k) for k in range(capacity + 1)]
         self._x_before = np.zeros(capacity)
-        if kind == "ant":
-            self.datas = [mujoco.MjData(self.model) for _ in range(capacity)]
-            self.qpos = np.zeros((capacity, self.nq))
-            self.qvel = np.zeros((capacity, self.nv))
-            self.ctrl = np.zeros((capacity, self.model.nu))
-            self.cfrc = np.zeros((capacity, self.model.nbody, 6))
-            self.torso_x = np.zeros(capacity)
-        else:
-            self.batch = mujoco.batch.Batch(self.model, capacity, nthread=1)
+        possible = kind != "ant" and mujoco_batch is not None
+        self.use_batch = possible if use_batch is None else (use_batch and possible)
+        if self.use_batch:
+            self.batch = mujoco_batch.Batch(self.model, capacity, nthread=1)
             self.qpos = self.batch.bind("qpos")
             self.qvel = self.batch.bind("qvel")
             self.ctrl = self.batch.bind("ctrl")
+        else:
+            self.datas = [mujoco.MjData(self.model) for _ in range(capacity)]
+            self.qpos = np.zeros((capacity, self.nq))
+            self.qvel = np.zeros((capacity, self.nv))
+            if kind == "ant":
+                self.cfrc = np.zeros((capacity, self.model.nbody, 6))
+                self.torso_x = np.zeros(capacity)
 
     # --- episodes --------------------------------------------------------------------------
     def reset(self, slots, seeds):
@@ -253,19 +265,20 @@ class MujocoSims(Sims):
                 qvel[i] = self.init_qvel + s * rng.standard_normal(self.nv)
             else:
                 qvel[i] = self.init_qvel + rng.uniform(low=-s, high=s, size=self.nv)
-        if self.kind == "ant":
+        if self.use_batch:
+            self.batch.reset(slots, stage=0)
+            self.qpos[slots] = qpos
+            self.qvel[slots] = qvel
+            self.batch.forward(slots)
+        else:
             for i, slot in enumerate(slots):
+                # MujocoEnv.reset and set_state: mj_resetData, the state, mj_forward
                 data = self.datas[slot]
                 mujoco.mj_resetData(self.model, data)
                 data.qpos[:] = qpos[i]
                 data.qvel[:] = qvel[i]
                 mujoco.mj_forward(self.model, data)
                 self._gather(slot, data)
-        else:
-            self.batch.reset(slots, stage=0)
-            self.qpos[slots] = qpos
-            self.qvel[slots] = qvel
-            self.batch.forward(slots)
         self.terminated[slots] = False
         self._observe(slots)
 
@@ -275,29 +288,48 @@ class MujocoSims(Sims):
     def _gather(self, slot: int, data: mujoco.MjData) -> None:
         self.qpos[slot] = data.qpos
         self.qvel[slot] = data.qvel
-        self.cfrc[slot] = data.cfrc_ext
-        self.torso_x[slot] = data.xpos[1, 0]
+        if self.kind == "ant":
+            self.cfrc[slot] = data.cfrc_ext
+            self.torso_x[slot] = data.xpos[1, 0]  # the main body's position, as AntEnv reads it
 
     # --- one step -----------------------------------------------------------------------------
     def step(self, rows, actions):
         a = actions[rows]
-        if self.kind == "ant":
-            self._step_ant(rows, a)
+        # Ant's reward follows the torso body, the planar tasks' the root joint's x
+        x = self.torso_x if self.kind == "ant" else self.qpos[:, 0]
+        if isinstance(rows, slice):
+            x_before = self._x_before[rows]
+            np.copyto(x_before, x[rows])
         else:
-            x = self.qpos[:, 0]
-            if isinstance(rows, slice):
-                x_before = self._x_before[rows]
-                np.copyto(x_before, x[rows])
-            else:
-                x_before = x[rows]  # a copy already
+            x_before = x[rows]  # a copy already
+        t0 = perf_counter()
+        if self.use_batch:
             self.ctrl[rows] = a
-            t0 = perf_counter()
             self.batch.step(self._ids(rows), nstep=self.frame_skip)
             self.physics_s += perf_counter() - t0
-            x_velocity = np.subtract(x[rows], x_before)
-            np.divide(x_velocity, self.dt, out=x_velocity)
+        else:
+            self._step_datas(rows, a)
+        x_velocity = np.subtract(x[rows], x_before)
+        np.divide(x_velocity, self.dt, out=x_velocity)
+        if self.kind == "ant":
+            self._reward_ant(rows, x_velocity, a)
+        else:
             self._reward_planar(rows, x_velocity, a)
         self._observe(rows)
+
+    def _step_datas(self, rows, a) -> None:
+        """MujocoEnv._step_mujoco_simulation on each slot's MjData: ctrl, mj_step with frame_skip,
+        mj_rnePostConstraint (which fills cfrc_ext)."""
+        ids = range(rows.start or 0, rows.stop) if isinstance(rows, slice) else rows
+        model, nstep = self.model, self.frame_skip
+        for i, slot in enumerate(ids):
+            data = self.datas[slot]
+            data.ctrl[:] = a[i]
+            t0 = perf_counter()
+            mujoco.mj_step(model, data, nstep=nstep)
+            mujoco.mj_rnePostConstraint(model, data)
+            self.physics_s += perf_counter() - t0
+            self._gather(slot, data)
 
     def _ids(self, rows) -> np.ndarray | None:
         if not isinstance(rows, slice):
@@ -334,19 +366,8 @@ class MujocoSims(Sims):
             healthy &= np.all((self.min_state < state) & (state < self.max_state), axis=1)
         return healthy
 
-    def _step_ant(self, rows, a):
-        ids = range(rows.start or 0, rows.stop) if isinstance(rows, slice) else rows
-        x_before = self.torso_x[rows].copy()
-        model, nstep = self.model, self.frame_skip
-        for i, slot in enumerate(ids):
-            data = self.datas[slot]
-            data.ctrl[:] = a[i]
-            t0 = perf_counter()
-            mujoco.mj_step(model, data, nstep=nstep)
-            mujoco.mj_rnePostConstraint(model, data)
-            self.physics_s += perf_counter() - t0
-            self._gather(slot, data)
-        x_velocity = (self.torso_x[rows] - x_before) / self.dt
+    def _reward_ant(self, rows, x_velocity, a):
+        # NOTE: the same operations, in the same order, as AntEnv._get_rew and is_healthy
         forward_reward = x_velocity * self.fw
         qpos, qvel = self.qpos[rows], self.qvel[rows]
         z = qpos[:, 2]
@@ -387,9 +408,16 @@ def make_sims(make: Callable[[], gym.Env], backend: str = "auto") -> Sims:
     if backend == "auto":
         kind, _ = fast_path_for(env)
         if kind is not None:
-            sims = MujocoSims(env, kind)
-            env.close()
-            return sims
+            try:
+                sims = MujocoSims(env, kind)
+            except AttributeError as exc:  # a gymnasium whose tasks keep their settings elsewhere
+                import warnings
+
+                warnings.warn(f"the fast MuJoCo path does not know this gymnasium's {type(env.unwrapped).__name__} "
+                              f"({exc}); stepping through gymnasium", stacklevel=2)
+            else:
+                env.close()
+                return sims
     elif backend != "gymnasium":
         raise ValueError(f"unknown rollout backend {backend!r}; choose one of {BACKENDS}")
     return GymSims(make, first=env)
