@@ -28,11 +28,11 @@ import platform
 import time
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
-from typing import Any, Sequence
+from typing import Sequence
 
 import numpy as np
 
-from meps_dist.errors import TaskError
+from meps_dist.errors import ConfigError, TaskError
 
 
 def raw_ceiling(env_id: str, seconds: float, seed: int = 0, max_episode_steps: int | None = None,
@@ -110,16 +110,7 @@ class BenchRow:
 
 
 def _ceiling(executor, seconds: float, replay: bool = False) -> list[float]:
-    import ray
-
-    refs = [slot.handle.ceiling.remote(seconds, replay) for slot in executor._slots if slot.ready]
-    return [r["steps_per_s"] for r in ray.get(refs)]
-
-
-def _counters(executor) -> list[dict[str, Any]]:
-    import ray
-
-    return ray.get([slot.handle.counters.remote() for slot in executor._slots if slot.ready])
+    return [r["steps_per_s"] for r in executor.call_workers("ceiling", seconds, replay)]
 
 
 def bench_one(task: str, algo: str, workers: int, iterations: int, seconds: float, overrides: Sequence[str] = (),
@@ -135,7 +126,7 @@ def bench_one(task: str, algo: str, workers: int, iterations: int, seconds: floa
     try:
         preset_values("paper", algo, task)
         preset = "paper"
-    except Exception:  # noqa: BLE001 - no paper values for this task: the documented defaults
+    except ConfigError:  # no paper values for this task: the documented defaults
         preset = None
     run, algo_config = build_configs(algo, task, preset, overrides, iterations=iterations, executor="ray", workers=workers)
     info = task_info(task, run.max_episode_steps)
@@ -144,16 +135,14 @@ def bench_one(task: str, algo: str, workers: int, iterations: int, seconds: floa
     executor = RayExecutor(spec, workers, run.ray_address, run.worker_timeout_s, log=say)
     try:
         random_actions = _ceiling(executor, seconds)
-        import ray
-
-        ray.get([slot.handle.record.remote() for slot in executor._slots if slot.ready])
+        executor.call_workers("record")
         learner = Learner(run, algo_config, info, executor, table)
-        counters0 = _counters(executor)
+        counters0 = executor.call_workers("counters")
         rows: list[dict] = []
         start = time.perf_counter()
         learner.train(rows.append)
         wall = time.perf_counter() - start
-        counters1 = _counters(executor)
+        counters1 = executor.call_workers("counters")
         per_worker = _ceiling(executor, seconds, replay=True)
     finally:
         executor.close()

@@ -2,14 +2,14 @@
 
 Per spec it writes into DIR:
 
-- `<name>.png`: one panel per task, one line per algorithm (and grid value), the mean over seeds
+- `<name>.png`: one panel per task with finished runs, one line per algorithm (and grid value), the mean over seeds
   with a band of one std, each seed's eval return smoothed by a moving average over 50
   iterations, against episodes (the paper's Fig. 2 and 3);
 - `per_seed.csv`: one row per run: how far it got, its final return (the mean eval return of
   its last 10 iterations), its best eval return and the episodes it took to reach the ARS
   paper's threshold for the task;
-- `summary.csv` and `summary.md`: per task and algorithm (and grid value), over the seeds that
-  ran: the final return's mean and std (the std across seeds is the stability measure the paper
+- `summary.csv` and `summary.md`: per task and algorithm (and grid value), over the seeds whose
+  runs finished: the final return's mean and std (the std across seeds is the stability measure the paper
   argues about), the best, and the episodes to the threshold (median over the seeds that got
   there, and how many did).
 
@@ -89,17 +89,19 @@ def summarize(results: Sequence[RunResult]) -> list[dict[str, Any]]:
         groups.setdefault((r.run.env_id, r.label), []).append(r)
     rows = []
     for (env_id, label), members in groups.items():
-        ran = [m for m in members if m.final is not None]
+        # NOTE: only finished runs enter the statistics: a run halfway through its budget is not
+        # comparable; per_seed.csv lists every run with how far it got
+        ran = [m for m in members if m.finished and m.final is not None]
         finals = np.array([m.final for m in ran], dtype=np.float64)
         reached = [m.episodes_to_threshold for m in ran if m.episodes_to_threshold is not None]
         rows.append({
             "task": env_id,
             "run": label,
             "seeds": len(members),
-            "seeds_run": len(ran),
-            "seeds_finished": sum(m.finished for m in members),
+            "seeds_finished": len(ran),
+            "seeds_partial": sum(m.final is not None and not m.finished for m in members),
             "budget_steps": members[0].run.timesteps,
-            "mean_steps": int(np.mean([m.timesteps for m in ran])) if ran else 0,
+            "mean_steps": int(np.mean([m.timesteps for m in ran])) if ran else None,
             "final_mean": float(finals.mean()) if ran else None,
             "final_std": float(finals.std()) if ran else None,  # across seeds (numpy's population std)
             "final_min": float(finals.min()) if ran else None,
@@ -134,20 +136,21 @@ def markdown(spec: Spec, summary: Sequence[dict[str, Any]], command: str) -> str
     lines = [
         f"# {spec.name}: {spec.description}".rstrip(": "),
         "",
-        f"Written by `{command}` from the runs' metrics.jsonl. *final*: mean eval return of a seed's last "
-        f"{FINAL_ITERATIONS} iterations, then mean and std over the seeds that ran (the std across seeds is the "
-        f"stability measure); *best*: the highest eval return of any seed at any iteration; *threshold*: the ARS "
-        f"paper's, with the median episodes the seeds that reached it took. Per-run numbers: per_seed.csv.",
+        f"Written by `{command}` from the runs' metrics.jsonl, over the seeds whose runs finished their "
+        f"budget (partial runs are counted, not used). *final*: mean eval return of a seed's last "
+        f"{FINAL_ITERATIONS} iterations, then mean and std over seeds (the std across seeds is the stability "
+        f"measure); *best*: the highest eval return of any seed at any iteration; *threshold*: the ARS paper's, "
+        f"with the median episodes the seeds that reached it took. Per-run numbers: per_seed.csv.",
         "",
-        "| task | run | seeds run (finished) / all | steps (mean of runs / budget) | final mean | final std | final min .. max | best | threshold | reached | median episodes to it |",
+        "| task | run | seeds finished / all (partial) | steps per run (budget) | final mean | final std | final min .. max | best | threshold | reached | median episodes to it |",
         "|---|---|---|---|---:|---:|---|---:|---:|---|---:|",
     ]
     for r in summary:
         lines.append(
-            f"| {r['task']} | {r['run']} | {r['seeds_run']} ({r['seeds_finished']}) / {r['seeds']} | "
-            f"{_fmt(r['mean_steps'])} / {_fmt(r['budget_steps'])} | {_fmt(r['final_mean'])} | {_fmt(r['final_std'])} | "
+            f"| {r['task']} | {r['run']} | {r['seeds_finished']} / {r['seeds']} ({r['seeds_partial']}) | "
+            f"{_fmt(r['mean_steps'])} ({_fmt(r['budget_steps'])}) | {_fmt(r['final_mean'])} | {_fmt(r['final_std'])} | "
             f"{_fmt(r['final_min'])} .. {_fmt(r['final_max'])} | {_fmt(r['best'])} | {_fmt(r['threshold'], 0)} | "
-            f"{r['seeds_reaching_threshold']}/{r['seeds_run']} | {_fmt(r['median_episodes_to_threshold'], 0)} |"
+            f"{r['seeds_reaching_threshold']}/{r['seeds_finished']} | {_fmt(r['median_episodes_to_threshold'], 0)} |"
         )
     return "\n".join(lines) + "\n"
 
@@ -157,9 +160,9 @@ def report(spec: Spec, root: Path, out: Path, command: str, say=print) -> dict[s
     from meps_dist.observe.plots import RunData, plot_runs
 
     results = collect(spec, root)
-    ran = [r for r in results if r.final is not None]
+    ran = [r for r in results if r.finished and r.final is not None]
     if not ran:
-        raise LogdirError(f"no run of {spec.name} has evaluated anything yet under {root / spec.name}; "
+        raise LogdirError(f"no run of {spec.name} has finished yet under {root / spec.name}; "
                           f"run `meps-dist sweep {spec.path}` first")
     out.mkdir(parents=True, exist_ok=True)
     per_seed = [{
@@ -186,5 +189,5 @@ def report(spec: Spec, root: Path, out: Path, command: str, say=print) -> dict[s
     x = str(spec.plot.get("x", "episodes"))
     plot_runs(runs, paths["figure"], x=x, smooth=smooth, group_by=group_by,
               title=spec.plot.get("title") or f"{spec.name}: mean over seeds, band = 1 std, moving average {smooth} it.")
-    say(f"report {spec.name}: {len(ran)} of {len(results)} runs have results; wrote " + ", ".join(str(p) for p in paths.values()))
+    say(f"report {spec.name}: {len(ran)} of {len(results)} runs finished; wrote " + ", ".join(str(p) for p in paths.values()))
     return paths

@@ -91,7 +91,7 @@ def test_sweep_and_report_on_the_smoke_spec(tmp_path):
         values = finals[row["run"]]
         assert float(row["final_mean"]) == pytest.approx(np.mean(values), rel=1e-12)
         assert float(row["final_std"]) == pytest.approx(np.std(values), rel=1e-9, abs=1e-12)
-        assert row["seeds_run"] == "2" and row["seeds_finished"] == "2"
+        assert row["seeds_finished"] == "2" and row["seeds_partial"] == "0"
     md = (out / "summary.md").read_text()
     assert "| meps_dist/LinearTarget-v0 | ars |" in md and "meps-dist report" in md
     json.dumps(per_seed)  # plain values only

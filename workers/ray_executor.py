@@ -170,6 +170,10 @@ class RayExecutor(Executor):
             self.close()
             raise WorkersLostError(f"no Ray worker started within {limit:.0f} s; check the cluster's free CPUs (`ray status`)")
 
+    def call_workers(self, method: str, *args) -> list:
+        """Call `method` on every ready worker at once and return their answers (meps-dist bench)."""
+        return ray.get([getattr(s.handle, method).remote(*args) for s in self._slots if s.ready])
+
     def worker_info(self) -> list[dict]:
         """name, pid and node id of every ready worker."""
         return [dict(s.info) for s in self._slots if s.ready]
