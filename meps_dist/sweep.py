@@ -324,7 +324,7 @@ def sweep(spec: Spec, root: Path, only: Sequence[str] = (), max_concurrent: int 
                 else:
                     failed.append(job.run.name)
                     tail = (job.run.logdir / "train.log").read_text().strip().splitlines()[-3:]
-                    say(_format_row(job.run, f"failed", info, seconds) + f"  (exit {rc}; {job.run.logdir / 'train.log'}: "
+                    say(_format_row(job.run, "failed", info, seconds) + f"  (exit {rc}; {job.run.logdir / 'train.log'}: "
                         + " / ".join(tail) + ")")
     finally:
         for sig, handler in previous.items():
