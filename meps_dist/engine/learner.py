@@ -45,7 +45,7 @@ class Counters:
     wall_time_s: float = 0.0
 
 
-def expand_jobs(candidates: Sequence[Candidate], iteration: int, run_seed: int, collect_obs_stats: bool) -> list[RolloutJob]:
+def expand_jobs(candidates: Sequence[Candidate], collect_obs_stats: bool) -> list[RolloutJob]:
     """One job per rollout: candidate c gets c.n_rollouts consecutive job ids, each with its own
     seeds from the seed plan (so + and - draw fresh parameters and fresh resets), which the
     worker derives from (run seed, iteration, job id): RolloutJob.seeds."""
@@ -174,7 +174,7 @@ class Learner:
         strategy = self.strategy
 
         candidates = strategy.ask(iteration)
-        jobs = expand_jobs(candidates, iteration, self.run.seed, strategy.normalize_obs)
+        jobs = expand_jobs(candidates, strategy.normalize_obs)
         # NOTE: the mean this iteration starts from is scored in the same executor call as the
         # training rollouts (they share mu and the normaliser), so no worker idles through a
         # separate evaluation call. The final mean is scored by final_evaluation().
