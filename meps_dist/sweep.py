@@ -292,7 +292,7 @@ def sweep(spec: Spec, root: Path, only: Sequence[str] = (), max_concurrent: int 
     for sig in (signal.SIGINT, signal.SIGTERM):
         previous[sig] = signal.signal(sig, on_signal)
     try:
-        while pending or running:
+        while (pending and not stop) or running:  # after a signal: wait for the running runs, start no more
             while pending and len(running) < concurrent and not stop:
                 run = pending.pop(0)
                 status = run_status(run)

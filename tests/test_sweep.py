@@ -5,8 +5,11 @@ from __future__ import annotations
 
 import csv
 import json
+import os
+import signal
 import subprocess
 import sys
+import time
 from pathlib import Path
 
 import numpy as np
@@ -95,3 +98,30 @@ def test_sweep_and_report_on_the_smoke_spec(tmp_path):
     md = (out / "summary.md").read_text()
     assert "| meps_dist/LinearTarget-v0 | ars |" in md and "meps-dist report" in md
     json.dumps(per_seed)  # plain values only
+
+
+def test_a_signal_stops_the_sweep_and_a_rerun_resumes(tmp_path):
+    """Ctrl-C checkpoints the running run, starts no other and ends the sweep (it used to wait
+    forever on the runs it had not started); the rerun resumes where it stopped."""
+    spec = tmp_path / "long.toml"
+    spec.write_text('name = "long"\nseeds = [1, 2]\n[budget]\n"meps_dist/LinearTarget-v0" = 1_000_000_000\n'
+                    '[[runs]]\nalgo = "ars"\nset = { n_directions = 2, top_b = 1, noise_table_size = 100000, checkpoint_every = 2 }\n')
+    root = tmp_path / "runs"
+    first = root / "long" / "meps_dist-LinearTarget-v0__ars__s1"
+    proc = subprocess.Popen([*CLI, "sweep", str(spec), "--root", str(root), "--max-concurrent", "1"], cwd=REPO,
+                            env=ray_env(), stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, start_new_session=True)
+    try:
+        deadline = time.monotonic() + 180
+        while not list((first / "checkpoints").glob("ckpt_*")) and time.monotonic() < deadline and proc.poll() is None:
+            time.sleep(0.5)
+        assert proc.poll() is None, proc.communicate()[0][-3000:]
+        proc.send_signal(signal.SIGINT)
+        out, _ = proc.communicate(timeout=120)
+    finally:
+        if proc.poll() is None:
+            os.killpg(proc.pid, signal.SIGKILL)
+            proc.wait()
+    assert proc.returncode == 128 + signal.SIGINT, out[-3000:]
+    assert "stopped   meps_dist-LinearTarget-v0__ars__s1" in out and "start     meps_dist-LinearTarget-v0__ars__s2" not in out
+    dry = cli("sweep", str(spec), "--root", str(root), "--dry-run")
+    assert dry.returncode == 0 and "2 to run (1 resume from a checkpoint)" in dry.stdout, dry.stdout + dry.stderr
