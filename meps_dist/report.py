@@ -46,10 +46,6 @@ class RunResult:
     episodes_to_threshold: int | None
 
 
-def label_of(run: RunSpec) -> str:
-    return " ".join([run.name.split("__")[1], *(f"{k}={v}" for k, v in run.grid)])
-
-
 def threshold_of(env_id: str) -> float | None:
     from meps_dist.presets import task_family
 
@@ -71,7 +67,7 @@ def collect(spec: Spec, root: Path) -> list[RunResult]:
         reached = next((r["episodes"] for r in evaluated if threshold is not None and r["eval_return"] >= threshold), None)
         out.append(RunResult(
             run=run,
-            label=label_of(run),
+            label=run.label + (f" ({run.spec})" if run.included else ""),
             iterations=rows[-1]["iteration"] if rows else 0,
             timesteps=rows[-1]["timesteps"] if rows else 0,
             episodes=rows[-1]["episodes"] if rows else 0,
@@ -83,12 +79,29 @@ def collect(spec: Spec, root: Path) -> list[RunResult]:
     return out
 
 
+def _value_order(label: str) -> tuple:
+    """'meps alpha=0.001' sorts before 'meps alpha=0.1': grid values compare as numbers."""
+    out = []
+    for part in label.split()[1:]:
+        value = part.partition("=")[2]
+        try:
+            out.append((0, float(value), ""))
+        except ValueError:
+            out.append((1, 0.0, part))
+    return tuple(out)
+
+
 def summarize(results: Sequence[RunResult]) -> list[dict[str, Any]]:
+    """One row per task and group, tasks and algorithms in the spec's order, grid values ascending."""
     groups: dict[tuple[str, str], list[RunResult]] = {}
     for r in results:
         groups.setdefault((r.run.env_id, r.label), []).append(r)
+    tasks = list(dict.fromkeys(env_id for env_id, _ in groups))
+    bases = list(dict.fromkeys(label.split()[0] for _, label in groups))
+    order = sorted(groups, key=lambda g: (tasks.index(g[0]), bases.index(g[1].split()[0]), _value_order(g[1])))
     rows = []
-    for (env_id, label), members in groups.items():
+    for env_id, label in order:
+        members = groups[(env_id, label)]
         # NOTE: only finished runs enter the statistics: a run halfway through its budget is not
         # comparable; per_seed.csv lists every run with how far it got
         ran = [m for m in members if m.finished and m.final is not None]
@@ -140,7 +153,9 @@ def markdown(spec: Spec, summary: Sequence[dict[str, Any]], command: str) -> str
         f"budget (partial runs are counted, not used). *final*: mean eval return of a seed's last "
         f"{FINAL_ITERATIONS} iterations, then mean and std over seeds (the std across seeds is the stability "
         f"measure); *best*: the highest eval return of any seed at any iteration; *threshold*: the ARS paper's, "
-        f"with the median episodes the seeds that reached it took. Per-run numbers: per_seed.csv.",
+        f"with the median episodes the seeds that reached it took. Per-run numbers: per_seed.csv."
+        + "".join(f" Rows marked ({other.name}) are runs of {other.path.name}, which this spec includes ({', '.join(only)})."
+                  for other, only in spec.includes),
         "",
         "| task | run | seeds finished / all (partial) | steps per run (budget) | final mean | final std | final min .. max | best | threshold | reached | median episodes to it |",
         "|---|---|---|---|---:|---:|---|---:|---:|---|---:|",
@@ -166,7 +181,7 @@ def report(spec: Spec, root: Path, out: Path, command: str, say=print) -> dict[s
                           f"run `meps-dist sweep {spec.path}` first")
     out.mkdir(parents=True, exist_ok=True)
     per_seed = [{
-        "run": r.run.name, "task": r.run.env_id, "algo": r.run.algo, "label": r.label, "seed": r.run.seed,
+        "run": r.run.name, "spec": r.run.spec, "task": r.run.env_id, "algo": r.run.algo, "label": r.label, "seed": r.run.seed,
         "finished": r.finished, "iterations": r.iterations, "timesteps": r.timesteps, "budget_steps": r.run.timesteps,
         "episodes": r.episodes, "final": r.final, "best": r.best, "threshold": threshold_of(r.run.env_id),
         "episodes_to_threshold": r.episodes_to_threshold,
@@ -180,14 +195,15 @@ def report(spec: Spec, root: Path, out: Path, command: str, say=print) -> dict[s
     from meps_dist.engine.run_dir import read_metrics
     import json
 
+    order = [row["run"] for row in summary]
+    ran.sort(key=lambda r: order.index(r.label))  # the legend in the table's order
     runs = []
     for r in ran:
         config = json.loads((r.run.logdir / "config.json").read_text())
         runs.append(RunData(r.run.logdir, config, read_metrics(r.run.logdir)))
-    group_by = list(spec.plot.get("group_by", []))
     smooth = int(spec.plot.get("smooth", 50))
     x = str(spec.plot.get("x", "episodes"))
-    plot_runs(runs, paths["figure"], x=x, smooth=smooth, group_by=group_by,
+    plot_runs(runs, paths["figure"], x=x, smooth=smooth, labels=[r.label for r in ran],
               title=spec.plot.get("title") or f"{spec.name}: mean over seeds, band = 1 std, moving average {smooth} it.")
     say(f"report {spec.name}: {len(ran)} of {len(results)} runs finished; wrote " + ", ".join(str(p) for p in paths.values()))
     return paths

@@ -12,18 +12,25 @@ A spec is a small TOML file (experiments/specs/*.toml):
     algo = "meps"
     set = { max_episode_steps = 500 }   # optional fixed --set overrides
     grid = { alpha = [0, 0.1] }         # optional: one run per value (per combination)
+    [[include]]                         # optional: runs of another spec that belong here too
+    spec = "fig2.toml"                  # (relative to this spec), e.g. a grid value that is the
+    only = ["HalfCheetah-v5__meps__*"]  # preset, run once there; they keep their own logdirs
     [plot]                              # optional: how `meps-dist report` draws it
-    group_by = ["algo.alpha"]
+    smooth = 50                         # moving average over iterations; x = "episodes" or "timesteps"
 
 Each run is a child process `meps-dist train --executor ray --workers W --ray-address ADDR`,
 logging to LOGDIR/train.log. Resumable: a finished run with at least the spec's budget is
 skipped, a run with a checkpoint resumes from it (and a finished one with a smaller budget is
-extended), anything else starts afresh.
+extended), anything else starts afresh. A spec's runs include its [[include]]d ones (the other
+spec's own runs, with that spec's budget): the sweep runs those not finished yet, into the other
+spec's logdirs, and the report tabulates and draws them with this spec's.
 """
 
 from __future__ import annotations
 
+import dataclasses
 import fnmatch
+import functools
 import itertools
 import json
 import os
@@ -38,7 +45,9 @@ from typing import Any, Callable, Sequence
 
 from meps_dist.errors import ConfigError, MepsError
 
-SPEC_KEYS = {"name", "description", "seeds", "preset", "budget", "runs", "plot", "root"}
+SPEC_KEYS = {"name", "description", "seeds", "preset", "budget", "runs", "include", "plot", "root"}
+INCLUDE_KEYS = {"spec", "only"}
+PLOT_KEYS = {"x", "smooth", "title"}
 RUN_KEYS = {"algo", "set", "grid", "label"}
 
 
@@ -59,6 +68,14 @@ class RunSpec:
     grid: tuple[tuple[str, Any], ...]  # the grid values of this run
     preset: str | None
     logdir: Path
+    spec: str = ""  # the spec that defines the run
+    label: str = ""  # the report's group: the entry's label or algorithm, and the grid values
+    included: bool = False  # a run of another spec, [[include]]d
+
+    @property
+    def display(self) -> str:
+        """The run's name, prefixed by its spec's for an included run."""
+        return f"{self.spec}/{self.name}" if self.included else self.name
 
     def train_args(self) -> list[str]:
         args = ["--algo", self.algo, "--env", self.env_id, "--seed", str(self.seed), "--timesteps", str(self.timesteps),
@@ -80,9 +97,25 @@ class Spec:
     budget: dict[str, int]
     entries: list[dict[str, Any]]
     plot: dict[str, Any] = field(default_factory=dict)
+    includes: list[tuple["Spec", list[str]]] = field(default_factory=list)  # (spec, name globs)
 
     def runs(self, root: Path) -> list[RunSpec]:
-        """Every run, tasks in the budget's order, then entries, grid values and seeds."""
+        """Every run: its own (tasks in the budget's order, then entries, grid values and seeds),
+        then the included ones, labelled with the values they take for this spec's grid keys."""
+        out = self.own_runs(root)
+        seen = {r.logdir for r in out}
+        for other, patterns in self.includes:
+            for run in other.own_runs(root):
+                if run.logdir in seen or not any(fnmatch.fnmatch(run.name, p) for p in patterns):
+                    continue
+                seen.add(run.logdir)
+                keys = [k for e in self.entries if e["algo"] == run.algo for k in e.get("grid", {})]
+                values = [(k, _planned_value(run, k)) for k in dict.fromkeys(keys)]
+                label = " ".join([run.label, *(f"{k}={v}" for k, v in values if v is not None)])
+                out.append(dataclasses.replace(run, label=label, included=True))
+        return out
+
+    def own_runs(self, root: Path) -> list[RunSpec]:
         out = []
         for env_id, timesteps in self.budget.items():
             for entry in self.entries:
@@ -99,13 +132,23 @@ class Spec:
                         out.append(RunSpec(
                             name=name, env_id=env_id, algo=entry["algo"], seed=seed, timesteps=timesteps,
                             overrides=tuple(fixed + [f"{k}={_format_value(v)}" for k, v in combo]), grid=combo,
-                            preset=self.preset, logdir=root / self.name / name,
+                            preset=self.preset, logdir=root / self.name / name, spec=self.name,
+                            label=" ".join([label or entry["algo"], *(f"{k}={v}" for k, v in combo)]),
                         ))
         return out
 
 
-def load_spec(path: str | Path) -> Spec:
-    """Read and check a spec; a ConfigError says what is wrong in it."""
+@functools.lru_cache(maxsize=None)
+def _planned_value(run: RunSpec, key: str) -> Any:
+    """The value a run's resolved configuration gives `key` (an algorithm or run field), or None."""
+    from meps_dist.engine.configure import build_configs
+
+    run_config, algo_config = build_configs(run.algo, run.env_id, run.preset, run.overrides, timesteps=run.timesteps)
+    return getattr(algo_config, key, getattr(run_config, key, None))
+
+
+def load_spec(path: str | Path, _including: bool = True) -> Spec:
+    """Read and check a spec (and the specs it includes); a ConfigError says what is wrong in it."""
     path = Path(path)
     if not path.is_file():
         specs = sorted(p.stem for p in (Path("experiments") / "specs").glob("*.toml"))
@@ -137,9 +180,30 @@ def load_spec(path: str | Path) -> Spec:
         grid = entry.get("grid", {})
         if not all(isinstance(v, list) and v for v in grid.values()):
             raise bad(f"`grid` values must be non-empty lists, got {grid}")
+    plot = data.get("plot", {})
+    if not isinstance(plot, dict) or set(plot) - PLOT_KEYS:
+        raise bad(f"[plot] takes {sorted(PLOT_KEYS)}; got {sorted(plot) if isinstance(plot, dict) else plot!r}")
+    if plot.get("x", "episodes") not in ("episodes", "timesteps"):
+        raise bad(f"[plot] x is 'episodes' or 'timesteps', got {plot['x']!r}")
+    includes = []
+    for item in data.get("include", []):
+        if not isinstance(item, dict) or set(item) - INCLUDE_KEYS or "spec" not in item:
+            raise bad(f"an [[include]] entry has `spec` (a path relative to this spec) and optionally `only` "
+                      f"(a list of run-name globs); got {item}")
+        only = item.get("only", ["*"])
+        if not isinstance(only, list) or not only or not all(isinstance(p, str) for p in only):
+            raise bad(f"[[include]] `only` must be a non-empty list of run-name globs, got {only!r}")
+        if not _including:
+            raise bad("a spec included by another cannot include specs itself")
+        other = load_spec(path.parent / item["spec"], _including=False)
+        if not any(fnmatch.fnmatch(r.name, p) for r in other.own_runs(Path(".")) for p in only):
+            raise bad(f"[[include]] of {item['spec']}: no run matches {only}; its runs look like "
+                      f"{other.own_runs(Path('.'))[0].name}")
+        includes.append((other, only))
     spec = Spec(
         name=str(data.get("name") or path.stem), path=path, description=str(data.get("description", "")),
-        seeds=seeds, preset=data.get("preset"), budget=dict(budget), entries=entries, plot=dict(data.get("plot", {})),
+        seeds=seeds, preset=data.get("preset"), budget=dict(budget), entries=entries, plot=dict(plot),
+        includes=includes,
     )
     check_runs(spec)
     return spec
@@ -153,7 +217,7 @@ def check_runs(spec: Spec) -> None:
     for env_id in spec.budget:
         task_info(env_id)
     seen = set()
-    for run in spec.runs(Path(".")):
+    for run in spec.own_runs(Path(".")):  # (an included spec checked its own)
         key = (run.env_id, run.algo, run.overrides)
         if key in seen:
             continue
@@ -241,22 +305,24 @@ def _format_row(run: RunSpec, status: str, info: dict[str, Any], seconds: float 
     final = info["final_eval"] if info["final_eval"] is not None else info["eval_return"]
     final_text = f"{final:10.1f}" if final is not None else f"{'-':>10s}"
     took = f"{seconds:7.0f} s" if seconds is not None else f"{'':9s}"
-    return f"{status:9s} {run.name:52s} {info['iterations']:6d} it. {info['timesteps']:11,d} steps  eval {final_text}  {took}"
+    return f"{status:9s} {run.display:52s} {info['iterations']:6d} it. {info['timesteps']:11,d} steps  eval {final_text}  {took}"
 
 
 def sweep(spec: Spec, root: Path, only: Sequence[str] = (), max_concurrent: int | None = None, workers_per_run: int = 1,
           address: str | None = None, dry_run: bool = False, say: Callable[[str], None] = print) -> int:
     """Run the spec's runs; returns 0 when every selected run finished, 1 if some failed, 128+n on a signal."""
-    runs = [r for r in spec.runs(root) if not only or any(fnmatch.fnmatch(r.name, p) for p in only)]
+    runs = [r for r in spec.runs(root) if not only or any(fnmatch.fnmatch(r.name, p) or fnmatch.fnmatch(r.display, p) for p in only)]
     if not runs:
         raise ConfigError(f"no run of {spec.name} matches --only {' '.join(only)}; names look like {spec.runs(root)[0].name}")
-    statuses = {r.name: run_status(r) for r in runs}
-    todo = [r for r in runs if statuses[r.name] != "finished"]
-    say(f"sweep {spec.name}: {len(runs)} runs selected, {len(runs) - len(todo)} finished, {len(todo)} to run "
-        f"({sum(statuses[r.name] in ('resume', 'extend') for r in todo)} resume from a checkpoint); logdirs under {root / spec.name}")
+    statuses = {r.logdir: run_status(r) for r in runs}
+    todo = [r for r in runs if statuses[r.logdir] != "finished"]
+    included = sum(r.included for r in runs)
+    say(f"sweep {spec.name}: {len(runs)} runs selected{f' ({included} included from other specs)' if included else ''}, "
+        f"{len(runs) - len(todo)} finished, {len(todo)} to run "
+        f"({sum(statuses[r.logdir] in ('resume', 'extend') for r in todo)} resume from a checkpoint); logdirs under {root / spec.name}")
     if dry_run:
         for r in runs:
-            say(f"  {statuses[r.name]:9s} {r.name}   meps-dist train {' '.join(r.train_args())}")
+            say(f"  {statuses[r.logdir]:9s} {r.display}   meps-dist train {' '.join(r.train_args())}")
         return 0
     if not todo:
         return 0
@@ -307,7 +373,7 @@ def sweep(spec: Spec, root: Path, only: Sequence[str] = (), max_concurrent: int 
                 log.flush()
                 process = subprocess.Popen(cli + args, stdout=log, stderr=subprocess.STDOUT, env=env, start_new_session=True)
                 running[process.pid] = _Running(run, process, log, time.monotonic(), status)
-                say(f"start     {run.name} ({status})")
+                say(f"start     {run.display} ({status})")
             time.sleep(0.5)
             for pid, job in list(running.items()):
                 rc = job.process.poll()
@@ -322,7 +388,7 @@ def sweep(spec: Spec, root: Path, only: Sequence[str] = (), max_concurrent: int 
                 elif stop:
                     say(_format_row(job.run, "stopped", info, seconds))
                 else:
-                    failed.append(job.run.name)
+                    failed.append(job.run.display)
                     tail = (job.run.logdir / "train.log").read_text().strip().splitlines()[-3:]
                     say(_format_row(job.run, "failed", info, seconds) + f"  (exit {rc}; {job.run.logdir / 'train.log'}: "
                         + " / ".join(tail) + ")")

@@ -38,7 +38,13 @@ def test_the_shipped_specs_load_and_name_their_runs(name):
         assert len(runs) == 4 * 4 * 5 and list(spec.budget) == ["Swimmer-v5", "HalfCheetah-v5", "Hopper-v5", "Ant-v5"]
         assert spec.budget["HalfCheetah-v5"] == 5_000_000 and spec.budget["Swimmer-v5"] == 1_000_000
     if name.startswith("fig3"):
-        assert len(runs) == 4 * 5 and all(r.env_id == "HalfCheetah-v5" for r in runs)
+        assert len(spec.own_runs(Path("root"))) == 3 * 5 and all(r.env_id == "HalfCheetah-v5" for r in runs)
+        # the value the grid leaves out is the paper preset's: fig2's MEPS runs, included, not run twice
+        key, preset_value = ("alpha", 0.1) if name == "fig3-alpha" else ("policy_std", 0.01)
+        included = [r for r in runs if r.included]
+        assert all(r.logdir.parent == Path("root") / "fig2" and r.env_id == "HalfCheetah-v5" for r in included)
+        assert {r.label for r in included if r.algo == "meps"} == {f"meps {key}={preset_value}"}
+        assert len(included) == 5 * (2 if name == "fig3-alpha" else 1)
 
 
 def test_a_bad_spec_is_refused_before_anything_runs(tmp_path):
@@ -51,6 +57,16 @@ def test_a_bad_spec_is_refused_before_anything_runs(tmp_path):
         load_spec(bad)
     with pytest.raises(ConfigError, match="no experiment spec"):
         load_spec(tmp_path / "missing.toml")
+    good = 'seeds = [1]\n[budget]\n"HalfCheetah-v5" = 1000\n[[runs]]\nalgo = "meps"\n'
+    bad.write_text(good + f'[[include]]\nspec = "{SPECS / "fig2.toml"}"\nonly = ["Walker*"]\n')
+    with pytest.raises(ConfigError, match="no run matches"):
+        load_spec(bad)
+    bad.write_text(good + '[[include]]\nspec = "nowhere.toml"\n')
+    with pytest.raises(ConfigError, match="no experiment spec"):
+        load_spec(bad)
+    bad.write_text(good + '[plot]\ngroup_by = ["algo.alpha"]\n')
+    with pytest.raises(ConfigError, match="plot"):
+        load_spec(bad)
 
 
 def test_sweep_and_report_on_the_smoke_spec(tmp_path):
@@ -98,6 +114,22 @@ def test_sweep_and_report_on_the_smoke_spec(tmp_path):
     md = (out / "summary.md").read_text()
     assert "| meps_dist/LinearTarget-v0 | ars |" in md and "meps-dist report" in md
     json.dumps(per_seed)  # plain values only
+
+    # a spec that includes the smoke spec's meps runs runs only its own, and reports both
+    combo = tmp_path / "combo.toml"
+    combo.write_text('name = "combo"\nseeds = [1]\n[budget]\n"meps_dist/LinearTarget-v0" = 3000\n[[runs]]\nalgo = "meps"\n'
+                     'set = { n_directions = 2, top_b = 2, noise_table_size = 100000 }\ngrid = { n_draws = [2] }\n'
+                     f'[[include]]\nspec = "{SPECS / "smoke.toml"}"\nonly = ["*__meps__*"]\n')
+    done = cli("sweep", str(combo), "--root", str(root))
+    assert done.returncode == 0, done.stdout[-3000:] + done.stderr[-3000:]
+    assert "3 runs selected (2 included from other specs), 2 finished, 1 to run" in done.stdout
+    reported = cli("report", str(combo), "-o", str(tmp_path / "combo"), "--root", str(root))
+    assert reported.returncode == 0, reported.stderr
+    rows = list(csv.DictReader(open(tmp_path / "combo" / "summary.csv")))
+    assert [row["run"] for row in rows] == ["meps n_draws=1 (smoke)", "meps n_draws=2"]
+    smoke_meps = [float(per_seed[r.name]["final"]) for r in runs if r.algo == "meps"]
+    assert float(rows[0]["final_mean"]) == pytest.approx(np.mean(smoke_meps), rel=1e-12)
+    assert "Rows marked (smoke) are runs of smoke.toml" in (tmp_path / "combo" / "summary.md").read_text()
 
 
 def test_a_signal_stops_the_sweep_and_a_rerun_resumes(tmp_path):

@@ -5,6 +5,7 @@ with a right-aligned moving average over the last `smooth` iterations."""
 from __future__ import annotations
 
 import json
+import textwrap
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Sequence
@@ -85,23 +86,28 @@ def label_of(run: RunData, group_by: Sequence[str]) -> str:
 
 
 def plot_runs(runs: Sequence[RunData], out: str | Path, x: str = "episodes", smooth: int = 50,
-              group_by: Sequence[str] = (), title: str | None = None) -> Path:
+              group_by: Sequence[str] = (), title: str | None = None, labels: Sequence[str] | None = None) -> Path:
+    """One panel per task, one line per label (algorithm and group_by values, or `labels`, one
+    per run): the mean over the runs with a band of one std."""
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
     tasks = sorted({r.env_id for r in runs})
-    labels = sorted({label_of(r, group_by) for r in runs})
-    palette = plt.get_cmap("tab10" if len(labels) <= 10 else "tab20")
-    colors = {label: palette(i % palette.N) for i, label in enumerate(labels)}  # one colour per label on every panel
-    fig, axes = plt.subplots(1, len(tasks), figsize=(5.2 * len(tasks), 3.8), squeeze=False)
+    run_labels = list(labels) if labels is not None else [label_of(r, group_by) for r in runs]
+    names = list(dict.fromkeys(run_labels)) if labels is not None else sorted(set(run_labels))  # the legend's order
+    palette = plt.get_cmap("tab10" if len(names) <= 10 else "tab20")
+    colors = {name: palette(i % palette.N) for i, name in enumerate(names)}  # one colour per label on every panel
+    width = max(7.0, 5.2 * len(tasks))
+    fig, axes = plt.subplots(1, len(tasks), figsize=(width, 3.8 + 0.3 * bool(title)), squeeze=False)
     for ax, task in zip(axes[0], tasks):
         groups: dict[str, list[RunData]] = {}
-        for run in runs:
+        for run, name in zip(runs, run_labels):
             if run.env_id == task:
-                groups.setdefault(label_of(run, group_by), []).append(run)
-        for label, members in sorted(groups.items()):
+                groups.setdefault(name, []).append(run)
+        for name in [n for n in names if n in groups]:
+            members = groups[name]
             curves = [curve(r, x, smooth) for r in members]
             curves = [(cx, cy) for cx, cy in curves if cx.size]
             if not curves:
@@ -110,17 +116,17 @@ def plot_runs(runs: Sequence[RunData], out: str | Path, x: str = "episodes", smo
             grid = np.linspace(max(min(cx[0] for cx, _ in curves), 0), end, 200) if len(curves) > 1 else curves[0][0]
             ys = np.array([np.interp(grid, cx, cy) for cx, cy in curves])
             mean = ys.mean(axis=0)
-            ax.plot(grid, mean, lw=1.4, color=colors[label], label=f"{label} ({len(curves)} seed{'s' if len(curves) > 1 else ''})")
+            ax.plot(grid, mean, lw=1.4, color=colors[name], label=f"{name} ({len(curves)} seed{'s' if len(curves) > 1 else ''})")
             if len(curves) > 1:
                 std = ys.std(axis=0)
-                ax.fill_between(grid, mean - std, mean + std, color=colors[label], alpha=0.2, lw=0)
+                ax.fill_between(grid, mean - std, mean + std, color=colors[name], alpha=0.2, lw=0)
         ax.set_title(task)
         ax.set_xlabel("episodes" if x == "episodes" else "environment steps")
         ax.set_ylabel(f"eval return (moving average, {smooth} it.)" if smooth > 1 else "eval return")
         ax.grid(alpha=0.3)
         ax.legend(fontsize=8)
     if title:
-        fig.suptitle(title)
+        fig.suptitle(textwrap.fill(title, int(width * 11)), fontsize=11)  # about 11 characters an inch
     fig.tight_layout()
     out = Path(out)
     try:
