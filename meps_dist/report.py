@@ -5,6 +5,8 @@ Per spec it writes into DIR:
 - `<name>.png`: one panel per task with finished runs, one line per algorithm (and grid value), the mean over seeds
   with a band of one std, each seed's eval return smoothed by a moving average over 50
   iterations, against episodes (the paper's Fig. 2 and 3);
+- `curves.csv`: the figure's lines as numbers: per task and group, the x grid, the mean and the
+  std over seeds of the smoothed curves;
 - `per_seed.csv`: one row per run: how far it got, its final return (the mean eval return of
   its last 10 iterations), its best eval return and the episodes it took to reach the ARS
   paper's threshold for the task;
@@ -172,7 +174,7 @@ def markdown(spec: Spec, summary: Sequence[dict[str, Any]], command: str) -> str
 
 def report(spec: Spec, root: Path, out: Path, command: str, say=print) -> dict[str, Path]:
     from meps_dist.errors import LogdirError
-    from meps_dist.observe.plots import RunData, plot_runs
+    from meps_dist.observe.plots import RunData, mean_curves, plot_runs
 
     results = collect(spec, root)
     ran = [r for r in results if r.finished and r.final is not None]
@@ -195,15 +197,21 @@ def report(spec: Spec, root: Path, out: Path, command: str, say=print) -> dict[s
     from meps_dist.engine.run_dir import read_metrics
     import json
 
-    order = [row["run"] for row in summary]
-    ran.sort(key=lambda r: order.index(r.label))  # the legend in the table's order
+    order = [(row["task"], row["run"]) for row in summary]
+    ran.sort(key=lambda r: order.index((r.run.env_id, r.label)))  # panels and legends in the table's order
     runs = []
     for r in ran:
         config = json.loads((r.run.logdir / "config.json").read_text())
         runs.append(RunData(r.run.logdir, config, read_metrics(r.run.logdir)))
     smooth = int(spec.plot.get("smooth", 50))
     x = str(spec.plot.get("x", "episodes"))
-    plot_runs(runs, paths["figure"], x=x, smooth=smooth, labels=[r.label for r in ran],
+    labels = [r.label for r in ran]
+    plot_runs(runs, paths["figure"], x=x, smooth=smooth, labels=labels,
               title=spec.plot.get("title") or f"{spec.name}: mean over seeds, band = 1 std, moving average {smooth} it.")
+    paths["curves"] = out / "curves.csv"
+    _write_csv(paths["curves"], [
+        {"task": c.task, "run": c.label, x: round(float(cx)), "mean": round(float(m), 1), "std": round(float(sd), 1), "seeds": c.runs}
+        for c in mean_curves(runs, labels, x, smooth) for cx, m, sd in zip(c.x, c.mean, c.std)
+    ])
     say(f"report {spec.name}: {len(ran)} of {len(results)} runs finished; wrote " + ", ".join(str(p) for p in paths.values()))
     return paths

@@ -18,6 +18,7 @@ from cluster_util import ray_env
 
 from meps_dist.engine.run_dir import read_metrics
 from meps_dist.errors import ConfigError
+from meps_dist.observe.plots import trailing_mean
 from meps_dist.sweep import load_spec
 
 REPO = Path(__file__).resolve().parents[1]
@@ -113,6 +114,18 @@ def test_sweep_and_report_on_the_smoke_spec(tmp_path):
         assert row["seeds_finished"] == "2" and row["seeds_partial"] == "0"
     md = (out / "summary.md").read_text()
     assert "| meps_dist/LinearTarget-v0 | ars |" in md and "meps-dist report" in md
+    # the figure's lines as numbers: each group's last point is the seeds' mean smoothed return there
+    curves = list(csv.DictReader(open(out / "curves.csv")))
+    assert list(dict.fromkeys(r["run"] for r in curves)) == ["ars", "meps"]
+    for label in ("ars", "meps"):
+        last = [r for r in curves if r["run"] == label][-1]
+        seeds = [[(row["episodes"], row["eval_return"]) for row in read_metrics(run.logdir) if row["eval_return"] is not None]
+                 for run in runs if run.algo == label]
+        assert int(last["episodes"]) == min(points[-1][0] for points in seeds) and last["seeds"] == "2"
+        ends = [np.interp(int(last["episodes"]), [p[0] for p in points], trailing_mean(np.array([p[1] for p in points]), 3))
+                for points in seeds]
+        assert float(last["mean"]) == pytest.approx(np.mean(ends), abs=0.051)
+        assert float(last["std"]) == pytest.approx(np.std(ends), abs=0.051)
     json.dumps(per_seed)  # plain values only
 
     # a spec that includes the smoke spec's meps runs runs only its own, and reports both

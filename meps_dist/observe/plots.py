@@ -85,41 +85,63 @@ def label_of(run: RunData, group_by: Sequence[str]) -> str:
     return " ".join([run.algo, *parts])
 
 
+@dataclass
+class MeanCurve:
+    """What one line of a figure shows: the mean over runs of their smoothed eval curves, on a
+    common x grid that ends where the shortest run ends, and the std across the runs."""
+
+    task: str
+    label: str
+    x: np.ndarray
+    mean: np.ndarray
+    std: np.ndarray
+    runs: int
+
+
+def mean_curves(runs: Sequence[RunData], run_labels: Sequence[str], x: str = "episodes", smooth: int = 50,
+                points: int = 200) -> list[MeanCurve]:
+    """Per task and label (each in order of first appearance), the runs' MeanCurve."""
+    out = []
+    for task in dict.fromkeys(r.env_id for r in runs):
+        groups: dict[str, list[RunData]] = {}
+        for run, name in zip(runs, run_labels):
+            if run.env_id == task:
+                groups.setdefault(name, []).append(run)
+        for name, members in groups.items():
+            curves = [(cx, cy) for cx, cy in (curve(r, x, smooth) for r in members) if cx.size]
+            if not curves:
+                continue
+            end = min(cx[-1] for cx, _ in curves)
+            grid = np.linspace(max(min(cx[0] for cx, _ in curves), 0), end, points) if len(curves) > 1 else curves[0][0]
+            ys = np.array([np.interp(grid, cx, cy) for cx, cy in curves])
+            out.append(MeanCurve(task, name, grid, ys.mean(axis=0), ys.std(axis=0), len(curves)))
+    return out
+
+
 def plot_runs(runs: Sequence[RunData], out: str | Path, x: str = "episodes", smooth: int = 50,
               group_by: Sequence[str] = (), title: str | None = None, labels: Sequence[str] | None = None) -> Path:
     """One panel per task, one line per label (algorithm and group_by values, or `labels`, one
-    per run): the mean over the runs with a band of one std."""
+    per run, in the legend's order; tasks then in the runs' order): the mean over the runs with a
+    band of one std."""
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    tasks = sorted({r.env_id for r in runs})
+    tasks = list(dict.fromkeys(r.env_id for r in runs)) if labels is not None else sorted({r.env_id for r in runs})
     run_labels = list(labels) if labels is not None else [label_of(r, group_by) for r in runs]
     names = list(dict.fromkeys(run_labels)) if labels is not None else sorted(set(run_labels))  # the legend's order
     palette = plt.get_cmap("tab10" if len(names) <= 10 else "tab20")
     colors = {name: palette(i % palette.N) for i, name in enumerate(names)}  # one colour per label on every panel
     width = max(7.0, 5.2 * len(tasks))
     fig, axes = plt.subplots(1, len(tasks), figsize=(width, 3.8 + 0.3 * bool(title)), squeeze=False)
+    lines = mean_curves(runs, run_labels, x, smooth)
     for ax, task in zip(axes[0], tasks):
-        groups: dict[str, list[RunData]] = {}
-        for run, name in zip(runs, run_labels):
-            if run.env_id == task:
-                groups.setdefault(name, []).append(run)
-        for name in [n for n in names if n in groups]:
-            members = groups[name]
-            curves = [curve(r, x, smooth) for r in members]
-            curves = [(cx, cy) for cx, cy in curves if cx.size]
-            if not curves:
-                continue
-            end = min(cx[-1] for cx, _ in curves)
-            grid = np.linspace(max(min(cx[0] for cx, _ in curves), 0), end, 200) if len(curves) > 1 else curves[0][0]
-            ys = np.array([np.interp(grid, cx, cy) for cx, cy in curves])
-            mean = ys.mean(axis=0)
-            ax.plot(grid, mean, lw=1.4, color=colors[name], label=f"{name} ({len(curves)} seed{'s' if len(curves) > 1 else ''})")
-            if len(curves) > 1:
-                std = ys.std(axis=0)
-                ax.fill_between(grid, mean - std, mean + std, color=colors[name], alpha=0.2, lw=0)
+        for line in sorted((c for c in lines if c.task == task), key=lambda c: names.index(c.label)):
+            color = colors[line.label]
+            ax.plot(line.x, line.mean, lw=1.4, color=color, label=f"{line.label} ({line.runs} seed{'s' if line.runs > 1 else ''})")
+            if line.runs > 1:
+                ax.fill_between(line.x, line.mean - line.std, line.mean + line.std, color=color, alpha=0.2, lw=0)
         ax.set_title(task)
         ax.set_xlabel("episodes" if x == "episodes" else "environment steps")
         ax.set_ylabel(f"eval return (moving average, {smooth} it.)" if smooth > 1 else "eval return")
