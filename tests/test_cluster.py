@@ -1,4 +1,5 @@
-"""A real cluster, used as users use it: `ray start --head`, `ray job submit --working-dir .`."""
+"""A real cluster, used as users use it: `ray start --head`, `ray job submit --working-dir .` of a
+training run and of a sweep."""
 
 import subprocess
 
@@ -41,5 +42,17 @@ def test_ray_job_submit_trains_on_a_loopback_head_node(tmp_path):
         assert [r["iteration"] for r in rows] == [1, 2, 3]
         assert rows[-1]["timesteps"] == 3 * (2 * 2 + 1) * 1000
         assert (logdir / "policy_final.npz").exists()
+
+        # a whole experiment spec, submitted the same way: its runs share the job's cluster
+        root = tmp_path / "runs"
+        swept = subprocess.run(
+            [str(BIN / "ray"), "job", "submit", "--address", address, "--working-dir", str(REPO), "--",
+             "meps-dist", "sweep", "experiments/specs/smoke.toml", "--root", str(root)],
+            env=env, capture_output=True, text=True, timeout=600,
+        )
+        assert swept.returncode == 0, swept.stdout[-3000:] + swept.stderr[-3000:]
+        assert "(joined)" in swept.stdout and "2 run(s) at a time" in swept.stdout and swept.stdout.count("\ndone ") == 4
+        for run in ("ars__s1", "ars__s2", "meps__s1", "meps__s2"):
+            assert (root / "smoke" / f"meps_dist-LinearTarget-v0__{run}" / "policy_final.npz").exists()
     finally:
         stop_ray(head)
