@@ -226,6 +226,16 @@ def _resume_session(args) -> _Session:
 
 
 def cmd_train(args: argparse.Namespace) -> int:
+    # Everything a user can get wrong is checked here, before any rollout.
+    session = _resume_session(args) if args.resume else _new_session(args)
+    session.run_dir.lock()  # one writer at a time, taken before anything is cleared or written
+    try:
+        return _train(args, session)
+    finally:
+        session.run_dir.unlock()
+
+
+def _train(args: argparse.Namespace, session: _Session) -> int:
     from meps_dist.core.noise import NoiseTable
     from meps_dist.engine.checkpoint import restore, save_checkpoint
     from meps_dist.engine.executor import WorkerSpec
@@ -234,8 +244,6 @@ def cmd_train(args: argparse.Namespace) -> int:
     from meps_dist.observe.progress import Progress
     from meps_dist.observe.tensorboard import TensorBoardWriter
 
-    # Everything a user can get wrong is checked here, before any rollout.
-    session = _resume_session(args) if args.resume else _new_session(args)
     run, run_dir, state = session.run, session.run_dir, session.state
     start = state["counters"] if state else {"iteration": 0, "timesteps": 0}
     progress = Progress(run.iterations, run.timesteps, quiet=args.quiet,

@@ -82,7 +82,7 @@ def collect(spec: Spec, root: Path) -> list[RunResult]:
 
 
 def _value_order(label: str) -> tuple:
-    """'meps alpha=0.001' sorts before 'meps alpha=0.1': grid values compare as numbers."""
+    """'meps n_draws=2' sorts before 'meps n_draws=10': grid values compare as numbers."""
     out = []
     for part in label.split()[1:]:
         value = part.partition("=")[2]

@@ -109,7 +109,8 @@ class Spec:
                 if run.logdir in seen or not any(fnmatch.fnmatch(run.name, p) for p in patterns):
                     continue
                 seen.add(run.logdir)
-                keys = [k for e in self.entries if e["algo"] == run.algo for k in e.get("grid", {})]
+                own = {k for k, _ in run.grid}  # already in its label
+                keys = [k for e in self.entries if e["algo"] == run.algo for k in e.get("grid", {}) if k not in own]
                 values = [(k, _planned_value(run, k)) for k in dict.fromkeys(keys)]
                 label = " ".join([run.label, *(f"{k}={v}" for k, v in values if v is not None)])
                 out.append(dataclasses.replace(run, label=label, included=True))
@@ -140,11 +141,16 @@ class Spec:
 
 @functools.lru_cache(maxsize=None)
 def _planned_value(run: RunSpec, key: str) -> Any:
-    """The value a run's resolved configuration gives `key` (an algorithm or run field), or None."""
+    """The value a run's resolved configuration gives `key` (an algorithm or run field, or the
+    paper's symbol for one, as --set takes it), or None."""
+    from meps_dist.config import ALIASES
     from meps_dist.engine.configure import build_configs
 
     run_config, algo_config = build_configs(run.algo, run.env_id, run.preset, run.overrides, timesteps=run.timesteps)
-    return getattr(algo_config, key, getattr(run_config, key, None))
+    field_name = ALIASES.get(key, key)
+    if field_name == "n_draws" and not hasattr(algo_config, "n_draws"):
+        field_name = "n_rollouts"  # vanilla ES's M (config.split_overrides does the same)
+    return getattr(algo_config, field_name, getattr(run_config, field_name, None))
 
 
 def load_spec(path: str | Path, _including: bool = True) -> Spec:
@@ -177,6 +183,9 @@ def load_spec(path: str | Path, _including: bool = True) -> Spec:
     for entry in entries:
         if set(entry) - RUN_KEYS or "algo" not in entry:
             raise bad(f"a [[runs]] entry has `algo` and optionally {sorted(RUN_KEYS - {'algo'})}; got {sorted(entry)}")
+        if "label" in entry and not (isinstance(entry["label"], str) and entry["label"].strip()
+                                     and "__" not in entry["label"] and "/" not in entry["label"]):
+            raise bad(f"a [[runs]] `label` is a non-empty name without '__' or '/', got {entry['label']!r}")
         grid = entry.get("grid", {})
         if not all(isinstance(v, list) and v for v in grid.values()):
             raise bad(f"`grid` values must be non-empty lists, got {grid}")
@@ -194,8 +203,17 @@ def load_spec(path: str | Path, _including: bool = True) -> Spec:
         if not isinstance(only, list) or not only or not all(isinstance(p, str) for p in only):
             raise bad(f"[[include]] `only` must be a non-empty list of run-name globs, got {only!r}")
         if not _including:
-            raise bad("a spec included by another cannot include specs itself")
-        other = load_spec(path.parent / item["spec"], _including=False)
+            raise bad("a spec that another includes cannot include specs itself (one level only)")
+        target = path.parent / item["spec"]
+        if target.resolve() == path.resolve():
+            raise bad("a spec cannot include itself")
+        try:
+            other = load_spec(target, _including=False)
+        except ConfigError as exc:
+            raise bad(f"[[include]] of {item['spec']}: {exc}") from None
+        if other.name == str(data.get("name") or path.stem):
+            raise bad(f"[[include]] of {item['spec']}: it has this spec's name {other.name!r}, so their runs would "
+                      f"share one directory; give one of them another `name`")
         if not any(fnmatch.fnmatch(r.name, p) for r in other.own_runs(Path(".")) for p in only):
             raise bad(f"[[include]] of {item['spec']}: no run matches {only}; its runs look like "
                       f"{other.own_runs(Path('.'))[0].name}")
@@ -299,6 +317,7 @@ class _Running:
     log: Any
     started: float
     status: str
+    signalled: bool = False
 
 
 def _format_row(run: RunSpec, status: str, info: dict[str, Any], seconds: float | None) -> str:
@@ -310,7 +329,8 @@ def _format_row(run: RunSpec, status: str, info: dict[str, Any], seconds: float 
 
 def sweep(spec: Spec, root: Path, only: Sequence[str] = (), max_concurrent: int | None = None, workers_per_run: int = 1,
           address: str | None = None, dry_run: bool = False, say: Callable[[str], None] = print) -> int:
-    """Run the spec's runs; returns 0 when every selected run finished, 1 if some failed, 128+n on a signal."""
+    """Run the spec's runs; returns 0 when every selected run finished, 1 if some failed or were
+    being trained by another process (their logdir's lock), 128+n on a signal."""
     runs = [r for r in spec.runs(root) if not only or any(fnmatch.fnmatch(r.name, p) or fnmatch.fnmatch(r.display, p) for p in only)]
     if not runs:
         raise ConfigError(f"no run of {spec.name} matches --only {' '.join(only)}; names look like {spec.runs(root)[0].name}")
@@ -319,7 +339,8 @@ def sweep(spec: Spec, root: Path, only: Sequence[str] = (), max_concurrent: int 
     included = sum(r.included for r in runs)
     say(f"sweep {spec.name}: {len(runs)} runs selected{f' ({included} included from other specs)' if included else ''}, "
         f"{len(runs) - len(todo)} finished, {len(todo)} to run "
-        f"({sum(statuses[r.logdir] in ('resume', 'extend') for r in todo)} resume from a checkpoint); logdirs under {root / spec.name}")
+        f"({sum(statuses[r.logdir] in ('resume', 'extend') for r in todo)} resume from a checkpoint); logdirs under {root / spec.name}"
+        + (f" (included runs: under {root}/<their spec>)" if included else ""))
     if dry_run:
         for r in runs:
             say(f"  {statuses[r.logdir]:9s} {r.display}   meps-dist train {' '.join(r.train_args())}")
@@ -337,12 +358,15 @@ def sweep(spec: Spec, root: Path, only: Sequence[str] = (), max_concurrent: int 
         say(f"sweep: --max-concurrent {max_concurrent} would oversubscribe {cpus} CPUs at {workers_per_run} worker(s) a run; using {limit}")
     say(f"sweep: {concurrent} run(s) at a time, {workers_per_run} Ray worker(s) each")
 
+    from meps_dist.engine.run_dir import lock_holder
+
     env = dict(os.environ)
     env.pop("RAY_ADDRESS", None)  # the children join through --ray-address
     cli = [sys.executable, "-m", "meps_dist.cli"]
     pending = list(todo)
     running: dict[int, _Running] = {}
     failed: list[str] = []
+    busy: list[str] = []
     stop: list[int] = []
     previous = {}
 
@@ -352,8 +376,9 @@ def sweep(spec: Spec, root: Path, only: Sequence[str] = (), max_concurrent: int 
                 f"command to resume")
         stop.append(signum)
         for job in running.values():
-            if job.process.poll() is None:
+            if job.process.poll() is None and not job.signalled:
                 job.process.send_signal(signal.SIGTERM)
+                job.signalled = True
 
     for sig in (signal.SIGINT, signal.SIGTERM):
         previous[sig] = signal.signal(sig, on_signal)
@@ -361,6 +386,11 @@ def sweep(spec: Spec, root: Path, only: Sequence[str] = (), max_concurrent: int 
         while (pending and not stop) or running:  # after a signal: wait for the running runs, start no more
             while pending and len(running) < concurrent and not stop:
                 run = pending.pop(0)
+                holder = lock_holder(run.logdir)
+                if holder:  # another sweep or train has it (an included run, say): leave it be
+                    busy.append(run.display)
+                    say(f"busy      {run.display} ({holder} is training it; left alone)")
+                    continue
                 status = run_status(run)
                 run.logdir.mkdir(parents=True, exist_ok=True)
                 if status in ("resume", "extend"):
@@ -378,6 +408,9 @@ def sweep(spec: Spec, root: Path, only: Sequence[str] = (), max_concurrent: int 
             for pid, job in list(running.items()):
                 rc = job.process.poll()
                 if rc is None:
+                    if stop and not job.signalled:  # started as the signal came
+                        job.process.send_signal(signal.SIGTERM)
+                        job.signalled = True
                     continue
                 job.log.close()
                 del running[pid]
@@ -408,8 +441,9 @@ def sweep(spec: Spec, root: Path, only: Sequence[str] = (), max_concurrent: int 
         return 128 + stop[0]
     if failed:
         say(f"sweep: {len(failed)} run(s) failed: {', '.join(failed)}; their train.log says why; rerun to retry them")
-        return 1
-    return 0
+    if busy:
+        say(f"sweep: {len(busy)} run(s) were being trained by another process: {', '.join(busy)}; rerun once it ends")
+    return 1 if failed or busy else 0
 
 
 def summary_table(spec: Spec, runs: Sequence[RunSpec]) -> str:

@@ -124,6 +124,30 @@ def test_finished_logdir_is_refused_unless_overwrite(tmp_path, capsys):
     assert len(read_metrics(logdir)) == 1
 
 
+def test_a_logdir_another_process_trains_into_is_left_alone(tmp_path, capsys):
+    logdir = tmp_path / "run"
+    assert main(_tiny(logdir)) == 0
+    first = (logdir / "metrics.jsonl").read_text()
+    holder = subprocess.Popen(
+        [sys.executable, "-c", "import sys, time\nfrom meps_dist.engine.run_dir import RunDir\n"
+         "held = RunDir(sys.argv[1])\nheld.lock()\nprint('held', flush=True)\ntime.sleep(600)", str(logdir)],
+        stdout=subprocess.PIPE, text=True,
+    )
+    try:
+        assert holder.stdout.readline().strip() == "held"
+        assert main(_tiny(logdir, "--overwrite")) == 2
+        assert f"pid {holder.pid} on " in capsys.readouterr().err
+        assert main(["train", "--resume", str(logdir), "--iterations", "2", "--quiet"]) == 2
+        assert "is training into" in capsys.readouterr().err
+        assert (logdir / "metrics.jsonl").read_text() == first
+    finally:
+        holder.kill()
+        holder.wait()
+    # the lock goes with the process that held it, however it ended
+    assert main(["train", "--resume", str(logdir), "--iterations", "2", "--quiet"]) == 0
+    assert len(read_metrics(logdir)) == 2
+
+
 def test_unwritable_logdir_is_refused(tmp_path, capsys):
     blocker = tmp_path / "file"
     blocker.write_text("not a directory")

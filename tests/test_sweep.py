@@ -16,7 +16,7 @@ import numpy as np
 import pytest
 from cluster_util import ray_env
 
-from meps_dist.engine.run_dir import read_metrics
+from meps_dist.engine.run_dir import RunDir, read_metrics
 from meps_dist.errors import ConfigError
 from meps_dist.observe.plots import trailing_mean
 from meps_dist.sweep import load_spec
@@ -68,6 +68,25 @@ def test_a_bad_spec_is_refused_before_anything_runs(tmp_path):
     bad.write_text(good + '[plot]\ngroup_by = ["algo.alpha"]\n')
     with pytest.raises(ConfigError, match="plot"):
         load_spec(bad)
+    bad.write_text('name = "fig2"\n' + good + f'[[include]]\nspec = "{SPECS / "fig2.toml"}"\n')
+    with pytest.raises(ConfigError, match="share one directory"):
+        load_spec(bad)
+    bad.write_text(good + '[[include]]\nspec = "bad.toml"\n')
+    with pytest.raises(ConfigError, match="cannot include itself"):
+        load_spec(bad)
+
+
+def test_included_runs_are_labelled_with_the_including_specs_grid_values(tmp_path):
+    (tmp_path / "base.toml").write_text('seeds = [1]\n[budget]\n"HalfCheetah-v5" = 1000\n[[runs]]\nalgo = "meps"\n'
+                                        'grid = { alpha = [0.5] }\n[[runs]]\nalgo = "ars"\n')
+    top = tmp_path / "top.toml"
+    # `v` is the paper's symbol for policy_std, as --set takes it; alpha is in the base run's own label already
+    top.write_text('seeds = [1]\n[budget]\n"HalfCheetah-v5" = 1000\n[[runs]]\nalgo = "meps"\n'
+                   'grid = { v = [0.1], alpha = [0.2] }\n[[include]]\nspec = "base.toml"\n')
+    labels = {r.display: r.label for r in load_spec(top).runs(Path("root"))}
+    assert labels == {"HalfCheetah-v5__meps__v=0.1,alpha=0.2__s1": "meps v=0.1 alpha=0.2",
+                      "base/HalfCheetah-v5__meps__alpha=0.5__s1": "meps alpha=0.5 v=0.01",
+                      "base/HalfCheetah-v5__ars__s1": "ars"}
 
 
 def test_sweep_and_report_on_the_smoke_spec(tmp_path):
@@ -128,18 +147,32 @@ def test_sweep_and_report_on_the_smoke_spec(tmp_path):
         assert float(last["std"]) == pytest.approx(np.std(ends), abs=0.051)
     json.dumps(per_seed)  # plain values only
 
-    # a spec that includes the smoke spec's meps runs runs only its own, and reports both
+    # a spec that includes the smoke spec's runs runs only its own, and reports both; a run that
+    # another process is training (its logdir's lock) is left alone
     combo = tmp_path / "combo.toml"
     combo.write_text('name = "combo"\nseeds = [1]\n[budget]\n"meps_dist/LinearTarget-v0" = 3000\n[[runs]]\nalgo = "meps"\n'
-                     'set = { n_directions = 2, top_b = 2, noise_table_size = 100000 }\ngrid = { n_draws = [2] }\n'
-                     f'[[include]]\nspec = "{SPECS / "smoke.toml"}"\nonly = ["*__meps__*"]\n')
+                     'set = { n_directions = 2, top_b = 2, noise_table_size = 100000 }\ngrid = { n_draws = [10, 2] }\n'
+                     f'[[include]]\nspec = "{SPECS / "smoke.toml"}"\n')
+    held = RunDir(root / "combo" / "meps_dist-LinearTarget-v0__meps__n_draws=10__s1")
+    held.path.mkdir(parents=True)
+    held.lock()
+    try:
+        partly = cli("sweep", str(combo), "--root", str(root))
+    finally:
+        held.unlock()
+    assert partly.returncode == 1, partly.stdout[-3000:] + partly.stderr[-3000:]
+    assert "6 runs selected (4 included from other specs), 4 finished, 2 to run" in partly.stdout
+    assert f"busy      meps_dist-LinearTarget-v0__meps__n_draws=10__s1 (pid {os.getpid()} on" in partly.stdout
+    assert partly.stdout.count("\ndone ") == 1 and "rerun once it ends" in partly.stdout
     done = cli("sweep", str(combo), "--root", str(root))
-    assert done.returncode == 0, done.stdout[-3000:] + done.stderr[-3000:]
-    assert "3 runs selected (2 included from other specs), 2 finished, 1 to run" in done.stdout
+    assert done.returncode == 0 and "1 to run" in done.stdout and done.stdout.count("\ndone ") == 1, done.stdout[-3000:]
+    assert "smoke/meps_dist-LinearTarget-v0__ars__s1" in cli("sweep", str(combo), "--root", str(root), "--dry-run",
+                                                             "--only", "smoke/*__ars__*").stdout
     reported = cli("report", str(combo), "-o", str(tmp_path / "combo"), "--root", str(root))
     assert reported.returncode == 0, reported.stderr
     rows = list(csv.DictReader(open(tmp_path / "combo" / "summary.csv")))
-    assert [row["run"] for row in rows] == ["meps n_draws=1 (smoke)", "meps n_draws=2"]
+    # the spec's algorithms in order, grid values as numbers (not the alphabet's 1, 10, 2)
+    assert [row["run"] for row in rows] == ["meps n_draws=1 (smoke)", "meps n_draws=2", "meps n_draws=10", "ars (smoke)"]
     smoke_meps = [float(per_seed[r.name]["final"]) for r in runs if r.algo == "meps"]
     assert float(rows[0]["final_mean"]) == pytest.approx(np.mean(smoke_meps), rel=1e-12)
     assert "Rows marked (smoke) are runs of smoke.toml" in (tmp_path / "combo" / "summary.md").read_text()

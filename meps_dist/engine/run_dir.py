@@ -1,6 +1,6 @@
 """A run's directory: config.json, metrics.jsonl, policy_final.npz and final_eval.json (and
 policy_last.npz when a run stops early). A directory holding a run is never overwritten unless
-asked."""
+asked, and one process at a time writes to it (LOCK, an advisory lock held while a run trains)."""
 
 from __future__ import annotations
 
@@ -8,6 +8,7 @@ import json
 import math
 import os
 import shutil
+import socket
 import time
 from pathlib import Path
 from typing import Any
@@ -23,6 +24,26 @@ POLICY_LAST = "policy_last.npz"
 FINAL_EVAL = "final_eval.json"
 CHECKPOINT_DIR = "checkpoints"
 RUN_FILES = (CONFIG, METRICS, POLICY_FINAL, POLICY_LAST, FINAL_EVAL, CHECKPOINT_DIR)
+LOCK = ".lock"  # flock()ed by the process training into the directory; says who holds it
+
+
+def lock_holder(path: str | Path) -> str | None:
+    """Who trains into run directory `path` now ("pid P on HOST since TIME"), or None."""
+    try:
+        import fcntl
+    except ImportError:  # no advisory locks on this platform
+        return None
+    lock = Path(path) / LOCK
+    if not lock.is_file():
+        return None
+    with open(lock, "a+") as fh:
+        try:
+            fcntl.flock(fh, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except OSError:
+            fh.seek(0)
+            return fh.read().strip() or "another process"
+        fcntl.flock(fh, fcntl.LOCK_UN)
+    return None
 
 
 def default_logdir(env_id: str, algo: str, seed: int) -> Path:
@@ -55,6 +76,34 @@ class RunDir:
     def __init__(self, path: Path):
         self.path = Path(path)
         self._metrics = None
+        self._lock = None
+
+    def lock(self) -> None:
+        """Take the directory's lock for the life of this process, or raise LogdirError naming the
+        process that trains into it (two writers would interleave their metrics and checkpoints)."""
+        try:
+            import fcntl
+        except ImportError:
+            return
+        fh = open(self.path / LOCK, "a+")
+        try:
+            fcntl.flock(fh, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except OSError:
+            fh.seek(0)
+            holder = fh.read().strip() or "another process"
+            fh.close()
+            raise LogdirError(f"{holder} is training into {str(self.path)!r}; wait for it to end, or choose another "
+                              f"--logdir") from None
+        fh.seek(0)
+        fh.truncate()
+        fh.write(f"pid {os.getpid()} on {socket.gethostname()} since {time.strftime('%Y-%m-%d %H:%M:%S')}\n")
+        fh.flush()
+        self._lock = fh  # released by unlock(), or when the process ends, however it ends
+
+    def unlock(self) -> None:
+        if self._lock is not None:
+            self._lock.close()  # closing the file releases the flock
+            self._lock = None
 
     @classmethod
     def prepare(cls, path: str | Path, overwrite: bool = False) -> "RunDir":

@@ -120,9 +120,9 @@ def mean_curves(runs: Sequence[RunData], run_labels: Sequence[str], x: str = "ep
 
 def plot_runs(runs: Sequence[RunData], out: str | Path, x: str = "episodes", smooth: int = 50,
               group_by: Sequence[str] = (), title: str | None = None, labels: Sequence[str] | None = None) -> Path:
-    """One panel per task, one line per label (algorithm and group_by values, or `labels`, one
-    per run, in the legend's order; tasks then in the runs' order): the mean over the runs with a
-    band of one std."""
+    """One panel per task, one line per label: the mean over the runs with a band of one std.
+    Labels are the algorithm and group_by values, panels and legends sorted; or `labels`, one per
+    run, and then panels and legends in the runs' order."""
     import matplotlib
 
     matplotlib.use("Agg")
