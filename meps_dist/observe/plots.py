@@ -85,6 +85,9 @@ def label_of(run: RunData, group_by: Sequence[str]) -> str:
     return " ".join([run.algo, *parts])
 
 
+LOG_X_RATIO = 20  # a panel whose lines end this far apart on x gets a log x axis
+
+
 @dataclass
 class MeanCurve:
     """What one line of a figure shows: the mean over runs of their smoothed eval curves, on a
@@ -137,13 +140,20 @@ def plot_runs(runs: Sequence[RunData], out: str | Path, x: str = "episodes", smo
     fig, axes = plt.subplots(1, len(tasks), figsize=(width, 3.8 + 0.3 * bool(title)), squeeze=False)
     lines = mean_curves(runs, run_labels, x, smooth)
     for ax, task in zip(axes[0], tasks):
-        for line in sorted((c for c in lines if c.task == task), key=lambda c: names.index(c.label)):
+        panel = sorted((c for c in lines if c.task == task), key=lambda c: names.index(c.label))
+        for line in panel:
             color = colors[line.label]
             ax.plot(line.x, line.mean, lw=1.4, color=color, label=f"{line.label} ({line.runs} seed{'s' if line.runs > 1 else ''})")
             if line.runs > 1:
                 ax.fill_between(line.x, line.mean - line.std, line.mean + line.std, color=color, alpha=0.2, lw=0)
+        ends = [float(c.x[-1]) for c in panel if c.x.size and c.x[-1] > 0]
+        # NOTE: runs of one budget can differ 100-fold in episodes (MEPS learns to fall on Hopper: 7
+        # steps an episode); on a linear axis the others would be squeezed against the left edge
+        log_x = len(ends) > 1 and max(ends) > LOG_X_RATIO * min(ends)
+        if log_x:
+            ax.set_xscale("log")
         ax.set_title(task)
-        ax.set_xlabel("episodes" if x == "episodes" else "environment steps")
+        ax.set_xlabel(("episodes" if x == "episodes" else "environment steps") + (" (log scale)" if log_x else ""))
         ax.set_ylabel(f"eval return (moving average, {smooth} it.)" if smooth > 1 else "eval return")
         ax.grid(alpha=0.3)
         ax.legend(fontsize=8)
