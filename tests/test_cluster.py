@@ -2,6 +2,7 @@
 training run and of a sweep."""
 
 import subprocess
+import time
 
 import pytest
 
@@ -28,13 +29,21 @@ def test_ray_job_submit_trains_on_a_loopback_head_node(tmp_path):
             return probe.returncode == 0
 
         wait_for(agent_ready, 120, "the Ray job agent")
+
+        def submit(*entrypoint):
+            # NOTE: `ray job list` can answer before the head's job agent takes jobs; on a loaded
+            # machine the first submit is then refused with "No available agent": try again
+            deadline = time.monotonic() + 120
+            while True:
+                done = subprocess.run([str(BIN / "ray"), "job", "submit", "--address", address, "--working-dir", str(REPO),
+                                       "--", *entrypoint], env=env, capture_output=True, text=True, timeout=600)
+                if "No available agent" not in done.stdout + done.stderr or time.monotonic() > deadline:
+                    return done
+                time.sleep(3)
+
         logdir = tmp_path / "run"
-        submitted = subprocess.run(
-            [str(BIN / "ray"), "job", "submit", "--address", address, "--working-dir", str(REPO), "--",
-             "meps-dist", "train", "--algo", "ars", "--env", "Swimmer-v5", "--iterations", "3",
-             "--set", "N=2", "--set", "b=2", "--executor", "ray", "--workers", "2", "--logdir", str(logdir)],
-            env=env, capture_output=True, text=True, timeout=600,
-        )
+        submitted = submit("meps-dist", "train", "--algo", "ars", "--env", "Swimmer-v5", "--iterations", "3",
+                           "--set", "N=2", "--set", "b=2", "--executor", "ray", "--workers", "2", "--logdir", str(logdir))
         assert submitted.returncode == 0, submitted.stdout[-3000:] + submitted.stderr[-3000:]
         assert "succeeded" in submitted.stdout + submitted.stderr
         assert "2 Ray workers" in submitted.stdout
@@ -45,11 +54,7 @@ def test_ray_job_submit_trains_on_a_loopback_head_node(tmp_path):
 
         # a whole experiment spec, submitted the same way: its runs share the job's cluster
         root = tmp_path / "runs"
-        swept = subprocess.run(
-            [str(BIN / "ray"), "job", "submit", "--address", address, "--working-dir", str(REPO), "--",
-             "meps-dist", "sweep", "experiments/specs/smoke.toml", "--root", str(root)],
-            env=env, capture_output=True, text=True, timeout=600,
-        )
+        swept = submit("meps-dist", "sweep", "experiments/specs/smoke.toml", "--root", str(root))
         assert swept.returncode == 0, swept.stdout[-3000:] + swept.stderr[-3000:]
         assert "(joined)" in swept.stdout and "2 run(s) at a time" in swept.stdout and swept.stdout.count("\ndone ") == 4
         for run in ("ars__s1", "ars__s2", "meps__s1", "meps__s2"):
