@@ -27,23 +27,32 @@ RUN_FILES = (CONFIG, METRICS, POLICY_FINAL, POLICY_LAST, FINAL_EVAL, CHECKPOINT_
 LOCK = ".lock"  # flock()ed by the process training into the directory; says who holds it
 
 
-def lock_holder(path: str | Path) -> str | None:
-    """Who trains into run directory `path` now ("pid P on HOST since TIME"), or None."""
+def _take_lock(path: Path):
+    """(the open lock file, now flock()ed, None), or (None, who holds it); (None, None) on a
+    platform without flock."""
     try:
         import fcntl
-    except ImportError:  # no advisory locks on this platform
+    except ImportError:
+        return None, None
+    fh = open(path / LOCK, "a+")
+    try:
+        fcntl.flock(fh, fcntl.LOCK_EX | fcntl.LOCK_NB)
+    except OSError:
+        fh.seek(0)
+        holder = fh.read().strip() or "another process"
+        fh.close()
+        return None, holder
+    return fh, None
+
+
+def lock_holder(path: str | Path) -> str | None:
+    """Who trains into run directory `path` now ("pid P on HOST since TIME"), or None."""
+    if not (Path(path) / LOCK).is_file():
         return None
-    lock = Path(path) / LOCK
-    if not lock.is_file():
-        return None
-    with open(lock, "a+") as fh:
-        try:
-            fcntl.flock(fh, fcntl.LOCK_EX | fcntl.LOCK_NB)
-        except OSError:
-            fh.seek(0)
-            return fh.read().strip() or "another process"
-        fcntl.flock(fh, fcntl.LOCK_UN)
-    return None
+    fh, holder = _take_lock(Path(path))
+    if fh is not None:
+        fh.close()
+    return holder
 
 
 def default_logdir(env_id: str, algo: str, seed: int) -> Path:
@@ -81,19 +90,12 @@ class RunDir:
     def lock(self) -> None:
         """Take the directory's lock for the life of this process, or raise LogdirError naming the
         process that trains into it (two writers would interleave their metrics and checkpoints)."""
-        try:
-            import fcntl
-        except ImportError:
-            return
-        fh = open(self.path / LOCK, "a+")
-        try:
-            fcntl.flock(fh, fcntl.LOCK_EX | fcntl.LOCK_NB)
-        except OSError:
-            fh.seek(0)
-            holder = fh.read().strip() or "another process"
-            fh.close()
+        fh, holder = _take_lock(self.path)
+        if holder:
             raise LogdirError(f"{holder} is training into {str(self.path)!r}; wait for it to end, or choose another "
-                              f"--logdir") from None
+                              f"--logdir")
+        if fh is None:
+            return
         fh.seek(0)
         fh.truncate()
         fh.write(f"pid {os.getpid()} on {socket.gethostname()} since {time.strftime('%Y-%m-%d %H:%M:%S')}\n")
