@@ -46,6 +46,7 @@ class RunResult:
     final: float | None  # mean eval return over the last FINAL_ITERATIONS evaluated iterations
     best: float | None
     episodes_to_threshold: int | None
+    rows: list  # the run's metrics, read once for the tables and the figure
 
 
 def threshold_of(env_id: str) -> float | None:
@@ -77,6 +78,7 @@ def collect(spec: Spec, root: Path) -> list[RunResult]:
             final=float(np.mean(returns[-FINAL_ITERATIONS:])) if returns else None,
             best=float(max(returns)) if returns else None,
             episodes_to_threshold=reached,
+            rows=rows,
         ))
     return out
 
@@ -194,7 +196,6 @@ def report(spec: Spec, root: Path, out: Path, command: str, say=print) -> dict[s
     _write_csv(paths["per_seed"], per_seed)
     _write_csv(paths["summary_csv"], summary)
     paths["summary_md"].write_text(markdown(spec, summary, command))
-    from meps_dist.engine.run_dir import read_metrics
     import json
 
     order = [(row["task"], row["run"]) for row in summary]
@@ -202,7 +203,7 @@ def report(spec: Spec, root: Path, out: Path, command: str, say=print) -> dict[s
     runs = []
     for r in ran:
         config = json.loads((r.run.logdir / "config.json").read_text())
-        runs.append(RunData(r.run.logdir, config, read_metrics(r.run.logdir)))
+        runs.append(RunData(r.run.logdir, config, r.rows))
     smooth = int(spec.plot.get("smooth", 50))
     x = str(spec.plot.get("x", "episodes"))
     labels = [r.label for r in ran]
