@@ -194,6 +194,7 @@ def load_spec(path: str | Path, _including: bool = True) -> Spec:
         raise bad(f"[plot] takes {sorted(PLOT_KEYS)}; got {sorted(plot) if isinstance(plot, dict) else plot!r}")
     if plot.get("x", "episodes") not in ("episodes", "timesteps"):
         raise bad(f"[plot] x is 'episodes' or 'timesteps', got {plot['x']!r}")
+    name = str(data.get("name") or path.stem)
     includes = []
     for item in data.get("include", []):
         if not isinstance(item, dict) or set(item) - INCLUDE_KEYS or "spec" not in item:
@@ -211,7 +212,7 @@ def load_spec(path: str | Path, _including: bool = True) -> Spec:
             other = load_spec(target, _including=False)
         except ConfigError as exc:
             raise bad(f"[[include]] of {item['spec']}: {exc}") from None
-        if other.name == str(data.get("name") or path.stem):
+        if other.name == name:
             raise bad(f"[[include]] of {item['spec']}: it has this spec's name {other.name!r}, so their runs would "
                       f"share one directory; give one of them another `name`")
         if not any(fnmatch.fnmatch(r.name, p) for r in other.own_runs(Path(".")) for p in only):
@@ -219,7 +220,7 @@ def load_spec(path: str | Path, _including: bool = True) -> Spec:
                       f"{other.own_runs(Path('.'))[0].name}")
         includes.append((other, only))
     spec = Spec(
-        name=str(data.get("name") or path.stem), path=path, description=str(data.get("description", "")),
+        name=name, path=path, description=str(data.get("description", "")),
         seeds=seeds, preset=data.get("preset"), budget=dict(budget), entries=entries, plot=dict(plot),
         includes=includes,
     )
