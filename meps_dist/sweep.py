@@ -318,7 +318,29 @@ class _Running:
     log: Any
     started: float
     status: str
+    start_steps: int = 0
     signalled: bool = False
+
+
+def _duration(seconds: float) -> str:
+    if seconds < 60:
+        return "under a minute"
+    if seconds < 5400:
+        return f"about {seconds / 60:.0f} min"
+    return f"about {seconds / 3600:.1f} h"
+
+
+def time_left(left: Sequence[tuple[str, int]], pace: dict[str, float], concurrent: int) -> str:
+    """How long the (task, steps still to run) in `left` take at `pace` (wall seconds per step of
+    a run, per task, measured on the runs this sweep finished, with `concurrent` runs sharing the
+    CPUs as they will). Tasks with no finished run yet are named, not guessed: a task's steps can
+    cost several times another's (Ant-v5 about 6 times HalfCheetah-v5's)."""
+    untimed = sorted({task for task, steps in left if steps > 0 and task not in pace})
+    seconds = sum(max(0, steps) * pace[task] for task, steps in left if task in pace) / max(1, concurrent)
+    if not untimed:
+        return f"{_duration(seconds)} left at this sweep's pace"
+    timed = f"{_duration(seconds)} for the timed tasks, plus " if seconds > 0 else ""
+    return f"{timed}{', '.join(untimed)}, not timed yet (no run of it finished in this sweep)"
 
 
 def _format_row(run: RunSpec, status: str, info: dict[str, Any], seconds: float | None) -> str:
@@ -370,6 +392,17 @@ def sweep(spec: Spec, root: Path, only: Sequence[str] = (), max_concurrent: int 
     busy: list[str] = []
     stop: list[int] = []
     previous = {}
+    pace: dict[str, list[float]] = {}  # task -> wall seconds per step of each run finished here
+
+    def progress() -> str:
+        left = [(r.env_id, r.timesteps - (run_summary(r)["timesteps"] if statuses[r.logdir] in ("resume", "extend") else 0))
+                for r in pending]
+        left += [(j.run.env_id, j.run.timesteps - run_summary(j.run)["timesteps"]) for j in running.values()]
+        rates = {task: sum(v) / len(v) for task, v in pace.items()}
+        done = len(todo) - len(pending) - len(running) - len(failed) - len(busy)
+        return (f"sweep: {done} of {len(todo)} done{f', {len(failed)} failed' if failed else ''}"
+                f"{f', {len(busy)} busy' if busy else ''}, {len(running)} running, {len(pending)} waiting; "
+                f"{time_left(left, rates, concurrent)}")
 
     def on_signal(signum, _frame):
         if not stop:
@@ -394,8 +427,10 @@ def sweep(spec: Spec, root: Path, only: Sequence[str] = (), max_concurrent: int 
                     continue
                 status = run_status(run)
                 run.logdir.mkdir(parents=True, exist_ok=True)
+                start_steps = 0
                 if status in ("resume", "extend"):
                     args = ["train", "--resume", str(run.logdir), "--timesteps", str(run.timesteps)]
+                    start_steps = run_summary(run)["timesteps"]
                 else:
                     args = ["train", *run.train_args(), "--overwrite"]
                 args += ["--executor", "ray", "--workers", str(workers_per_run), "--ray-address", gcs, "--quiet"]
@@ -403,7 +438,7 @@ def sweep(spec: Spec, root: Path, only: Sequence[str] = (), max_concurrent: int 
                 log.write(f"\n# {time.strftime('%Y-%m-%d %H:%M:%S')} sweep {spec.name}: meps-dist {' '.join(args)}\n")
                 log.flush()
                 process = subprocess.Popen(cli + args, stdout=log, stderr=subprocess.STDOUT, env=env, start_new_session=True)
-                running[process.pid] = _Running(run, process, log, time.monotonic(), status)
+                running[process.pid] = _Running(run, process, log, time.monotonic(), status, start_steps)
                 say(f"start     {run.display} ({status})")
             time.sleep(0.5)
             for pid, job in list(running.items()):
@@ -419,6 +454,10 @@ def sweep(spec: Spec, root: Path, only: Sequence[str] = (), max_concurrent: int 
                 seconds = time.monotonic() - job.started
                 if rc == 0:
                     say(_format_row(job.run, "done", info, seconds))
+                    if info["timesteps"] > job.start_steps:
+                        pace.setdefault(job.run.env_id, []).append(seconds / (info["timesteps"] - job.start_steps))
+                    if pending or running:
+                        say(progress())
                 elif stop:
                     say(_format_row(job.run, "stopped", info, seconds))
                 else:

@@ -102,6 +102,10 @@ def test_sweep_and_report_on_the_smoke_spec(tmp_path):
     assert done.returncode == 0, done.stdout[-3000:] + done.stderr[-3000:]
     assert "4 to run (1 resume from a checkpoint)" in done.stdout and "2 run(s) at a time" in done.stdout
     assert done.stdout.count("\ndone ") == 4
+    # after each finished run but the last: what is left, and how long it takes at this sweep's pace
+    progress = [line for line in done.stdout.splitlines() if line.startswith("sweep: ") and " waiting; " in line]
+    assert len(progress) == 3 and progress[0].startswith("sweep: 1 of 4 done, ")
+    assert all(line.endswith("left at this sweep's pace") for line in progress), progress
     for run in runs:
         rows = read_metrics(run.logdir)
         assert rows[-1]["timesteps"] >= run.timesteps > rows[-2]["timesteps"]
@@ -203,3 +207,17 @@ def test_a_signal_stops_the_sweep_and_a_rerun_resumes(tmp_path):
     assert "stopped   meps_dist-LinearTarget-v0__ars__s1" in out and "start     meps_dist-LinearTarget-v0__ars__s2" not in out
     dry = cli("sweep", str(spec), "--root", str(root), "--dry-run")
     assert dry.returncode == 0 and "2 to run (1 resume from a checkpoint)" in dry.stdout, dry.stdout + dry.stderr
+
+
+def test_time_left_is_measured_per_task_and_names_the_tasks_not_timed_yet():
+    from meps_dist.sweep import time_left
+
+    pace = {"HalfCheetah-v5": 1 / 8000, "Hopper-v5": 1 / 4000}  # wall seconds per step of a run
+    # 2 runs at a time: 4 HalfCheetah runs of 5M steps and 1 Hopper run of 3M = (2500 + 750) s / 2
+    left = [("HalfCheetah-v5", 5_000_000)] * 4 + [("Hopper-v5", 3_000_000)]
+    assert time_left(left, pace, 2) == "about 27 min left at this sweep's pace"
+    assert time_left(left * 4, pace, 1) == "about 3.6 h left at this sweep's pace"
+    assert time_left([("Hopper-v5", 100), ("Hopper-v5", -50)], pace, 2) == "under a minute left at this sweep's pace"
+    assert time_left(left + [("Ant-v5", 3_000_000)], pace, 2) == (
+        "about 27 min for the timed tasks, plus Ant-v5, not timed yet (no run of it finished in this sweep)")
+    assert time_left([("Ant-v5", 3_000_000)], {}, 2).startswith("Ant-v5, not timed yet")
