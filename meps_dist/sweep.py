@@ -331,16 +331,19 @@ def _duration(seconds: float) -> str:
 
 
 def time_left(left: Sequence[tuple[str, int]], pace: dict[str, float], concurrent: int) -> str:
-    """How long the (task, steps still to run) in `left` take at `pace` (wall seconds per step of
-    a run, per task, measured on the runs this sweep finished, with `concurrent` runs sharing the
-    CPUs as they will). Tasks with no finished run yet are named, not guessed: a task's steps can
-    cost several times another's (Ant-v5 about 6 times HalfCheetah-v5's)."""
-    untimed = sorted({task for task, steps in left if steps > 0 and task not in pace})
-    seconds = sum(max(0, steps) * pace[task] for task, steps in left if task in pace) / max(1, concurrent)
+    """How long the runs in `left` (task, steps still to run) take at `pace` (wall seconds per step
+    of a run, per task, measured on the runs this sweep finished, with `concurrent` runs sharing
+    the CPUs as they will): the total over `concurrent` slots, and at least the longest run, which
+    no slot shares. Tasks with no finished run yet are named, not guessed: a task's steps can cost
+    several times another's (Ant-v5 about 6 times HalfCheetah-v5's)."""
+    untimed = list(dict.fromkeys(task for task, steps in left if steps > 0 and task not in pace))
+    each = [max(0, steps) * pace[task] for task, steps in left if task in pace]
+    seconds = max(sum(each) / max(1, concurrent), max(each, default=0.0))
     if not untimed:
         return f"{_duration(seconds)} left at this sweep's pace"
     timed = f"{_duration(seconds)} for the timed tasks, plus " if seconds > 0 else ""
-    return f"{timed}{', '.join(untimed)}, not timed yet (no run of it finished in this sweep)"
+    them = "it" if len(untimed) == 1 else "them"
+    return f"{timed}{', '.join(untimed)}, not timed yet (no run of {them} finished in this sweep)"
 
 
 def _format_row(run: RunSpec, status: str, info: dict[str, Any], seconds: float | None) -> str:
@@ -388,21 +391,21 @@ def sweep(spec: Spec, root: Path, only: Sequence[str] = (), max_concurrent: int 
     cli = [sys.executable, "-m", "meps_dist.cli"]
     pending = list(todo)
     running: dict[int, _Running] = {}
+    done: list[str] = []
     failed: list[str] = []
     busy: list[str] = []
     stop: list[int] = []
     previous = {}
-    pace: dict[str, list[float]] = {}  # task -> wall seconds per step of each run finished here
+    timed: dict[str, list[float]] = {}  # task -> [wall seconds, steps] of the runs finished here
 
     def progress() -> str:
-        left = [(r.env_id, r.timesteps - (run_summary(r)["timesteps"] if statuses[r.logdir] in ("resume", "extend") else 0))
-                for r in pending]
-        left += [(j.run.env_id, j.run.timesteps - run_summary(j.run)["timesteps"]) for j in running.values()]
-        rates = {task: sum(v) / len(v) for task, v in pace.items()}
-        done = len(todo) - len(pending) - len(running) - len(failed) - len(busy)
-        return (f"sweep: {done} of {len(todo)} done{f', {len(failed)} failed' if failed else ''}"
+        left = [(j.run.env_id, j.run.timesteps - run_summary(j.run)["timesteps"]) for j in running.values()]
+        left += [(r.env_id, r.timesteps - (run_summary(r)["timesteps"] if statuses[r.logdir] in ("resume", "extend") else 0))
+                 for r in pending]
+        pace = {task: seconds / steps for task, (seconds, steps) in timed.items()}
+        return (f"sweep: {len(done)} of {len(todo)} done{f', {len(failed)} failed' if failed else ''}"
                 f"{f', {len(busy)} busy' if busy else ''}, {len(running)} running, {len(pending)} waiting; "
-                f"{time_left(left, rates, concurrent)}")
+                f"{time_left(left, pace, concurrent)}")
 
     def on_signal(signum, _frame):
         if not stop:
@@ -426,6 +429,10 @@ def sweep(spec: Spec, root: Path, only: Sequence[str] = (), max_concurrent: int 
                     say(f"busy      {run.display} ({holder} is training it; left alone)")
                     continue
                 status = run_status(run)
+                if status == "finished":  # another process finished it since the sweep looked: keep it
+                    done.append(run.display)
+                    say(f"finished  {run.display} (by another process since this sweep started; left alone)")
+                    continue
                 run.logdir.mkdir(parents=True, exist_ok=True)
                 start_steps = 0
                 if status in ("resume", "extend"):
@@ -453,11 +460,12 @@ def sweep(spec: Spec, root: Path, only: Sequence[str] = (), max_concurrent: int 
                 info = run_summary(job.run)
                 seconds = time.monotonic() - job.started
                 if rc == 0:
+                    done.append(job.run.display)
                     say(_format_row(job.run, "done", info, seconds))
-                    if info["timesteps"] > job.start_steps:
-                        pace.setdefault(job.run.env_id, []).append(seconds / (info["timesteps"] - job.start_steps))
-                    if pending or running:
-                        say(progress())
+                    if info["timesteps"] > job.start_steps:  # the pace: total seconds over total steps, per task
+                        total = timed.setdefault(job.run.env_id, [0.0, 0])
+                        total[0] += seconds
+                        total[1] += info["timesteps"] - job.start_steps
                 elif stop:
                     say(_format_row(job.run, "stopped", info, seconds))
                 else:
@@ -465,6 +473,8 @@ def sweep(spec: Spec, root: Path, only: Sequence[str] = (), max_concurrent: int 
                     tail = (job.run.logdir / "train.log").read_text().strip().splitlines()[-3:]
                     say(_format_row(job.run, "failed", info, seconds) + f"  (exit {rc}; {job.run.logdir / 'train.log'}: "
                         + " / ".join(tail) + ")")
+                if not stop and (pending or running):
+                    say(progress())
     finally:
         for sig, handler in previous.items():
             signal.signal(sig, handler)

@@ -104,7 +104,7 @@ def test_sweep_and_report_on_the_smoke_spec(tmp_path):
     assert done.stdout.count("\ndone ") == 4
     # after each finished run but the last: what is left, and how long it takes at this sweep's pace
     progress = [line for line in done.stdout.splitlines() if line.startswith("sweep: ") and " waiting; " in line]
-    assert len(progress) == 3 and progress[0].startswith("sweep: 1 of 4 done, ")
+    assert [line.split(",")[0] for line in progress] == [f"sweep: {n} of 4 done" for n in (1, 2, 3)], progress
     assert all(line.endswith("left at this sweep's pace") for line in progress), progress
     for run in runs:
         rows = read_metrics(run.logdir)
@@ -205,6 +205,7 @@ def test_a_signal_stops_the_sweep_and_a_rerun_resumes(tmp_path):
             proc.wait()
     assert proc.returncode == 128 + signal.SIGINT, out[-3000:]
     assert "stopped   meps_dist-LinearTarget-v0__ars__s1" in out and "start     meps_dist-LinearTarget-v0__ars__s2" not in out
+    assert "left at this sweep's pace" not in out.split("stopping the running runs")[1]  # nothing more will run
     dry = cli("sweep", str(spec), "--root", str(root), "--dry-run")
     assert dry.returncode == 0 and "2 to run (1 resume from a checkpoint)" in dry.stdout, dry.stdout + dry.stderr
 
@@ -220,4 +221,35 @@ def test_time_left_is_measured_per_task_and_names_the_tasks_not_timed_yet():
     assert time_left([("Hopper-v5", 100), ("Hopper-v5", -50)], pace, 2) == "under a minute left at this sweep's pace"
     assert time_left(left + [("Ant-v5", 3_000_000)], pace, 2) == (
         "about 27 min for the timed tasks, plus Ant-v5, not timed yet (no run of it finished in this sweep)")
-    assert time_left([("Ant-v5", 3_000_000)], {}, 2).startswith("Ant-v5, not timed yet")
+    assert time_left([("Ant-v5", 3_000_000)], {}, 2) == "Ant-v5, not timed yet (no run of it finished in this sweep)"
+    assert time_left([("Ant-v5", 1), ("Walker2d-v5", 1), ("Ant-v5", 1)], {}, 2).startswith("Ant-v5, Walker2d-v5, not "
+                                                                                         "timed yet (no run of them")
+    # the last run alone on 2 slots takes its own time, not half of it
+    assert time_left([("Ant-v5", 3_000_000)], {"Ant-v5": 1 / 2500}, 2) == "about 20 min left at this sweep's pace"
+
+
+def test_a_run_another_process_finished_meanwhile_is_kept_not_retrained(tmp_path, monkeypatch):
+    """The sweep looks at every run's state when it starts; a run that another process (a sweep of
+    a spec that includes it, say) finishes before this sweep reaches it must not be retrained with
+    --overwrite, which would delete the finished run."""
+    import meps_dist.sweep as sweep_module
+
+    spec_file = tmp_path / "two.toml"
+    spec_file.write_text('name = "two"\nseeds = [1, 2]\n[budget]\n"meps_dist/LinearTarget-v0" = 1000\n[[runs]]\nalgo = "ars"\n')
+    spec = load_spec(spec_file)
+    looked: list[str] = []
+
+    def status(run):  # not started when the sweep starts, finished by someone else when it gets there
+        looked.append(run.name)
+        return "new" if looked.count(run.name) == 1 else "finished"
+
+    def no_train(*args, **kwargs):
+        raise AssertionError(f"the sweep started a run it should have left alone: {args}")
+
+    monkeypatch.setattr(sweep_module, "run_status", status)
+    monkeypatch.setattr(sweep_module, "_cluster", lambda address, say: ("127.0.0.1:1", 2, False))
+    monkeypatch.setattr(sweep_module.subprocess, "Popen", no_train)
+    said: list[str] = []
+    assert sweep_module.sweep(spec, tmp_path / "runs", say=said.append) == 0
+    kept = [line for line in said if line.startswith("finished  ") and "by another process" in line]
+    assert len(kept) == 2, said
