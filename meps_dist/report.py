@@ -120,7 +120,8 @@ def summarize(results: Sequence[RunResult]) -> list[dict[str, Any]]:
             "budget_steps": members[0].run.timesteps,
             "mean_steps": int(np.mean([m.timesteps for m in ran])) if ran else None,
             "final_mean": float(finals.mean()) if ran else None,
-            "final_std": float(finals.std()) if ran else None,  # across seeds (numpy's population std)
+            # across seeds (numpy's population std); one seed has no spread to measure, not a spread of 0
+            "final_std": float(finals.std()) if len(ran) >= 2 else None,
             "final_min": float(finals.min()) if ran else None,
             "final_max": float(finals.max()) if ran else None,
             "best": float(max(m.best for m in ran)) if ran else None,
@@ -156,7 +157,7 @@ def markdown(spec: Spec, summary: Sequence[dict[str, Any]], command: str) -> str
         f"Written by `{command}` from the runs' metrics.jsonl, over the seeds whose runs finished their "
         f"budget (partial runs are counted, not used). *final*: mean eval return of a seed's last "
         f"{FINAL_ITERATIONS} iterations, then mean and std over seeds (the std across seeds is the stability "
-        f"measure); *best*: the highest eval return of any seed at any iteration; *threshold*: the ARS paper's, "
+        f"measure; none for one seed); *best*: the highest eval return of any seed at any iteration; *threshold*: the ARS paper's, "
         f"with the median episodes the seeds that reached it took. Per-run numbers: per_seed.csv."
         + "".join(f" Rows marked ({other.name}) are runs of {other.path.name}, which this spec includes ({', '.join(only)})."
                   for other, only in spec.includes),

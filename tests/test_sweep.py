@@ -177,6 +177,10 @@ def test_sweep_and_report_on_the_smoke_spec(tmp_path):
     rows = list(csv.DictReader(open(tmp_path / "combo" / "summary.csv")))
     # the spec's algorithms in order, grid values as numbers (not the alphabet's 1, 10, 2)
     assert [row["run"] for row in rows] == ["meps n_draws=1 (smoke)", "meps n_draws=2", "meps n_draws=10", "ars (smoke)"]
+    # one seed has no across-seed std (the stability measure): blank, not 0
+    assert [row["final_std"] == "" for row in rows] == [False, True, True, False]
+    md_row = next(line for line in (tmp_path / "combo" / "summary.md").read_text().splitlines() if "| meps n_draws=2 |" in line)
+    assert md_row.split(" | ")[5] == "-", md_row  # the final std column
     smoke_meps = [float(per_seed[r.name]["final"]) for r in runs if r.algo == "meps"]
     assert float(rows[0]["final_mean"]) == pytest.approx(np.mean(smoke_meps), rel=1e-12)
     assert "Rows marked (smoke) are runs of smoke.toml" in (tmp_path / "combo" / "summary.md").read_text()
