@@ -85,7 +85,7 @@ def label_of(run: RunData, group_by: Sequence[str]) -> str:
     return " ".join([run.algo, *parts])
 
 
-LOG_X_RATIO = 20  # a panel whose lines end this far apart on x gets a log x axis
+LOG_X_RATIO = 8  # a panel whose lines end this far apart on x gets a log x axis (MEPS on Ant: 10x ARS)
 
 
 @dataclass
