@@ -330,14 +330,22 @@ def _duration(seconds: float) -> str:
     return f"about {seconds / 3600:.1f} h"
 
 
-def time_left(left: Sequence[tuple[str, int]], pace: dict[str, float], concurrent: int) -> str:
-    """How long the runs in `left` (task, steps still to run) take at `pace` (wall seconds per step
-    of a run, per task, measured on the runs this sweep finished, with `concurrent` runs sharing
-    the CPUs as they will): the total over `concurrent` slots, and at least the longest run, which
-    no slot shares. Tasks with no finished run yet are named, not guessed: a task's steps can cost
-    several times another's (Ant-v5 about 6 times HalfCheetah-v5's)."""
-    untimed = list(dict.fromkeys(task for task, steps in left if steps > 0 and task not in pace))
-    each = [max(0, steps) * pace[task] for task, steps in left if task in pace]
+def time_left(left: Sequence[tuple[str, str, int]], timed: dict[tuple[str, str], Sequence[float]], concurrent: int) -> str:
+    """How long the runs in `left` (task, algorithm, steps still to run) take at the pace of the
+    runs this sweep finished, `timed` ((task, algorithm) -> their total wall seconds and steps, with
+    `concurrent` runs sharing the CPUs as they will): the total over `concurrent` slots, and at
+    least the longest run, which no slot shares. A run's pace is its algorithm's on its task (CMA-ES
+    steps Ant-v5 a third slower than ARS), else its task's over the algorithms timed. Tasks with no
+    finished run yet are named, not guessed: a task's steps can cost several times another's
+    (Ant-v5 about 6 times HalfCheetah-v5's)."""
+    per_task: dict[str, list[float]] = {}
+    for (task, _), (seconds, steps) in timed.items():
+        total = per_task.setdefault(task, [0.0, 0.0])
+        total[0] += seconds
+        total[1] += steps
+    pace = {key: seconds / steps for key, (seconds, steps) in [*timed.items(), *per_task.items()]}
+    untimed = list(dict.fromkeys(task for task, _, steps in left if steps > 0 and task not in pace))
+    each = [max(0, steps) * pace.get((task, algo), pace[task]) for task, algo, steps in left if task in pace]
     seconds = max(sum(each) / max(1, concurrent), max(each, default=0.0))
     if not untimed:
         return f"{_duration(seconds)} left at this sweep's pace"
@@ -396,16 +404,15 @@ def sweep(spec: Spec, root: Path, only: Sequence[str] = (), max_concurrent: int 
     busy: list[str] = []
     stop: list[int] = []
     previous = {}
-    timed: dict[str, list[float]] = {}  # task -> [wall seconds, steps] of the runs finished here
+    timed: dict[tuple[str, str], list[float]] = {}  # (task, algo) -> [wall seconds, steps] of the runs finished here
 
     def progress() -> str:
-        left = [(j.run.env_id, j.run.timesteps - run_summary(j.run)["timesteps"]) for j in running.values()]
-        left += [(r.env_id, r.timesteps - (run_summary(r)["timesteps"] if statuses[r.logdir] in ("resume", "extend") else 0))
+        left = [(j.run.env_id, j.run.algo, j.run.timesteps - run_summary(j.run)["timesteps"]) for j in running.values()]
+        left += [(r.env_id, r.algo, r.timesteps - (run_summary(r)["timesteps"] if statuses[r.logdir] in ("resume", "extend") else 0))
                  for r in pending]
-        pace = {task: seconds / steps for task, (seconds, steps) in timed.items()}
         return (f"sweep: {len(done)} of {len(todo)} done{f', {len(failed)} failed' if failed else ''}"
                 f"{f', {len(busy)} busy' if busy else ''}, {len(running)} running, {len(pending)} waiting; "
-                f"{time_left(left, pace, concurrent)}")
+                f"{time_left(left, timed, concurrent)}")
 
     def on_signal(signum, _frame):
         if not stop:
@@ -462,8 +469,8 @@ def sweep(spec: Spec, root: Path, only: Sequence[str] = (), max_concurrent: int 
                 if rc == 0:
                     done.append(job.run.display)
                     say(_format_row(job.run, "done", info, seconds))
-                    if info["timesteps"] > job.start_steps:  # the pace: total seconds over total steps, per task
-                        total = timed.setdefault(job.run.env_id, [0.0, 0])
+                    if info["timesteps"] > job.start_steps:  # the pace: total seconds over total steps
+                        total = timed.setdefault((job.run.env_id, job.run.algo), [0.0, 0])
                         total[0] += seconds
                         total[1] += info["timesteps"] - job.start_steps
                 elif stop:

@@ -214,22 +214,29 @@ def test_a_signal_stops_the_sweep_and_a_rerun_resumes(tmp_path):
     assert dry.returncode == 0 and "2 to run (1 resume from a checkpoint)" in dry.stdout, dry.stdout + dry.stderr
 
 
-def test_time_left_is_measured_per_task_and_names_the_tasks_not_timed_yet():
+def test_time_left_is_measured_per_task_and_algorithm_and_names_the_tasks_not_timed_yet():
     from meps_dist.sweep import time_left
 
-    pace = {"HalfCheetah-v5": 1 / 8000, "Hopper-v5": 1 / 4000}  # wall seconds per step of a run
+    # (task, algo) -> wall seconds and steps of the runs finished: ARS steps HalfCheetah at 8000/s, Hopper at 4000/s
+    timed = {("HalfCheetah-v5", "ars"): (625.0, 5_000_000), ("Hopper-v5", "ars"): (750.0, 3_000_000)}
     # 2 runs at a time: 4 HalfCheetah runs of 5M steps and 1 Hopper run of 3M = (2500 + 750) s / 2
-    left = [("HalfCheetah-v5", 5_000_000)] * 4 + [("Hopper-v5", 3_000_000)]
-    assert time_left(left, pace, 2) == "about 27 min left at this sweep's pace"
-    assert time_left(left * 4, pace, 1) == "about 3.6 h left at this sweep's pace"
-    assert time_left([("Hopper-v5", 100), ("Hopper-v5", -50)], pace, 2) == "under a minute left at this sweep's pace"
-    assert time_left(left + [("Ant-v5", 3_000_000)], pace, 2) == (
+    left = [("HalfCheetah-v5", "ars", 5_000_000)] * 4 + [("Hopper-v5", "ars", 3_000_000)]
+    assert time_left(left, timed, 2) == "about 27 min left at this sweep's pace"
+    assert time_left(left * 4, timed, 1) == "about 3.6 h left at this sweep's pace"
+    assert time_left([("Hopper-v5", "ars", 100), ("Hopper-v5", "ars", -50)], timed, 2) == "under a minute left at this sweep's pace"
+    assert time_left(left + [("Ant-v5", "ars", 3_000_000)], timed, 2) == (
         "about 27 min for the timed tasks, plus Ant-v5, not timed yet (no run of it finished in this sweep)")
-    assert time_left([("Ant-v5", 3_000_000)], {}, 2) == "Ant-v5, not timed yet (no run of it finished in this sweep)"
-    assert time_left([("Ant-v5", 1), ("Walker2d-v5", 1), ("Ant-v5", 1)], {}, 2).startswith("Ant-v5, Walker2d-v5, not "
-                                                                                         "timed yet (no run of them")
+    assert time_left([("Ant-v5", "ars", 3_000_000)], {}, 2) == "Ant-v5, not timed yet (no run of it finished in this sweep)"
+    assert time_left([("Ant-v5", "ars", 1), ("Walker2d-v5", "ars", 1), ("Ant-v5", "meps", 1)], {}, 2).startswith(
+        "Ant-v5, Walker2d-v5, not timed yet (no run of them")
     # the last run alone on 2 slots takes its own time, not half of it
-    assert time_left([("Ant-v5", 3_000_000)], {"Ant-v5": 1 / 2500}, 2) == "about 20 min left at this sweep's pace"
+    assert time_left([("Ant-v5", "ars", 3_000_000)], {("Ant-v5", "ars"): (1200.0, 3_000_000)}, 2) == (
+        "about 20 min left at this sweep's pace")
+    # each algorithm at its own pace on a task; one not timed yet at the task's pace over the timed ones
+    ant = {("Ant-v5", "ars"): (1200.0, 3_000_000), ("Ant-v5", "cmaes"): (1800.0, 3_000_000)}
+    assert time_left([("Ant-v5", "cmaes", 3_000_000)], ant, 2) == "about 30 min left at this sweep's pace"
+    assert time_left([("Ant-v5", "ars", 3_000_000)], ant, 2) == "about 20 min left at this sweep's pace"
+    assert time_left([("Ant-v5", "meps", 3_000_000)], ant, 2) == "about 25 min left at this sweep's pace"
 
 
 def test_a_run_another_process_finished_meanwhile_is_kept_not_retrained(tmp_path, monkeypatch):
