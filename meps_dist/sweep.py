@@ -349,9 +349,9 @@ def time_left(left: Sequence[tuple[str, str, int]], timed: dict[tuple[str, str],
     seconds = max(sum(each) / max(1, concurrent), max(each, default=0.0))
     if not untimed:
         return f"{_duration(seconds)} left at this sweep's pace"
-    timed = f"{_duration(seconds)} for the timed tasks, plus " if seconds > 0 else ""
+    known = f"{_duration(seconds)} for the timed tasks, plus " if seconds > 0 else ""
     them = "it" if len(untimed) == 1 else "them"
-    return f"{timed}{', '.join(untimed)}, not timed yet (no run of {them} finished in this sweep)"
+    return f"{known}{', '.join(untimed)}, not timed yet (no run of {them} finished in this sweep)"
 
 
 def _format_row(run: RunSpec, status: str, info: dict[str, Any], seconds: float | None) -> str:
