@@ -445,11 +445,11 @@ def cmd_report(args: argparse.Namespace) -> int:
 def cmd_presets(args: argparse.Namespace) -> int:
     from meps_dist.presets import list_presets
 
-    for preset, algo, family, values in list_presets():
+    for preset, algo, family, values, source in list_presets():
         if args.algo and algo != args.algo:
             continue
         body = "  ".join(f"{k}={v}" for k, v in values.items())
-        print(f"{preset:6s} {algo:6s} {family:12s} {body}")
+        print(f"{preset:7s} {algo:6s} {family:12s} {body}" + (f"  [{source}]" if source else ""))
     return 0
 
 

@@ -76,6 +76,11 @@ class RunConfig:
     noise_table_size: int = doc_field(25_000_000, "float32 entries in the shared noise table (100 MB)")
     noise_seed: int = doc_field(12345, "seed of the shared noise table (independent of the run seed)")
     clip_actions: bool = doc_field(True, "clip actions into the task's action bounds before stepping")
+    obs_std_floor: float = doc_field(
+        1e-8,
+        "the normaliser divides by max(std, this); features whose std is below 1e-8 are constant and "
+        "normalised to 0 (the MEPS authors' code floors the variance at 1e-2: 0.1)",
+    )
     max_episode_steps: int | None = doc_field(None, "episode time limit; default: the task's own")
     rollout_backend: str = doc_field(
         "auto",
@@ -107,6 +112,7 @@ class RunConfig:
         require(self.eval_every >= 1, "eval_every", self.eval_every, "an integer >= 1")
         require(self.noise_table_size >= 1, "noise_table_size", self.noise_table_size, "an integer >= 1")
         require(self.noise_seed >= 0, "noise_seed", self.noise_seed, "an integer >= 0")
+        require(0 < self.obs_std_floor < float("inf"), "obs_std_floor", self.obs_std_floor, "a finite number > 0")
         if self.max_episode_steps is not None:
             require(self.max_episode_steps >= 1, "max_episode_steps", self.max_episode_steps, "an integer >= 1")
         require_choice("nan_policy", self.nan_policy, ("stop", "skip"))
@@ -131,6 +137,7 @@ RUN_SETTABLE = (
     "noise_table_size",
     "noise_seed",
     "clip_actions",
+    "obs_std_floor",
     "max_episode_steps",
     "rollout_backend",
     "nan_policy",

@@ -1,9 +1,14 @@
 """Hyperparameter presets, keyed by preset name, algorithm and task family.
 
 `paper`: for meps, ves and cmaes the MEPS paper's Tables II, III and IV; for ars the ARS paper's
-per-task hyperparameters (Mania et al. 2018), which the MEPS paper says it used. The task family
-is the id without its version ("HalfCheetah-v5" -> "HalfCheetah"): the paper ran the retired -v2
-tasks, and v5 is their maintained successor.
+per-task hyperparameters (Mania et al. 2018), which the MEPS paper says it used.
+`authors`: what the MEPS authors' public scripts ran (shilx001/max_entropy_evolution_policy_search,
+commit ce108ad, January 2020), for meps and their ARS baseline; `SOURCES` names the file of each.
+The task family is the id without its version ("HalfCheetah-v5" -> "HalfCheetah"): the paper ran
+the retired -v2 tasks, and v5 is their maintained successor.
+
+A preset may also hold run settings (RunConfig fields such as obs_std_floor); build_configs
+routes each key to the config it belongs to.
 """
 
 from __future__ import annotations
@@ -29,6 +34,30 @@ def _cmaes(lr, population, initial, weight_decay):
 
 def _ars(variant, lr, n, b, sigma, shift):
     return dict(variant=variant, lr=lr, n_directions=n, top_b=b, sigma=sigma, reward_shift=shift)
+
+
+def _meps_authors(lr, n, b, sigma, alpha, draws_divisor, v):
+    """The authors' max_ent_ARS.py: the scalar entropy term log(v^2 s's) summed per step, the step
+    lr / (b * 100) with a constant 100 in place of delta_R, and a normaliser whose variance is
+    floored at 1e-2 (std >= 0.1). NOTE: their M-draw loop never resets `done`, so only the first
+    draw runs, and G is divided by M: that is M = 1 with the step divided by 100 * M, which is how
+    it is expressed here (`draws_divisor` is their M). Two behaviours are not replicated: their
+    normaliser updates at every step inside the rollouts (ours is frozen within an iteration, which
+    a seed that fixes a run at any worker count needs), and their Ant-v2 observes 111 numbers, v5's
+    105."""
+    return dict(
+        lr=lr, n_directions=n, top_b=b, sigma=sigma, alpha=alpha, n_draws=1, policy_std=v, entropy="eq19_scalar",
+        entropy_baseline="none", step_scale="fixed", fixed_delta_R=100.0 * draws_divisor, reward_shift=0.0,
+        obs_std_floor=0.1,
+    )
+
+
+def _ars_authors(lr, n, b, sigma):
+    """The authors' ARS.py: normalised observations, the top b directions, no survival-reward
+    shift. NOTE: their delta_R is the std of all 2N returns, ours (as the ARS paper's code) that of
+    the 2b kept; their normaliser also updates during the evaluation episode."""
+    return dict(variant="V2-t" if b < n else "V2", lr=lr, n_directions=n, top_b=b, sigma=sigma, reward_shift=0.0,
+                obs_std_floor=0.1)
 
 
 PRESETS: dict[str, dict[str, dict[str, dict[str, Any]]]] = {
@@ -64,6 +93,37 @@ PRESETS: dict[str, dict[str, dict[str, dict[str, Any]]]] = {
             "Humanoid": _ars("V2", 0.02, 230, 230, 0.0075, 5.0),
         },
     },
+    "authors": {
+        # lr, N, b, sigma, alpha, the script's M (see _meps_authors), v
+        "meps": {
+            "HalfCheetah": _meps_authors(0.01, 16, 8, 0.03, 1.0, 4, 0.02),
+            "Swimmer": _meps_authors(0.02, 8, 4, 0.035, 0.01, 4, 0.01),
+            "Hopper": _meps_authors(0.02, 16, 4, 0.03, 0.1, 1, 0.02),
+            "Ant": _meps_authors(0.015, 40, 20, 0.03, 0.1, 2, 0.01),
+        },
+        # lr, N, b, sigma
+        "ars": {
+            "HalfCheetah": _ars_authors(0.03, 32, 4, 0.03),
+            "Swimmer": _ars_authors(0.02, 1, 1, 0.01),
+            "Hopper": _ars_authors(0.01, 8, 4, 0.025),
+            "Ant": _ars_authors(0.01, 60, 20, 0.015),
+        },
+    },
+}
+
+# Where each preset's values come from (`meps-dist presets` prints it).
+AUTHORS_REPO = "shilx001/max_entropy_evolution_policy_search@ce108ad"
+SOURCES: dict[str, dict[str, dict[str, str]]] = {
+    "paper": {
+        "meps": {family: "MEPS paper, Table II" for family in PAPER_TASKS},
+        "ves": {family: "MEPS paper, Table III" for family in PAPER_TASKS},
+        "cmaes": {family: "MEPS paper, Table IV" for family in PAPER_TASKS},
+        "ars": {family: "ARS paper (Mania et al. 2018)" for family in PRESETS["paper"]["ars"]},
+    },
+    "authors": {
+        "meps": {family: f"{AUTHORS_REPO}:{family.lower()}_meARS.py" for family in PAPER_TASKS},
+        "ars": {family: f"{AUTHORS_REPO}:{family.lower()}_ars.py" for family in PAPER_TASKS},
+    },
 }
 
 
@@ -88,10 +148,10 @@ def preset_values(preset: str, algo: str, env_id: str) -> dict[str, Any]:
     return dict(by_task[family])
 
 
-def list_presets() -> list[tuple[str, str, str, dict[str, Any]]]:
-    """(preset, algo, task family, values) rows for `meps-dist presets`."""
+def list_presets() -> list[tuple[str, str, str, dict[str, Any], str]]:
+    """(preset, algo, task family, values, source) rows for `meps-dist presets`."""
     return [
-        (name, algo, family, values)
+        (name, algo, family, values, SOURCES.get(name, {}).get(algo, {}).get(family, ""))
         for name, algos in PRESETS.items()
         for algo, tasks in algos.items()
         for family, values in tasks.items()

@@ -12,6 +12,8 @@ A spec is a small TOML file (experiments/specs/*.toml):
     algo = "meps"
     set = { max_episode_steps = 500 }   # optional fixed --set overrides
     grid = { alpha = [0, 0.1] }         # optional: one run per value (per combination)
+    preset = "authors"                  # optional: this entry's preset instead of the spec's
+    tasks = ["Hopper-v5"]               # optional: only these of the budget's tasks
     [[include]]                         # optional: runs of another spec that belong here too
     spec = "fig2.toml"                  # (relative to this spec), e.g. a grid value that is the
     only = ["HalfCheetah-v5__meps__*"]  # preset, run once there; they keep their own logdirs
@@ -48,11 +50,12 @@ from meps_dist.errors import ConfigError, MepsError
 SPEC_KEYS = {"name", "description", "seeds", "preset", "budget", "runs", "include", "plot", "root"}
 INCLUDE_KEYS = {"spec", "only"}
 PLOT_KEYS = {"x", "smooth", "title"}
-RUN_KEYS = {"algo", "set", "grid", "label"}
+RUN_KEYS = {"algo", "set", "grid", "label", "preset", "tasks"}
 
 
 def _format_value(value: Any) -> str:
-    return repr(value) if isinstance(value, str) else str(value)
+    """A TOML value as `--set` takes it: booleans as true/false, strings as they are."""
+    return str(value).lower() if isinstance(value, bool) else str(value)
 
 
 @dataclass(frozen=True)
@@ -120,6 +123,9 @@ class Spec:
         out = []
         for env_id, timesteps in self.budget.items():
             for entry in self.entries:
+                if env_id not in entry.get("tasks", [env_id]):
+                    continue
+                preset = entry.get("preset", self.preset)
                 fixed = [f"{k}={_format_value(v)}" for k, v in entry.get("set", {}).items()]
                 grid = entry.get("grid", {})
                 keys = list(grid)
@@ -133,7 +139,7 @@ class Spec:
                         out.append(RunSpec(
                             name=name, env_id=env_id, algo=entry["algo"], seed=seed, timesteps=timesteps,
                             overrides=tuple(fixed + [f"{k}={_format_value(v)}" for k, v in combo]), grid=combo,
-                            preset=self.preset, logdir=root / self.name / name, spec=self.name,
+                            preset=preset, logdir=root / self.name / name, spec=self.name,
                             label=" ".join([label or entry["algo"], *(f"{k}={v}" for k, v in combo)]),
                         ))
         return out
@@ -189,6 +195,11 @@ def load_spec(path: str | Path, _including: bool = True) -> Spec:
         grid = entry.get("grid", {})
         if not all(isinstance(v, list) and v for v in grid.values()):
             raise bad(f"`grid` values must be non-empty lists, got {grid}")
+        tasks = entry.get("tasks", list(budget))
+        if not isinstance(tasks, list) or not tasks or set(tasks) - set(budget):
+            raise bad(f"a [[runs]] `tasks` is a non-empty list of the [budget]'s tasks ({', '.join(budget)}), got {tasks!r}")
+        if not isinstance(entry.get("preset", ""), str):
+            raise bad(f"a [[runs]] `preset` is a preset's name, got {entry['preset']!r}")
     plot = data.get("plot", {})
     if not isinstance(plot, dict) or set(plot) - PLOT_KEYS:
         raise bad(f"[plot] takes {sorted(PLOT_KEYS)}; got {sorted(plot) if isinstance(plot, dict) else plot!r}")
@@ -237,7 +248,7 @@ def check_runs(spec: Spec) -> None:
         task_info(env_id)
     seen = set()
     for run in spec.own_runs(Path(".")):  # (an included spec checked its own)
-        key = (run.env_id, run.algo, run.overrides)
+        key = (run.env_id, run.algo, run.preset, run.overrides)
         if key in seen:
             continue
         seen.add(key)

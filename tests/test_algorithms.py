@@ -1,5 +1,6 @@
 """Update rules on hand-worked examples, and every algorithm improving a cheap objective."""
 
+import dataclasses
 import math
 import os
 
@@ -14,6 +15,7 @@ from meps_dist.algorithms.meps import MEPS, MEPSConfig
 from meps_dist.algorithms.ves import VES, VESConfig
 from meps_dist.core.messages import Candidate, CandidateResult
 from meps_dist.core.noise import NoiseTable
+from meps_dist.errors import ConfigError
 
 from conftest import make_learner, train_rows
 
@@ -50,6 +52,65 @@ def test_meps_update_by_hand():
     paper = MEPS(MEPSConfig(lr=0.1, n_directions=3, top_b=2, sigma=0.5, alpha=0.1, step_scale="paper"), (2, 1), 0, known_table())
     paper.tell(0, CANDIDATES, results(SHAPED, ENTROPY))
     np.testing.assert_allclose(paper.mean.ravel(), expected / 0.5, rtol=1e-12)
+
+
+def test_length_neutral_entropy_subtracts_the_iterations_mean_per_step_term():
+    # Three directions, rollouts of 10, 20, 30, 40, 50 and 60 steps (M = 1). The entropy sums are
+    # -2 per step except direction 2's + side, which visits states of higher entropy (-1.5 per step).
+    steps = [10, 20, 30, 40, 50, 60]
+    entropy = [-2.0 * t for t in steps]
+    entropy[2] = -1.5 * steps[2]
+    shaped = [1.0 * t for t in steps]  # a healthy reward of 1 per step
+    res = [CandidateResult(i, r, r, e, t) for i, (r, e, t) in enumerate(zip(shaped, entropy, steps))]
+    h_bar = sum(entropy) / sum(steps)
+    config = MEPSConfig(lr=0.1, n_directions=3, top_b=3, sigma=0.5, alpha=0.1, entropy_baseline="iteration_mean")
+    meps = MEPS(config, (2, 1), run_seed=0, table=known_table())
+    fitness = meps.fitness(res)
+    expected = np.array(shaped) + 0.1 * (np.array(entropy) - h_bar * np.array(steps))
+    np.testing.assert_allclose(fitness, expected, rtol=1e-12)
+    # zero-mean over the batch: the bonuses of all rollouts sum to 0
+    assert float(np.sum(fitness - np.array(shaped))) == pytest.approx(0.0, abs=1e-12)
+    # with alpha = 1 the literal term costs 2 a step, more than the healthy reward of 1 earns
+    literal = MEPS(dataclasses.replace(config, alpha=1.0, entropy_baseline="none"), (2, 1), 0, known_table())
+    neutral = MEPS(dataclasses.replace(config, alpha=1.0), (2, 1), 0, known_table())
+    assert np.argmax(literal.fitness(res)) == 0  # the shortest rollout wins: falling pays
+    assert np.argmax(neutral.fitness(res)) == 5  # the longest wins: staying alive pays again
+    metrics = neutral.tell(0, CANDIDATES, res)
+    assert metrics["entropy_per_step"] == pytest.approx(h_bar)
+    assert metrics["entropy_bonus_per_step"] == pytest.approx(1.0 * h_bar)
+
+
+def test_length_neutral_entropy_averages_m_draws_per_rollout():
+    # M = 2: a candidate's entropy_sum is the mean of its draws and steps their total, so its
+    # length per rollout is steps / 2; h_bar is the per-step term over all rollouts.
+    res = [CandidateResult(0, 0.0, 0.0, -30.0, 20), CandidateResult(1, 0.0, 0.0, -10.0, 10)]
+    config = MEPSConfig(n_directions=1, top_b=1, n_draws=2, alpha=1.0, entropy_baseline="iteration_mean")
+    meps = MEPS(config, (2, 1), 0, known_table())
+    h_bar = (2 * -30.0 + 2 * -10.0) / (20 + 10)
+    np.testing.assert_allclose(meps.fitness(res), [-30.0 - h_bar * 10, -10.0 - h_bar * 5], rtol=1e-12)
+
+
+def test_length_neutral_entropy_does_not_change_the_update_at_equal_lengths():
+    # HalfCheetah and Swimmer never end early: every rollout has the same length, so the baseline
+    # shifts every G_e by the same constant, which neither the ranking nor the differences see.
+    res = results(SHAPED, ENTROPY)
+    plain = MEPS(MEPSConfig(lr=0.1, n_directions=3, top_b=2, sigma=0.5, alpha=0.1), (2, 1), 0, known_table())
+    neutral = MEPS(dataclasses.replace(plain.config, entropy_baseline="iteration_mean"), (2, 1), 0, known_table())
+    plain.tell(0, CANDIDATES, res)
+    neutral.tell(0, CANDIDATES, res)
+    np.testing.assert_allclose(neutral.mean, plain.mean, rtol=1e-9)
+
+
+def test_fixed_step_scale_divides_by_a_constant_instead_of_delta_r():
+    config = MEPSConfig(lr=0.1, n_directions=3, top_b=2, sigma=0.5, alpha=0.1, step_scale="fixed", fixed_delta_R=100.0)
+    meps = MEPS(config, (2, 1), run_seed=0, table=known_table())
+    meps.tell(0, CANDIDATES, results(SHAPED, ENTROPY))
+    expected = 0.1 / (2 * 100.0) * ((8 - 3) * np.array([1, 0]) + (1 - 5) * np.array([0, 1]))
+    np.testing.assert_allclose(meps.mean.ravel(), expected, rtol=1e-12)
+    with pytest.raises(ConfigError, match="fixed_delta_R"):
+        MEPSConfig(step_scale="fixed", fixed_delta_R=0)
+    with pytest.raises(ConfigError, match="entropy_baseline"):
+        MEPSConfig(entropy_baseline="running")
 
 
 def test_ars_update_by_hand():

@@ -85,7 +85,7 @@ BAD_INPUTS = [
     (["--set", "sigmaa=1"], "unknown config key 'sigmaa' for MEPSConfig. Did you mean sigma"),
     (["--set", "N=abc"], "n_directions = 'abc' is not a valid int"),
     (["--set", "nonsense"], "--set expects key=value"),
-    (["--preset", "fast"], "unknown preset 'fast'; available: paper"),
+    (["--preset", "fast"], "unknown preset 'fast'; available: authors, paper"),
     (["--env", "Walker2d-v5", "--preset", "paper"], "preset 'paper' has no meps values for 'Walker2d-v5'"),
     (["--executor", "ray", "--ray-address", "127.0.0.1:1"], "cannot reach the Ray cluster at '127.0.0.1:1'"),
 ]

@@ -57,13 +57,16 @@ def test_ray_gives_the_serial_numbers_at_1_2_and_3_workers(algo, overrides):
         assert strip_wall_clock(rows) == reference, workers
 
 
-def test_ray_gives_the_serial_numbers_on_mujoco():
-    overrides = ["N=3", "b=2", "M=1"]
+@pytest.mark.parametrize("baseline, workers", [("none", (2,)), ("iteration_mean", (1, 2))])
+def test_ray_gives_the_serial_numbers_on_mujoco(baseline, workers):
+    # Hopper's episodes end unequally, so the length-neutral bonus's h_bar is a real average
+    overrides = ["N=3", "b=2", "M=1", f"entropy_baseline={baseline}"]
     serial = make_learner("meps", "Hopper-v5", overrides, iterations=2)
     reference = strip_wall_clock(train_rows(serial))
-    learner = ray_learner("meps", 2, "Hopper-v5", overrides, iterations=2)
-    assert strip_wall_clock(train_rows(learner)) == reference
-    assert np.array_equal(learner.strategy.mean, serial.strategy.mean)
+    for count in workers:
+        learner = ray_learner("meps", count, "Hopper-v5", overrides, iterations=2)
+        assert strip_wall_clock(train_rows(learner)) == reference, count
+        assert np.array_equal(learner.strategy.mean, serial.strategy.mean), count
 
 
 def test_a_worker_killed_mid_iteration_changes_nothing():

@@ -76,7 +76,12 @@ class Strategy(ABC):
         metrics["step_norm"] = float(np.linalg.norm(self.mean - before))
         metrics["mu_norm"] = float(np.linalg.norm(self.mean))
         metrics["fitness_mean"] = float(np.mean(fitness[valid])) if valid.any() else float("nan")
+        metrics.update(self.result_metrics(results, valid))
         return metrics
+
+    def result_metrics(self, results: Sequence[CandidateResult], valid: np.ndarray) -> dict[str, Any]:
+        """The algorithm's own metrics of an iteration's results (none by default)."""
+        return {}
 
     @abstractmethod
     def _update(self, iteration: int, candidates: Sequence[Candidate], fitness: np.ndarray, valid: np.ndarray) -> dict:
@@ -110,12 +115,14 @@ class AntitheticStrategy(Strategy):
         directions = np.stack([self.table.get(int(o), self.dim) for o in offsets[keep]]).astype(np.float64) if keep.any() else np.zeros((0, self.dim))
         return fitness[0::2][keep], fitness[1::2][keep], directions
 
-    def top_b_update(self, candidates, fitness: np.ndarray, valid: np.ndarray, sigma_divisor: float = 1.0) -> dict:
+    def top_b_update(
+        self, candidates, fitness: np.ndarray, valid: np.ndarray, sigma_divisor: float = 1.0, fixed_delta_r: float | None = None
+    ) -> dict:
         """mu += top_b_step(...) over the valid directions (ARS, and MEPS on G_e)."""
         fit_plus, fit_minus, directions = self.pairs(candidates, fitness, valid)
         if len(fit_plus) == 0:
             return {"delta_R": float("nan"), "kept_directions": 0}
         b = min(self.config.top_b, len(fit_plus))
-        step, metrics = top_b_step(fit_plus, fit_minus, directions, b, self.config.lr, sigma_divisor)
+        step, metrics = top_b_step(fit_plus, fit_minus, directions, b, self.config.lr, sigma_divisor, fixed_delta_r)
         self._mean = self._mean + step.reshape(self.param_shape)
         return metrics

@@ -36,6 +36,7 @@ def top_b_step(
     b: int,
     lr: float,
     sigma_divisor: float = 1.0,
+    fixed_delta_r: float | None = None,
 ) -> tuple[np.ndarray, dict]:
     """The ARS / MEPS update of mu (MEPS Algorithm 1 line 12; ARS V1-t/V2-t step 7):
 
@@ -43,12 +44,15 @@ def top_b_step(
 
     over the b best directions, delta_R the std of their 2b returns. `directions` has one row
     per direction (N, d). ARS uses sigma_divisor = 1; the paper's MEPS step uses sigma.
+    `fixed_delta_r` replaces delta_R by a constant (the MEPS authors' code divides by 100);
+    the metrics still report the measured std.
     """
     keep = top_directions(fit_plus, fit_minus, b)
     kept = np.concatenate([fit_plus[keep], fit_minus[keep]])
     delta_r = float(np.std(kept))
     weights = fit_plus[keep] - fit_minus[keep]
-    step = (lr / (len(keep) * sigma_divisor * max(delta_r, MIN_RETURN_STD))) * (weights @ directions[keep])
+    scale = max(delta_r, MIN_RETURN_STD) if fixed_delta_r is None else fixed_delta_r
+    step = (lr / (len(keep) * sigma_divisor * scale)) * (weights @ directions[keep])
     return step, {"delta_R": delta_r, "kept_directions": int(len(keep))}
 
 

@@ -14,7 +14,7 @@ import numpy as np
 
 from meps_dist.algorithms.base import AntitheticStrategy
 from meps_dist.config import doc_field, require, require_choice, require_top_b
-from meps_dist.core.entropy import ENTROPY_MODES
+from meps_dist.core.entropy import ENTROPY_BASELINES, ENTROPY_MODES, length_neutral, per_step_mean
 from meps_dist.core.messages import Candidate
 
 
@@ -31,11 +31,18 @@ class MEPSConfig:
     policy_std: float = doc_field(0.01, "v: std of the policy parameters, theta ~ N(mu, v^2 I)")
     step_scale: str = doc_field(
         "ars",
-        "'ars': lr / (b * delta_R) as ARS; 'paper': lr / (b * sigma * delta_R) as Algorithm 1 line 12",
+        "'ars': lr / (b * delta_R) as ARS; 'paper': lr / (b * sigma * delta_R) as Algorithm 1 line 12; "
+        "'fixed': lr / (b * fixed_delta_R), a constant in place of delta_R (the authors' code: 100)",
     )
+    fixed_delta_R: float = doc_field(100.0, "the constant that replaces delta_R when step_scale = 'fixed'")
     entropy: str = doc_field(
         "eq19",
         "entropy term: 'eq19' n*log(v^2 s's) as written; 'eq19_scalar' log(v^2 s's); 'exact' eq. 15",
+    )
+    entropy_baseline: str = doc_field(
+        "none",
+        "'none': the entropy term as read; 'iteration_mean': less its mean per step over the iteration's "
+        "training rollouts, so that episode length is neither rewarded nor punished (beyond the paper)",
     )
     reward_shift: float = doc_field(0.0, "subtracted from each step's reward in training (ARS's shift)")
     normalize_obs: bool = doc_field(True, "z-score observation normalisation (paper IV-B.1)")
@@ -53,8 +60,10 @@ class MEPSConfig:
             self.policy_std,
             "> 0 when alpha > 0: a deterministic policy (v = 0) has entropy -inf",
         )
-        require_choice("step_scale", self.step_scale, ("ars", "paper"))
+        require_choice("step_scale", self.step_scale, ("ars", "paper", "fixed"))
+        require(self.fixed_delta_R > 0, "fixed_delta_R", self.fixed_delta_R, "> 0")
         require_choice("entropy", self.entropy, ENTROPY_MODES)
+        require_choice("entropy_baseline", self.entropy_baseline, ENTROPY_BASELINES)
 
 
 class MEPS(AntitheticStrategy):
@@ -69,13 +78,33 @@ class MEPS(AntitheticStrategy):
             noise_offset=int(offset), sign=sign, param_std=self.config.policy_std, n_rollouts=self.config.n_draws
         )
 
+    def entropy_per_step(self, results, valid) -> float:
+        """h_bar: the entropy term per step over the valid rollouts of this iteration (each
+        candidate's entropy_sum is the mean of its M draws, steps their total)."""
+        draws = self.config.n_draws
+        entropy = np.array([r.entropy_sum for r in results], dtype=np.float64)[valid]
+        steps = np.array([r.steps for r in results], dtype=np.float64)[valid] / draws
+        return per_step_mean(entropy, steps)
+
     def fitness(self, results) -> np.ndarray:
-        """G_e (eq. 19): the mean over the M draws of the shaped return plus alpha times the entropy sum."""
+        """G_e (eq. 19): the mean over the M draws of the shaped return plus alpha times the
+        entropy sum; with entropy_baseline = 'iteration_mean', the entropy sum less h_bar per step."""
         alpha = self.config.alpha
-        return np.array([r.shaped_return + alpha * r.entropy_sum for r in results], dtype=np.float64)
+        shaped = np.array([r.shaped_return for r in results], dtype=np.float64)
+        entropy = np.array([r.entropy_sum for r in results], dtype=np.float64)
+        if self.config.entropy_baseline == "iteration_mean":
+            valid = np.array([r.valid for r in results], dtype=bool)
+            steps = np.array([r.steps for r in results], dtype=np.float64) / self.config.n_draws
+            entropy = length_neutral(entropy, steps, self.entropy_per_step(results, valid))
+        return shaped + alpha * entropy
+
+    def result_metrics(self, results, valid) -> dict:
+        h_bar = self.entropy_per_step(results, valid) if valid.any() else float("nan")
+        return {"entropy_per_step": h_bar, "entropy_bonus_per_step": self.config.alpha * h_bar}
 
     def _update(self, iteration, candidates, fitness, valid) -> dict:
         # NOTE: Algorithm 1 divides by b * sigma * delta_R; ARS by b * delta_R. With lr = 0.02 and
         # sigma = 0.03 the paper's step is 33x larger and diverged here (DESIGN.md); ARS's is default.
         sigma_divisor = self.config.sigma if self.config.step_scale == "paper" else 1.0
-        return self.top_b_update(candidates, fitness, valid, sigma_divisor)
+        fixed = self.config.fixed_delta_R if self.config.step_scale == "fixed" else None
+        return self.top_b_update(candidates, fitness, valid, sigma_divisor, fixed)

@@ -12,6 +12,8 @@ import math
 import numpy as np
 
 ENTROPY_MODES = ("eq19", "eq19_scalar", "exact")
+# What is subtracted from the entropy term at every step before it enters G_e (see length_neutral).
+ENTROPY_BASELINES = ("none", "iteration_mean")
 # NOTE: guards log(0) when a normalised observation is exactly zero (e.g. every feature constant).
 MIN_SQ_NORM = 1e-12
 
@@ -46,3 +48,25 @@ def entropy_sum(mode: str, v: float, n: int, steps: int, sum_log_sq_norm: float)
     if mode == "eq19_scalar":
         return log_det_sum
     raise ValueError(f"unknown entropy mode {mode!r}; choose one of {ENTROPY_MODES}")
+
+
+def per_step_mean(entropy_sums: np.ndarray, steps: np.ndarray) -> float:
+    """h_bar = sum_k H_k / sum_k T_k: the entropy term per step over rollouts with entropy sums
+    H_k (eq. 18) over T_k steps; 0 where no step was taken."""
+    total_steps = float(np.sum(steps))
+    return float(np.sum(entropy_sums)) / total_steps if total_steps > 0 else 0.0
+
+
+def length_neutral(entropy_sums: np.ndarray, steps: np.ndarray, h_bar: float) -> np.ndarray:
+    """H_k - h_bar * T_k: the entropy sum of each rollout less a per-step baseline h_bar.
+
+    Beyond the paper. The eq. 19 term h(s) = c + log(s^T s) (times n for eq19) has a constant
+    part c = log v^2 that is large and negative for small v, so sum_t h(s_t) is dominated by
+    c * T: on a task that ends early it is a price per step alive, and the shortest episode wins.
+    With h_bar the mean per-step term of the iteration's rollouts, the bonus rewards states of
+    above-average entropy and penalises the others, but a step of average entropy is worth 0:
+    episode length is neither rewarded nor punished, and over the batch the bonuses sum to 0
+    (a zero-mean entropy reward, as Yu et al. 2022). Within one iteration h_bar is a constant,
+    so the ranking of rollouts of equal length is the same with or without it.
+    """
+    return np.asarray(entropy_sums, dtype=np.float64) - h_bar * np.asarray(steps, dtype=np.float64)

@@ -56,11 +56,15 @@ class ObsStats:
     def var(self) -> np.ndarray:
         return self.m2 / self.count if self.count > 0 else np.ones_like(self.mean)
 
-    def normaliser(self) -> tuple[np.ndarray, np.ndarray]:
-        """(mean, std) for s = (obs - mean) / std; before any data, (0, 1): the identity."""
+    def normaliser(self, std_floor: float = MIN_STD) -> tuple[np.ndarray, np.ndarray]:
+        """(mean, std) for s = (obs - mean) / std; before any data, (0, 1): the identity. A std
+        below `std_floor` is raised to it, except a constant feature's (below MIN_STD), which
+        is normalised to 0."""
         if self.count < 2:
             return np.zeros_like(self.mean), np.ones_like(self.mean)
         std = np.sqrt(self.var)
+        if std_floor > MIN_STD:
+            std = np.maximum(std, std_floor)
         return self.mean.copy(), np.where(std < MIN_STD, np.inf, std)
 
 

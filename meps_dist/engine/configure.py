@@ -8,7 +8,7 @@ from importlib import metadata
 from typing import Any, Sequence
 
 from meps_dist.algorithms import ALGORITHMS
-from meps_dist.config import RunConfig, parse_overrides, split_overrides
+from meps_dist.config import RUN_SETTABLE, RunConfig, parse_overrides, split_overrides
 from meps_dist.core.envs import TaskInfo
 from meps_dist.errors import ConfigError
 from meps_dist.presets import preset_values
@@ -25,9 +25,12 @@ def build_configs(
         raise ConfigError(f"unknown algorithm {algo!r}; choose one of {', '.join(ALGORITHMS)}")
     config_cls = ALGORITHMS[algo][0]
     values = preset_values(preset, algo, env_id) if preset else {}
+    # a preset may hold run settings too (e.g. the authors' obs_std_floor)
+    preset_run = {k: values.pop(k) for k in list(values) if k in RUN_SETTABLE}
     algo_overrides, run_overrides = split_overrides(config_cls, parse_overrides(list(overrides)))
     values.update(algo_overrides)
     algo_config = config_cls(**values)
+    run_overrides = {**preset_run, **run_overrides}
     run_fields = {k: v for k, v in run_fields.items() if v is not None}
     if "iterations" not in run_fields and "timesteps" not in run_fields:
         run_fields["timesteps"] = DEFAULT_TIMESTEPS

@@ -134,7 +134,7 @@ class Learner:
         """The frozen (mean, std) of the current iteration; identity where the algorithm does not normalise."""
         if not self.strategy.normalize_obs:
             return np.zeros(self.task.obs_dim), np.ones(self.task.obs_dim)
-        return self.obs_stats.normaliser()
+        return self.obs_stats.normaliser(self.run.obs_std_floor)
 
     def done(self) -> bool:
         return self.run.budget_spent(self.counters.iteration, self.counters.timesteps)
