@@ -129,9 +129,9 @@ def bench_one(task: str, algo: str, workers: int, iterations: int, seconds: floa
     except ConfigError:  # no paper values for this task: the documented defaults
         preset = None
     run, algo_config = build_configs(algo, task, preset, overrides, iterations=iterations, executor="ray", workers=workers)
-    info = task_info(task, run.max_episode_steps)
+    info = task_info(task, run.max_episode_steps, run.env_kwargs)
     table = NoiseTable(run.noise_seed, run.noise_table_size)
-    spec = WorkerSpec(task, run.noise_seed, run.noise_table_size, run.max_episode_steps, run.rollout_backend)
+    spec = WorkerSpec(task, run.noise_seed, run.noise_table_size, run.max_episode_steps, run.rollout_backend, run.env_kwargs)
     executor = RayExecutor(spec, workers, run.ray_address, run.worker_timeout_s, log=say)
     try:
         random_actions = _ceiling(executor, seconds)

@@ -37,6 +37,9 @@ def _keys_help() -> str:
     for name in RUN_SETTABLE:
         default, doc = run_docs[name]
         lines.append(f"    {name} (default {default!r}): {doc}")
+    lines.append("    env.KEY (default: the task's own): a keyword argument of the task's gymnasium.make, e.g.\n"
+                 "      env.include_cfrc_ext_in_observation=false for Ant-v5, env.healthy_z_range=[0.8,inf];\n"
+                 "      the fast MuJoCo path honours those it reproduces, the rest step through gymnasium")
     lines.append("  aliases: " + ", ".join(f"{k}={v}" for k, v in ALIASES.items()))
     return "\n".join(lines)
 
@@ -70,6 +73,8 @@ def build_parser() -> argparse.ArgumentParser:
     train.add_argument("--workers", type=int, default=1, help="rollout workers for the Ray executor, one CPU each (default 1)")
     train.add_argument("--ray-address", default=None, metavar="HOST:PORT", help="Ray cluster to join (default: RAY_ADDRESS, as set by `ray job submit`; else a local cluster of --workers CPUs)")
     train.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE", help="override one config value; repeatable (keys below)")
+    train.add_argument("--env-kwargs", default=None, metavar="JSON", help="the task's keyword arguments as a JSON object, e.g. "
+                       "'{\"include_cfrc_ext_in_observation\": false}' (the same as --set env.KEY=VALUE for each)")
     train.add_argument("--quiet", action="store_true", help="print nothing but errors and the results path")
 
     evaluate = sub.add_parser(
@@ -155,6 +160,21 @@ class _Session:
     state: dict | None = None  # the checkpoint a resumed run continues from
 
 
+def _env_kwargs_overrides(text: str | None) -> list[str]:
+    """--env-kwargs JSON as --set env.KEY=VALUE pairs."""
+    import json
+
+    if text is None:
+        return []
+    try:
+        kwargs = json.loads(text)
+    except ValueError as exc:
+        raise MepsError(f"--env-kwargs takes a JSON object, e.g. '{{\"healthy_reward\": 2.0}}'; got {text!r} ({exc})") from None
+    if not isinstance(kwargs, dict):
+        raise MepsError(f"--env-kwargs takes a JSON object of keyword arguments, got {text!r}")
+    return [f"env.{key}={json.dumps(value)}" for key, value in kwargs.items()]
+
+
 def _new_session(args) -> _Session:
     from meps_dist.core.envs import task_info
     from meps_dist.engine.configure import build_configs, resolved_config
@@ -163,12 +183,12 @@ def _new_session(args) -> _Session:
     if not args.algo or not args.env:
         raise MepsError("train needs --algo and --env (or --resume LOGDIR to continue a run)")
     run, algo_config = build_configs(
-        args.algo, args.env, args.preset, args.overrides,
+        args.algo, args.env, args.preset, _env_kwargs_overrides(args.env_kwargs) + args.overrides,
         seed=args.seed if args.seed is not None else 1,
         iterations=args.iterations, timesteps=args.timesteps,
         executor=args.executor, workers=args.workers, ray_address=args.ray_address,
     )
-    task = task_info(run.env_id, run.max_episode_steps)
+    task = task_info(run.env_id, run.max_episode_steps, run.env_kwargs)
     logdir = Path(args.logdir) if args.logdir else default_logdir(run.env_id, run.algo, run.seed)
     run_dir = RunDir.prepare(logdir, overwrite=args.overwrite)
     config = resolved_config(run, algo_config, task)
@@ -182,7 +202,8 @@ def _resume_session(args) -> _Session:
     from meps_dist.engine.run_dir import POLICY_FINAL, RunDir
 
     overrides = parse_overrides(args.overrides)
-    if args.preset or args.seed is not None or args.logdir or args.overwrite or set(overrides) - set(RESUME_SETTABLE):
+    if (args.preset or args.seed is not None or args.logdir or args.overwrite or args.env_kwargs is not None
+            or set(overrides) - set(RESUME_SETTABLE)):
         raise MepsError(
             "--resume continues a run as it was configured: only --iterations/--timesteps, --executor, --workers, "
             f"--ray-address, --quiet and --set {'/'.join(RESUME_SETTABLE)} may be given with it"
@@ -216,7 +237,7 @@ def _resume_session(args) -> _Session:
             f"the run in {str(run_dir.path)!r} is {what} (iteration {counters['iteration']}, {counters['timesteps']:,} steps); "
             f"pass a larger --iterations or --timesteps to continue it"
         )
-    task = task_info(run.env_id, run.max_episode_steps)
+    task = task_info(run.env_id, run.max_episode_steps, run.env_kwargs)
     config["run"] = dataclasses.asdict(run)
     for note in skipped:
         print(f"meps-dist: skipped a checkpoint that does not load: {note}", file=sys.stderr)
@@ -250,7 +271,10 @@ def _train(args: argparse.Namespace, session: _Session) -> int:
                         start_iteration=start["iteration"], start_timesteps=start["timesteps"])
 
     table = NoiseTable(run.noise_seed, run.noise_table_size)
-    spec = WorkerSpec(run.env_id, run.noise_seed, run.noise_table_size, run.max_episode_steps, run.rollout_backend)
+    spec = WorkerSpec(run.env_id, run.noise_seed, run.noise_table_size, run.max_episode_steps, run.rollout_backend,
+                      run.env_kwargs)
+    if run.rollout_backend == "auto":
+        progress.message(spec.backend_note())
     executor = _make_executor(run, spec, table, progress.message)  # a cluster that cannot be reached fails here
     learner = Learner(run, session.algo_config, session.task, executor, table)
     if state:
@@ -373,7 +397,8 @@ def cmd_eval(args: argparse.Namespace) -> int:
     print(f"policy: {policy.source} ({policy.algo} on {policy.env_id}); episodes seeded from {seed}", flush=True)
     results = evaluate_policy(policy, args.episodes, seed, args.env, max_steps,
                               Path(args.video) if args.video else None, args.width, args.height,
-                              clip_actions=run_settings.get("clip_actions", True))
+                              clip_actions=run_settings.get("clip_actions", True),
+                              env_kwargs=None if args.env else run_settings.get("env_kwargs"))
     returns = np.array([r for r, _ in results])
     lengths = np.array([n for _, n in results])
     print(f"episodes: {len(results)}  return: {returns.mean():.1f} +/- {returns.std():.1f} "

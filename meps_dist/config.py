@@ -7,8 +7,10 @@ algorithm's config and the run's; the paper's symbols (N, b, M, v, ...) are acce
 
 from __future__ import annotations
 
+import ast
 import dataclasses
 import difflib
+import json
 import types
 import typing
 from dataclasses import dataclass, field
@@ -75,6 +77,10 @@ class RunConfig:
     eval_every: int = doc_field(1, "evaluate every this many iterations (the final mean is always scored)")
     noise_table_size: int = doc_field(25_000_000, "float32 entries in the shared noise table (100 MB)")
     noise_seed: int = doc_field(12345, "seed of the shared noise table (independent of the run seed)")
+    env_kwargs: dict = field(
+        default_factory=dict,
+        metadata={"doc": "the task's own keyword arguments for gymnasium.make (--set env.KEY=VALUE or --env-kwargs JSON)"},
+    )
     clip_actions: bool = doc_field(True, "clip actions into the task's action bounds before stepping")
     obs_std_floor: float = doc_field(
         1e-8,
@@ -113,6 +119,8 @@ class RunConfig:
         require(self.noise_table_size >= 1, "noise_table_size", self.noise_table_size, "an integer >= 1")
         require(self.noise_seed >= 0, "noise_seed", self.noise_seed, "an integer >= 0")
         require(0 < self.obs_std_floor < float("inf"), "obs_std_floor", self.obs_std_floor, "a finite number > 0")
+        require(isinstance(self.env_kwargs, dict) and all(isinstance(k, str) for k in self.env_kwargs),
+                "env_kwargs", self.env_kwargs, "a mapping of keyword names to values")
         if self.max_episode_steps is not None:
             require(self.max_episode_steps >= 1, "max_episode_steps", self.max_episode_steps, "an integer >= 1")
         require_choice("nan_policy", self.nan_policy, ("stop", "skip"))
@@ -191,6 +199,23 @@ def coerce(cls, name: str, text: str) -> Any:
         raise ConfigError(f"{name} = {text!r} is not a valid {hint.__name__}") from None
 
 
+ENV_PREFIX = "env."
+
+
+def parse_env_value(text: str) -> Any:
+    """The value of --set env.KEY=VALUE: JSON or a Python literal (true/True, 2.5, [0.2, 1.0],
+    (0.7, inf)), else the text itself (a string such as an XML file name)."""
+    try:
+        return json.loads(text)
+    except ValueError:
+        pass
+    try:
+        value = ast.literal_eval(text.replace("inf", "1e999"))
+    except (ValueError, SyntaxError, MemoryError, RecursionError):
+        return text
+    return list(value) if isinstance(value, tuple) else value  # as config.json will hold it
+
+
 def parse_overrides(pairs: list[str]) -> dict[str, str]:
     """['k=v', ...] -> {'k': 'v'} with aliases resolved; a malformed pair is a ConfigError."""
     out: dict[str, str] = {}
@@ -208,6 +233,9 @@ def split_overrides(algo_cls, overrides: dict[str, str]) -> tuple[dict[str, Any]
     algo_fields = {f.name for f in dataclasses.fields(algo_cls)}
     algo_values, run_values = {}, {}
     for key, text in overrides.items():
+        if key.startswith(ENV_PREFIX) and len(key) > len(ENV_PREFIX):
+            run_values.setdefault("env_kwargs", {})[key[len(ENV_PREFIX):]] = parse_env_value(text)
+            continue
         if key == "n_draws" and "n_draws" not in algo_fields and "n_rollouts" in algo_fields:
             key = "n_rollouts"  # the paper's M means the rollouts per perturbation for vanilla ES
         if key in algo_fields:
@@ -215,7 +243,7 @@ def split_overrides(algo_cls, overrides: dict[str, str]) -> tuple[dict[str, Any]
         elif key in RUN_SETTABLE:
             run_values[key] = coerce(RunConfig, key, text)
         else:
-            known = sorted(algo_fields) + list(RUN_SETTABLE)
+            known = sorted(algo_fields) + list(RUN_SETTABLE) + ["env.KEY (the task's keyword arguments)"]
             close = difflib.get_close_matches(key, known + list(ALIASES), n=3, cutoff=0.5)
             hint = f" Did you mean {', '.join(close)}?" if close else ""
             raise ConfigError(f"unknown config key {key!r} for {algo_cls.__name__}.{hint} Known keys: {', '.join(known)}")

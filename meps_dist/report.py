@@ -9,7 +9,9 @@ Per spec it writes into DIR:
   std over seeds of the smoothed curves;
 - `per_seed.csv`: one row per run: how far it got, its final return (the mean eval return of
   its last 10 iterations), its best eval return and the episodes it took to reach the ARS
-  paper's threshold for the task;
+  paper's threshold for the task, and at its start and end (first and last 10 iterations) the
+  mean training episode length and, for MEPS, the entropy bonus per step (alpha times the
+  per-step entropy term): falling, standing still and hopping tell themselves apart there;
 - `summary.csv` and `summary.md`: per task and algorithm (and grid value), over the seeds whose
   runs finished: the final return's mean and std (the std across seeds is the stability measure the paper
   argues about), the best, and the episodes to the threshold (median over the seeds that got
@@ -47,6 +49,24 @@ class RunResult:
     best: float | None
     episodes_to_threshold: int | None
     rows: list  # the run's metrics, read once for the tables and the figure
+    length_start: float | None = None  # mean training episode length, first FINAL_ITERATIONS iterations
+    length_end: float | None = None  # ... and last
+    bonus_start: float | None = None  # MEPS: alpha * the entropy term per step, first iterations
+    bonus_end: float | None = None
+
+
+def _window_mean(rows: Sequence[dict], value) -> float | None:
+    values = [v for v in (value(r) for r in rows) if v is not None and math.isfinite(v)]
+    return float(np.mean(values)) if values else None
+
+
+def _bonus_per_step(row: dict) -> float | None:
+    if "entropy_bonus_per_step" in row:
+        return row["entropy_bonus_per_step"]
+    # runs from before that metric: the mean bonus over the mean length is the same ratio
+    if "entropy_bonus_mean" in row and row.get("train_episode_length"):
+        return row["entropy_bonus_mean"] / row["train_episode_length"]
+    return None
 
 
 def threshold_of(env_id: str) -> float | None:
@@ -79,6 +99,10 @@ def collect(spec: Spec, root: Path) -> list[RunResult]:
             best=float(max(returns)) if returns else None,
             episodes_to_threshold=reached,
             rows=rows,
+            length_start=_window_mean(rows[:FINAL_ITERATIONS], lambda r: r.get("train_episode_length")),
+            length_end=_window_mean(rows[-FINAL_ITERATIONS:], lambda r: r.get("train_episode_length")),
+            bonus_start=_window_mean(rows[:FINAL_ITERATIONS], _bonus_per_step),
+            bonus_end=_window_mean(rows[-FINAL_ITERATIONS:], _bonus_per_step),
         ))
     return out
 
@@ -128,6 +152,10 @@ def summarize(results: Sequence[RunResult]) -> list[dict[str, Any]]:
             "threshold": threshold_of(env_id),
             "seeds_reaching_threshold": len(reached),
             "median_episodes_to_threshold": float(np.median(reached)) if reached else None,
+            "episode_length_start": _window_mean(ran, lambda m: m.length_start),
+            "episode_length_end": _window_mean(ran, lambda m: m.length_end),
+            "entropy_bonus_per_step_start": _window_mean(ran, lambda m: m.bonus_start),
+            "entropy_bonus_per_step_end": _window_mean(ran, lambda m: m.bonus_end),
         })
     return rows
 
@@ -158,19 +186,23 @@ def markdown(spec: Spec, summary: Sequence[dict[str, Any]], command: str) -> str
         f"budget (partial runs are counted, not used). *final*: mean eval return of a seed's last "
         f"{FINAL_ITERATIONS} iterations, then mean and std over seeds (the std across seeds is the stability "
         f"measure; none for one seed); *best*: the highest eval return of any seed at any iteration; *threshold*: the ARS paper's, "
-        f"with the median episodes the seeds that reached it took. Per-run numbers: per_seed.csv."
+        f"with the median episodes the seeds that reached it took; *episode length* and *bonus per step*: the "
+        f"mean training episode length and MEPS's entropy bonus per step (alpha times the per-step term, before any "
+        f"baseline) over the first and the last {FINAL_ITERATIONS} iterations, averaged over seeds. Per-run numbers: per_seed.csv."
         + "".join(f" Rows marked ({other.name}) are runs of {other.path.name}, which this spec includes ({', '.join(only)})."
                   for other, only in spec.includes),
         "",
-        "| task | run | seeds finished / all (partial) | steps per run (budget) | final mean | final std | final min .. max | best | threshold | reached | median episodes to it |",
-        "|---|---|---|---|---:|---:|---|---:|---:|---|---:|",
+        "| task | run | seeds finished / all (partial) | steps per run (budget) | final mean | final std | final min .. max | best | threshold | reached | median episodes to it | episode length start -> end | bonus per step start -> end |",
+        "|---|---|---|---|---:|---:|---|---:|---:|---|---:|---|---|",
     ]
     for r in summary:
         lines.append(
             f"| {r['task']} | {r['run']} | {r['seeds_finished']} / {r['seeds']} ({r['seeds_partial']}) | "
             f"{_fmt(r['mean_steps'])} ({_fmt(r['budget_steps'])}) | {_fmt(r['final_mean'])} | {_fmt(r['final_std'])} | "
             f"{_fmt(r['final_min'])} .. {_fmt(r['final_max'])} | {_fmt(r['best'])} | {_fmt(r['threshold'], 0)} | "
-            f"{r['seeds_reaching_threshold']}/{r['seeds_finished']} | {_fmt(r['median_episodes_to_threshold'], 0)} |"
+            f"{r['seeds_reaching_threshold']}/{r['seeds_finished']} | {_fmt(r['median_episodes_to_threshold'], 0)} | "
+            f"{_fmt(r['episode_length_start'], 0)} -> {_fmt(r['episode_length_end'], 0)} | "
+            f"{_fmt(r['entropy_bonus_per_step_start'], 2)} -> {_fmt(r['entropy_bonus_per_step_end'], 2)} |"
         )
     return "\n".join(lines) + "\n"
 
@@ -190,6 +222,8 @@ def report(spec: Spec, root: Path, out: Path, command: str, say=print) -> dict[s
         "finished": r.finished, "iterations": r.iterations, "timesteps": r.timesteps, "budget_steps": r.run.timesteps,
         "episodes": r.episodes, "final": r.final, "best": r.best, "threshold": threshold_of(r.run.env_id),
         "episodes_to_threshold": r.episodes_to_threshold,
+        "episode_length_start": r.length_start, "episode_length_end": r.length_end,
+        "entropy_bonus_per_step_start": r.bonus_start, "entropy_bonus_per_step_end": r.bonus_end,
     } for r in results]
     summary = summarize(results)
     paths = {"per_seed": out / "per_seed.csv", "summary_csv": out / "summary.csv", "summary_md": out / "summary.md",

@@ -253,7 +253,9 @@ def check_runs(spec: Spec) -> None:
             continue
         seen.add(key)
         try:
-            build_configs(run.algo, run.env_id, run.preset, run.overrides, timesteps=run.timesteps)
+            run_config, _ = build_configs(run.algo, run.env_id, run.preset, run.overrides, timesteps=run.timesteps)
+            if run_config.env_kwargs:
+                task_info(run.env_id, run_config.max_episode_steps, run_config.env_kwargs)
         except MepsError as exc:
             raise ConfigError(f"{spec.path}: run {run.name}: {exc}") from None
 

@@ -22,9 +22,10 @@ def make_learner(algo, env_id=TOY, overrides=(), preset=None, **run_fields):
     """A Learner on the serial executor with a small noise table."""
     overrides = [f"noise_table_size={SMALL_TABLE}", *overrides]
     run, algo_config = build_configs(algo, env_id, preset, overrides, **run_fields)
-    task = task_info(run.env_id, run.max_episode_steps)
+    task = task_info(run.env_id, run.max_episode_steps, run.env_kwargs)
     table = NoiseTable(run.noise_seed, run.noise_table_size)
-    executor = SerialExecutor(WorkerSpec(run.env_id, run.noise_seed, run.noise_table_size, run.max_episode_steps, run.rollout_backend), table)
+    spec = WorkerSpec(run.env_id, run.noise_seed, run.noise_table_size, run.max_episode_steps, run.rollout_backend, run.env_kwargs)
+    executor = SerialExecutor(spec, table)
     return Learner(run, algo_config, task, executor, table)
 
 

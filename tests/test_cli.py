@@ -88,6 +88,12 @@ BAD_INPUTS = [
     (["--preset", "fast"], "unknown preset 'fast'; available: authors, paper"),
     (["--env", "Walker2d-v5", "--preset", "paper"], "preset 'paper' has no meps values for 'Walker2d-v5'"),
     (["--executor", "ray", "--ray-address", "127.0.0.1:1"], "cannot reach the Ray cluster at '127.0.0.1:1'"),
+    (["--set", "env.forward_reward_wieght=2"], "'HalfCheetah-v5' takes no keyword argument 'forward_reward_wieght'. "
+     "Did you mean forward_reward_weight? It accepts: xml_file, frame_skip"),
+    (["--set", "env.ctrl_cost_weight=high"], "env.ctrl_cost_weight = 'high' does not fit 'HalfCheetah-v5'"),
+    (["--env-kwargs", "[1, 2]"], "--env-kwargs takes a JSON object"),
+    (["--set", "entropy_baseline=running"], "entropy_baseline = 'running' is out of range: choose one of none, iteration_mean"),
+    (["--set", "obs_std_floor=0"], "obs_std_floor = 0.0 is out of range: a finite number > 0"),
 ]
 
 
@@ -101,6 +107,35 @@ def test_bad_input_is_refused_with_a_clear_message_before_any_work(tmp_path, cap
     assert message in err, err
     assert "Traceback" not in err
     assert not any((logdir / name).exists() for name in RUN_FILES)
+
+
+def test_task_kwargs_reach_the_task_config_json_and_eval(tmp_path, capsys):
+    logdir = tmp_path / "ant"
+    args = ["train", "--algo", "ars", "--env", "Ant-v5", "--iterations", "1", "--logdir", str(logdir),
+            "--set", "N=1", "--set", "b=1", "--set", "noise_table_size=10000", "--set", "max_episode_steps=20",
+            "--set", "env.include_cfrc_ext_in_observation=false", "--env-kwargs", '{"healthy_z_range": [0.2, 1.0]}']
+    assert main(args) == 0
+    config = json.loads((logdir / "config.json").read_text())
+    assert config["run"]["env_kwargs"] == {"healthy_z_range": [0.2, 1.0], "include_cfrc_ext_in_observation": False}
+    assert config["task"]["obs_dim"] == 27  # without the 78 contact forces
+    assert "fast MuJoCo path (ant)" in capsys.readouterr().out
+    assert main(["eval", str(logdir), "--episodes", "1"]) == 0  # eval makes the task with the run's kwargs
+    assert "return" in capsys.readouterr().out
+
+
+def test_authors_preset_replays_the_authors_scripts(capsys):
+    assert main(["presets", "--algo", "meps"]) == 0
+    out = capsys.readouterr().out
+    hopper = next(line for line in out.splitlines() if line.startswith("authors meps   Hopper"))
+    for value in ("policy_std=0.02", "entropy=eq19_scalar", "step_scale=fixed", "fixed_delta_R=100.0",
+                  "obs_std_floor=0.1", "reward_shift=0.0", "hopper_meARS.py"):
+        assert value in hopper, value
+    from meps_dist.engine.configure import build_configs
+
+    run, algo = build_configs("meps", "Ant-v5", "authors")
+    assert run.obs_std_floor == 0.1 and algo.n_draws == 1 and algo.fixed_delta_R == 200.0  # their M = 2 ran one draw
+    run, _ = build_configs("meps", "Ant-v5", "authors", ["obs_std_floor=0.5"])
+    assert run.obs_std_floor == 0.5  # --set wins over the preset
 
 
 def test_ars_v2_needs_all_directions(capsys):

@@ -63,6 +63,14 @@ def test_normaliser_is_identity_before_data_and_zeroes_constant_features():
     assert s[1] == 0.0
 
 
+def test_obs_std_floor_raises_small_stds_and_still_zeroes_constant_features():
+    stats = ObsStats.from_batch(np.array([[1.0, 5.0, 0.0], [1.1, 5.0, 2.0]]))  # stds 0.05, 0, 1
+    _, std = stats.normaliser(0.1)  # the MEPS authors' variance floor of 1e-2
+    assert std[0] == 0.1 and np.isinf(std[1]) and std[2] == 1.0
+    _, default = stats.normaliser()
+    assert default[0] == pytest.approx(0.05) and np.isinf(default[1])
+
+
 def _knn_entropy(samples: np.ndarray) -> float:
     """Kozachenko-Leonenko nearest-neighbour estimate of differential entropy (nats)."""
     count, dim = samples.shape

@@ -18,22 +18,36 @@ FAST_TASKS = ["HalfCheetah-v5", "Hopper-v5", "Swimmer-v5", "Walker2d-v5", "Ant-v
 FALLBACK_TASKS = ["Humanoid-v5", "InvertedPendulum-v5"]  # the second is outside the presets
 
 
+# Non-default task keyword arguments the fast path honours (--set env.KEY=VALUE)
+KWARGS_CASES = [
+    ("Ant-v5", {"include_cfrc_ext_in_observation": False, "contact_cost_weight": 1e-3, "healthy_z_range": [0.3, 1.0]}),
+    ("Hopper-v5", {"healthy_reward": 2.0, "healthy_angle_range": [-0.3, 0.3], "ctrl_cost_weight": 0.01, "frame_skip": 5}),
+    ("HalfCheetah-v5", {"forward_reward_weight": 2.0, "reset_noise_scale": 0.2}),
+    ("Walker2d-v5", {"healthy_z_range": [0.9, 2.0], "terminate_when_unhealthy": True, "healthy_reward": 0.5}),
+    ("Swimmer-v5", {"ctrl_cost_weight": 0.01}),
+]
+
+
 @pytest.mark.parametrize(
-    "task,use_batch",
-    [(task, None) for task in FAST_TASKS] + [("HalfCheetah-v5", False), ("Hopper-v5", False)],
+    "task,use_batch,kwargs",
+    [(task, None, None) for task in FAST_TASKS]
+    + [("HalfCheetah-v5", False, None), ("Hopper-v5", False, None)]
+    + [(task, None, kwargs) for task, kwargs in KWARGS_CASES],
 )
-def test_fast_path_steps_exactly_as_gymnasium(task, use_batch):
+def test_fast_path_steps_exactly_as_gymnasium(task, use_batch, kwargs):
     """Three slots against three gymnasium environments under random actions, some steps on a
     subset of slots, each ended episode restarted with a fresh seed: every observation, reward
     and termination flag equal, bit for bit. use_batch=False is the per-MjData loop that a
-    mujoco without mujoco.batch gets."""
-    env = make_env(task)
+    mujoco without mujoco.batch gets; `kwargs` are task keyword arguments the fast path honours."""
+    env = make_env(task, env_kwargs=kwargs)
     kind, why = fast_path_for(env)
     assert kind is not None, why
     n = 3
     sims = MujocoSims(env, kind, capacity=n, use_batch=use_batch)
     assert sims.use_batch == (use_batch is None and task != "Ant-v5")
-    envs = [make_env(task) for _ in range(n)]
+    if kwargs and "include_cfrc_ext_in_observation" in kwargs:
+        assert sims.obs_dim == 27  # Ant-v5 without its 78 contact forces
+    envs = [make_env(task, env_kwargs=kwargs) for _ in range(n)]
     rng = np.random.default_rng(0)
     sims.reset(np.arange(n), [11, 12, 13])
     ref = [e.reset(seed=s)[0] for e, s in zip(envs, [11, 12, 13])]
@@ -137,3 +151,30 @@ def test_a_training_run_gives_bit_identical_mu_on_the_fast_path_and_on_gymnasium
 def test_unknown_backend_is_refused():
     with pytest.raises(ValueError, match="rollout backend"):
         make_sims(lambda: make_env("Swimmer-v5"), "fastest")
+
+
+def test_task_kwargs_the_fast_path_does_not_reproduce_step_through_gymnasium():
+    env = make_env("Hopper-v5", env_kwargs={"xml_file": "hopper.xml"})
+    kind, why = fast_path_for(env)
+    assert kind is None and "env.xml_file" in why and "gymnasium" in why
+    assert isinstance(make_sims(lambda: make_env("Hopper-v5", env_kwargs={"xml_file": "hopper.xml"})), GymSims)
+
+
+@pytest.mark.parametrize(
+    "kwargs, message",
+    [
+        ({"healthy_rewrd": 2.0}, "takes no keyword argument 'healthy_rewrd'. Did you mean healthy_reward"),
+        ({"healthy_reward": "lots"}, "env.healthy_reward = 'lots' does not fit 'Hopper-v5': its default is 1.0"),
+        ({"healthy_z_range": [0.7]}, "env.healthy_z_range = [0.7] does not fit"),
+        ({"render_mode": "human"}, "env.render_mode cannot be set"),
+    ],
+)
+def test_a_wrong_task_kwarg_is_refused_naming_the_accepted_keys(kwargs, message):
+    from meps_dist.core.envs import task_info
+    from meps_dist.errors import TaskError
+
+    with pytest.raises(TaskError) as info:
+        task_info("Hopper-v5", env_kwargs=kwargs)
+    assert message in str(info.value)
+    if "render_mode" not in kwargs:
+        assert "It accepts: xml_file, frame_skip" in str(info.value) and "healthy_state_range" in str(info.value)

@@ -3,10 +3,13 @@
 from __future__ import annotations
 
 import difflib
+import inspect
 from dataclasses import dataclass
+from typing import Any
 
 import gymnasium as gym
 import numpy as np
+from gymnasium.envs.registration import load_env_creator
 
 from meps_dist.errors import TaskError
 
@@ -26,9 +29,89 @@ def _import_registering_modules() -> None:
     import meps_dist.envs  # noqa: F401
 
 
-def make_env(env_id: str, max_episode_steps: int | None = None, **env_kwargs) -> gym.Env:
-    """gymnasium.make with a clear error for an unknown id (with close matches); `env_kwargs`
-    go to the task (render_mode, width, height for videos)."""
+# Keyword arguments meps-dist passes itself: a task's --set env.KEY may not name them.
+RESERVED_ENV_KWARGS = {
+    "render_mode": "meps-dist eval --video renders",
+    "width": "meps-dist eval --width sets it",
+    "height": "meps-dist eval --height sets it",
+    "camera_name": "meps-dist eval --video chooses the camera",
+    "max_episode_steps": "use --set max_episode_steps=K",
+    "disable_env_checker": "meps-dist sets it",
+}
+
+
+def _named(function) -> tuple[dict[str, inspect.Parameter], bool]:
+    try:
+        params = inspect.signature(function).parameters
+    except (TypeError, ValueError):
+        return {}, True
+    named = {k: p for k, p in params.items() if p.kind in (p.POSITIONAL_OR_KEYWORD, p.KEYWORD_ONLY) and k != "self"}
+    return named, any(p.kind is p.VAR_KEYWORD for p in params.values())
+
+
+def task_parameters(env_id: str) -> tuple[dict[str, inspect.Parameter], set[str] | None]:
+    """The named keyword arguments of a registered task's class, and the further names its
+    **kwargs pass on to a base class (MuJoCo tasks: MujocoEnv's); None where that is open-ended."""
+    creator = gym.registry[env_id].entry_point
+    if isinstance(creator, str):
+        creator = load_env_creator(creator)
+    own, open_ended = _named(creator)
+    if not open_ended:
+        return own, set()
+    if not isinstance(creator, type):
+        return own, None
+    passed_on: set[str] = set()
+    for base in creator.__mro__[1:]:
+        if "__init__" not in vars(base) or base in (gym.Env, object):
+            continue
+        named, open_ended = _named(base.__init__)
+        passed_on |= set(named)
+        if not open_ended:
+            return own, passed_on
+    return own, None
+
+
+def _matches_default(value: Any, default: Any) -> bool:
+    if default is inspect.Parameter.empty or default is None:
+        return True
+    if isinstance(default, bool):
+        return isinstance(value, bool)
+    if isinstance(default, (int, float)):
+        return isinstance(value, (int, float)) and not isinstance(value, bool)
+    if isinstance(default, (tuple, list)):
+        return isinstance(value, (tuple, list)) and len(value) == len(default)
+    if isinstance(default, str):
+        return isinstance(value, str)
+    return True
+
+
+def check_env_kwargs(env_id: str, env_kwargs: dict[str, Any]) -> None:
+    """Refuse a keyword argument the task does not take, or a value unlike its default, naming
+    the keys the task accepts (task_info also steps the task once with them)."""
+    if not env_kwargs:
+        return
+    named, passed_on = task_parameters(env_id)
+    accepted = ", ".join(k for k in named if k not in RESERVED_ENV_KWARGS) or "none"
+    for key, value in env_kwargs.items():
+        if key in RESERVED_ENV_KWARGS:
+            raise TaskError(f"env.{key} cannot be set as a task keyword argument: {RESERVED_ENV_KWARGS[key]}")
+        if key not in named and passed_on is not None and key not in passed_on:
+            close = difflib.get_close_matches(key, list(named), n=2, cutoff=0.6)
+            hint = f" Did you mean {', '.join(close)}?" if close else ""
+            raise TaskError(f"{env_id!r} takes no keyword argument {key!r}.{hint} It accepts: {accepted}")
+        default = named[key].default if key in named else inspect.Parameter.empty
+        if not _matches_default(value, default):
+            raise TaskError(
+                f"env.{key} = {value!r} does not fit {env_id!r}: its default is {default!r} "
+                f"({type(default).__name__}). It accepts: {accepted}"
+            )
+
+
+def make_env(env_id: str, max_episode_steps: int | None = None, env_kwargs: dict[str, Any] | None = None,
+             **render_kwargs) -> gym.Env:
+    """gymnasium.make with a clear error for an unknown id (with close matches). `env_kwargs` are
+    the task's own keyword arguments (--set env.KEY=VALUE); `render_kwargs` go to the task too
+    (render_mode, width, height, camera_name for videos)."""
     _import_registering_modules()
     if env_id not in gym.registry:
         close = difflib.get_close_matches(env_id, list(gym.registry.keys()), n=3, cutoff=0.6)
@@ -37,7 +120,8 @@ def make_env(env_id: str, max_episode_steps: int | None = None, **env_kwargs) ->
             f"unknown task id {env_id!r}.{hint} Any registered gymnasium task with continuous (Box) "
             f"actions works, e.g. 'HalfCheetah-v5', 'Hopper-v5', 'Swimmer-v5', 'Ant-v5'."
         )
-    kwargs = {"disable_env_checker": True, **{k: v for k, v in env_kwargs.items() if v is not None}}
+    check_env_kwargs(env_id, env_kwargs or {})
+    kwargs = {"disable_env_checker": True, **(env_kwargs or {}), **{k: v for k, v in render_kwargs.items() if v is not None}}
     if kwargs.get("render_mode") is None:
         for key in ("width", "height", "camera_name"):
             kwargs.pop(key, None)
@@ -45,7 +129,12 @@ def make_env(env_id: str, max_episode_steps: int | None = None, **env_kwargs) ->
         kwargs["max_episode_steps"] = max_episode_steps
     try:
         return gym.make(env_id, **kwargs)
-    except (gym.error.Error, ValueError, TypeError, ImportError, OSError) as exc:
+    except (gym.error.Error, ValueError, TypeError, ImportError, OSError, AttributeError, KeyError) as exc:
+        if env_kwargs:
+            named, _ = task_parameters(env_id)  # the task's own: what a user sets
+            accepted = ", ".join(k for k in named if k not in RESERVED_ENV_KWARGS)
+            raise TaskError(f"task {env_id!r} could not be made with {env_kwargs}: {type(exc).__name__}: {exc}. "
+                            f"It accepts: {accepted}") from exc
         raise TaskError(f"task {env_id!r} could not be made: {type(exc).__name__}: {exc}") from exc
 
 
@@ -74,10 +163,18 @@ def describe(env: gym.Env, env_id: str) -> TaskInfo:
     )
 
 
-def task_info(env_id: str, max_episode_steps: int | None = None) -> TaskInfo:
-    """Make the task once, check it, close it."""
-    env = make_env(env_id, max_episode_steps)
+def task_info(env_id: str, max_episode_steps: int | None = None, env_kwargs: dict[str, Any] | None = None) -> TaskInfo:
+    """Make the task once, check it, close it. With `env_kwargs`, also reset it and take one
+    step, so that a value the task only reads while stepping is refused here, before any rollout."""
+    env = make_env(env_id, max_episode_steps, env_kwargs)
     try:
-        return describe(env, env_id)
+        info = describe(env, env_id)
+        if env_kwargs:
+            try:
+                env.reset(seed=0)
+                env.step(np.zeros(info.act_dim, dtype=env.action_space.dtype))
+            except Exception as exc:  # noqa: BLE001 - any failure here is the kwargs' doing
+                raise TaskError(f"task {env_id!r} with {env_kwargs} fails its first step: {type(exc).__name__}: {exc}") from exc
+        return info
     finally:
         env.close()

@@ -63,9 +63,10 @@ class ObsStats:
         if self.count < 2:
             return np.zeros_like(self.mean), np.ones_like(self.mean)
         std = np.sqrt(self.var)
+        constant = std < MIN_STD
         if std_floor > MIN_STD:
             std = np.maximum(std, std_floor)
-        return self.mean.copy(), np.where(std < MIN_STD, np.inf, std)
+        return self.mean.copy(), np.where(constant, np.inf, std)
 
 
 def merge_all(start: ObsStats, deltas) -> ObsStats:

@@ -168,6 +168,21 @@ def _task_kinds() -> dict[type, str]:
     return {HalfCheetahEnv: "half_cheetah", HopperEnv: "hopper", SwimmerEnv: "swimmer", Walker2dEnv: "walker2d", AntEnv: "ant"}
 
 
+# The task keyword arguments MujocoSims reproduces (it reads their values from the environment);
+# any other one makes the task step through gymnasium. default_camera_config only moves the camera.
+_COMMON_KWARGS = {"frame_skip", "forward_reward_weight", "ctrl_cost_weight", "reset_noise_scale",
+                  "exclude_current_positions_from_observation", "default_camera_config"}
+_HEALTH_KWARGS = {"healthy_reward", "terminate_when_unhealthy", "healthy_z_range"}
+FAST_PATH_KWARGS = {
+    "half_cheetah": _COMMON_KWARGS,
+    "swimmer": _COMMON_KWARGS,
+    "hopper": _COMMON_KWARGS | _HEALTH_KWARGS | {"healthy_angle_range", "healthy_state_range"},
+    "walker2d": _COMMON_KWARGS | _HEALTH_KWARGS | {"healthy_angle_range"},
+    "ant": _COMMON_KWARGS | _HEALTH_KWARGS | {"contact_cost_weight", "contact_force_range", "main_body",
+                                              "include_cfrc_ext_in_observation"},
+}
+
+
 def fast_path_for(env: gym.Env) -> tuple[str | None, str]:
     """(kind, why): the MujocoSims kind for this environment, or None and the reason it has none."""
     kind = _task_kinds().get(type(env.unwrapped))
@@ -178,6 +193,11 @@ def fast_path_for(env: gym.Env) -> tuple[str | None, str]:
         )
     if not _wrappers_are_plain(env):
         return None, "the environment has wrappers of its own, which only gymnasium's step applies"
+    given = set(env.spec.kwargs) if env.spec is not None else set()
+    foreign = sorted(given - FAST_PATH_KWARGS[kind] - {"render_mode", "width", "height", "camera_name"})
+    if foreign:
+        return None, (f"the fast path does not reproduce {', '.join('env.' + k for k in foreign)}, so the task steps "
+                      f"through gymnasium (bit-identical, slower)")
     u = env.unwrapped
     if u.render_mode is not None:
         return None, "rendering goes through gymnasium"

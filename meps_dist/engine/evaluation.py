@@ -25,7 +25,7 @@ class Policy:
     env_id: str
     algo: str
     source: Path
-    run_settings: dict = field(default_factory=dict)  # seed, max_episode_steps, clip_actions of the run, if known
+    run_settings: dict = field(default_factory=dict)  # seed, max_episode_steps, clip_actions, env_kwargs of the run, if known
 
     def act(self, obs: np.ndarray, low: np.ndarray, high: np.ndarray, clip: bool = True) -> np.ndarray:
         action = act(self.mu, normalise(obs, self.obs_mean, self.obs_std))
@@ -67,7 +67,7 @@ def load_policy(path: str | Path) -> Policy:
 def _run_settings(logdir: Path) -> dict:
     try:
         run = json.loads((logdir / "config.json").read_text())["run"]
-        return {k: run[k] for k in ("seed", "max_episode_steps", "clip_actions") if k in run}
+        return {k: run[k] for k in ("seed", "max_episode_steps", "clip_actions", "env_kwargs") if k in run}
     except (OSError, ValueError, KeyError, TypeError):
         return {}
 
@@ -97,20 +97,22 @@ def evaluate_policy(
     width: int = 320,
     height: int = 240,
     clip_actions: bool = True,
+    env_kwargs: dict | None = None,
 ) -> list[tuple[float, int]]:
     """(return, length) of `episodes` episodes from env seeds eval_seed(seed, k), the mean
     policy without noise; with `video`, the first episode is rendered offscreen to MP4 (or GIF)."""
     env_id = env_id or policy.env_id
     if video is None:
-        env = make_env(env_id, max_episode_steps)
+        env = make_env(env_id, max_episode_steps, env_kwargs)
     else:
         os.environ.setdefault("MUJOCO_GL", "egl")
         try:
             # NOTE: gymnasium 1.4 renders with a free camera that does not follow HalfCheetah unless a
             # camera is named; the MuJoCo tasks' "track" camera follows the body (absent: free camera)
-            env = make_env(env_id, max_episode_steps, render_mode="rgb_array", width=width, height=height, camera_name="track")
+            env = make_env(env_id, max_episode_steps, env_kwargs, render_mode="rgb_array", width=width, height=height,
+                           camera_name="track")
         except TaskError:
-            env = make_env(env_id, max_episode_steps, render_mode="rgb_array", width=width, height=height)
+            env = make_env(env_id, max_episode_steps, env_kwargs, render_mode="rgb_array", width=width, height=height)
     try:
         obs_dim, act_dim = env.observation_space.shape[0], env.action_space.shape[0]
         if policy.mu.shape != (obs_dim, act_dim) or policy.obs_mean.shape != (obs_dim,):

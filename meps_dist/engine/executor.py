@@ -13,7 +13,7 @@ from meps_dist.core.envs import make_env
 from meps_dist.core.messages import RolloutContext, RolloutJob, RolloutResult
 from meps_dist.core.noise import NoiseTable
 from meps_dist.core.rollout import JobFailure, run_jobs
-from meps_dist.core.sims import Sims, make_sims
+from meps_dist.core.sims import Sims, fast_path_for, make_sims
 from meps_dist.errors import RolloutError
 
 
@@ -26,9 +26,22 @@ class WorkerSpec:
     noise_table_size: int
     max_episode_steps: int | None = None
     backend: str = "auto"  # RunConfig.rollout_backend
+    env_kwargs: dict | None = None  # RunConfig.env_kwargs
+
+    def make_env(self):
+        return make_env(self.env_id, self.max_episode_steps, self.env_kwargs)
 
     def make_sims(self) -> Sims:
-        return make_sims(lambda: make_env(self.env_id, self.max_episode_steps), self.backend)
+        return make_sims(self.make_env, self.backend)
+
+    def backend_note(self) -> str:
+        """One line on how rollouts step the task: the fast MuJoCo path, or gymnasium and why."""
+        env = self.make_env()
+        try:
+            kind, why = fast_path_for(env)
+        finally:
+            env.close()
+        return f"meps-dist: rollouts on the fast MuJoCo path ({kind})" if kind else f"meps-dist: rollouts step through gymnasium: {why}"
 
 
 class Executor(ABC):
