@@ -13,7 +13,7 @@ from pathlib import Path
 from typing import Sequence
 
 from meps_dist.algorithms import ALGORITHMS
-from meps_dist.config import ALIASES, RESUME_SETTABLE, RUN_SETTABLE, RunConfig, coerce, field_docs, parse_overrides
+from meps_dist.config import ALIASES, RESUME_SETTABLE, RUN_SETTABLE, RunConfig, coerce, field_docs, parse_overrides, saved_config
 from meps_dist.errors import MepsError
 
 EPILOG_TRAIN = """\
@@ -226,7 +226,7 @@ def _resume_session(args) -> _Session:
     run_fields.update({key: coerce(RunConfig, key, text) for key, text in overrides.items()})
     try:
         run = RunConfig(**run_fields)
-        algo_config = ALGORITHMS[run.algo][0](**config["algo"])
+        algo_config = saved_config(ALGORITHMS[run.algo][0], config["algo"])
     except TypeError as exc:
         raise MepsError(f"config.json in {str(run_dir.path)!r} does not match this version of meps-dist ({exc})") from None
     # (a ConfigError from RunConfig names a bad value in config.json or --set)

@@ -160,6 +160,18 @@ RUN_SETTABLE = (
 RESUME_SETTABLE = ("nan_policy", "worker_timeout_s", "checkpoint_every", "keep_checkpoints", "rollout_backend")
 
 
+# What a config.json written before a field existed means by leaving it out: the behaviour of
+# that time, which may differ from today's default. `saved_config` fills them in on --resume.
+ABSENT_FIELD_VALUES: dict[str, dict[str, Any]] = {
+    "MEPSConfig": {"entropy_baseline": "none"},
+}
+
+
+def saved_config(cls, values: dict[str, Any]):
+    """The config a run's config.json holds, with fields added since then as the run had them."""
+    return cls(**{**ABSENT_FIELD_VALUES.get(cls.__name__, {}), **values})
+
+
 def field_docs(cls) -> dict[str, tuple[Any, str]]:
     """{field name: (default, doc)} of a config dataclass."""
     return {f.name: (f.default, f.metadata.get("doc", "")) for f in dataclasses.fields(cls)}

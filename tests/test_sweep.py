@@ -30,7 +30,7 @@ def cli(*args, timeout=600):
     return subprocess.run([*CLI, *args], capture_output=True, text=True, timeout=timeout, cwd=REPO, env=ray_env())
 
 
-@pytest.mark.parametrize("name", ["fig2", "fig3-alpha", "fig3-v", "smoke", "entropy"])
+@pytest.mark.parametrize("name", ["fig2", "fig3-alpha", "fig3-v", "smoke", "entropy", "entropy-screen"])
 def test_the_shipped_specs_load_and_name_their_runs(name):
     spec = load_spec(SPECS / f"{name}.toml")
     runs = spec.runs(Path("root"))
@@ -47,15 +47,19 @@ def test_the_shipped_specs_load_and_name_their_runs(name):
         assert {r.label for r in included if r.algo == "meps"} == {f"meps {key}={preset_value}"}
         assert len(included) == 5 * (2 if name == "fig3-alpha" else 1)
     if name == "entropy":
-        # per-entry presets and tasks: the authors' preset for their runs, `exact` on Hopper only
+        # per-entry tasks and presets: the eq19 reading on the tasks that end early only, the authors' ARS
         by_name = {r.name: r for r in runs}
-        assert by_name["Hopper-v5__meps-authors__s1"].preset == "authors"
         assert by_name["Ant-v5__ars-authors__s3"].preset == "authors" and by_name["Ant-v5__ars-authors__s3"].algo == "ars"
         neutral = by_name["Ant-v5__meps-neutral__entropy=eq19_scalar,reward_shift=1__s1"]
         assert neutral.preset == "paper" and neutral.train_args()[-6:] == [
             "--set", "entropy_baseline=iteration_mean", "--set", "entropy=eq19_scalar", "--set", "reward_shift=1"]
+        assert "Swimmer-v5__meps-neutral__entropy=eq19_scalar,reward_shift=0__s5" in by_name
+        assert not any(r.env_id == "Swimmer-v5" and ("eq19," in r.name or "ars" in r.name) for r in runs)
+        assert len(runs) == 5 * (2 * 2 + 2 * 1 + 2)
+    if name == "entropy-screen":
         assert not any(r.env_id == "Ant-v5" and "exact" in r.name for r in runs)
-        assert len(runs) == 5 * (2 * (4 + 2 + 1 + 1) + 2)
+        assert {r.preset for r in runs if "authors" in r.name} == {"authors"}
+        assert len(runs) == 3 * (2 * (2 + 1 + 2 + 1) + 2)
 
 
 def test_a_bad_spec_is_refused_before_anything_runs(tmp_path):
