@@ -32,8 +32,9 @@ def test_ray_job_submit_trains_on_a_loopback_head_node(tmp_path):
 
         def submit(*entrypoint):
             # NOTE: `ray job list` can answer before the head's job agent takes jobs; on a loaded
-            # machine the first submit is then refused with "No available agent": try again
-            deadline = time.monotonic() + 120
+            # machine the first submit is then refused with "No available agent": try again (for
+            # minutes: with both cores busy, the agent has been seen to need more than two)
+            deadline = time.monotonic() + 360
             while True:
                 done = subprocess.run([str(BIN / "ray"), "job", "submit", "--address", address, "--working-dir", str(REPO),
                                        "--", *entrypoint], env=env, capture_output=True, text=True, timeout=600)
