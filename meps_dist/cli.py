@@ -474,7 +474,7 @@ def cmd_presets(args: argparse.Namespace) -> int:
         if args.algo and algo != args.algo:
             continue
         body = "  ".join(f"{k}={v}" for k, v in values.items())
-        print(f"{preset:7s} {algo:6s} {family:12s} {body}" + (f"  [{source}]" if source else ""))
+        print(f"{preset:13s} {algo:6s} {family:12s} {body}" + (f"  [{source}]" if source else ""))
     return 0
 
 

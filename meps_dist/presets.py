@@ -1,7 +1,9 @@
 """Hyperparameter presets, keyed by preset name, algorithm and task family.
 
 `paper`: for meps, ves and cmaes the MEPS paper's Tables II, III and IV; for ars the ARS paper's
-per-task hyperparameters (Mania et al. 2018), which the MEPS paper says it used.
+per-task hyperparameters (Mania et al. 2018), which the MEPS paper says it used. Its meps values
+read eq. 19 the way that reproduces Fig. 2 (PAPER_ENTROPY below); `paper-literal` is Table II
+with eq. 19 as printed.
 `authors`: what the MEPS authors' public scripts ran (shilx001/max_entropy_evolution_policy_search,
 commit ce108ad, January 2020), for meps and their ARS baseline; `SOURCES` names the file of each.
 The task family is the id without its version ("HalfCheetah-v5" -> "HalfCheetah"): the paper ran
@@ -60,15 +62,28 @@ def _ars_authors(lr, n, b, sigma):
                 obs_std_floor=0.1)
 
 
+# MEPS paper, Table II
+TABLE_II = {
+    "HalfCheetah": _meps(0.02, 16, 8, 0.03, 0.1, 1, 0.01),
+    "Swimmer": _meps(0.02, 4, 4, 0.035, 0.001, 2, 0.01),
+    "Hopper": _meps(0.02, 16, 4, 0.03, 0.1, 2, 0.01),
+    "Ant": _meps(0.015, 60, 20, 0.015, 0.1, 1, 0.01),
+}
+
+# The ARS paper's survival-reward shift per task (Mania et al. 2018), which fig2's ARS uses.
+ARS_SHIFT = {"Swimmer": 0.0, "Hopper": 1.0, "HalfCheetah": 0.0, "Walker2d": 1.0, "Ant": 1.0, "Humanoid": 5.0}
+
+# How `paper` reads eq. 19, chosen by measurement (README, experiments/REPRODUCTION.md): the term
+# without the factor n, less its mean per step over the iteration (length-neutral), with the ARS
+# paper's survival shift. Table II read literally (eq19, no baseline, no shift) learns to fall on
+# Hopper and Ant; it is the `paper-literal` preset.
+PAPER_ENTROPY = dict(entropy="eq19_scalar", entropy_baseline="iteration_mean")
+LITERAL_ENTROPY = dict(entropy="eq19", entropy_baseline="none", reward_shift=0.0)
+
 PRESETS: dict[str, dict[str, dict[str, dict[str, Any]]]] = {
     "paper": {
-        # MEPS paper, Table II
-        "meps": {
-            "HalfCheetah": _meps(0.02, 16, 8, 0.03, 0.1, 1, 0.01),
-            "Swimmer": _meps(0.02, 4, 4, 0.035, 0.001, 2, 0.01),
-            "Hopper": _meps(0.02, 16, 4, 0.03, 0.1, 2, 0.01),
-            "Ant": _meps(0.015, 60, 20, 0.015, 0.1, 1, 0.01),
-        },
+        # MEPS paper, Table II, with the entropy reading above (beyond Table II: the baseline and the shift)
+        "meps": {family: {**values, **PAPER_ENTROPY, "reward_shift": ARS_SHIFT[family]} for family, values in TABLE_II.items()},
         # MEPS paper, Table III
         "ves": {
             "HalfCheetah": _ves(0.02, 32, 0.03, 1),
@@ -85,12 +100,12 @@ PRESETS: dict[str, dict[str, dict[str, dict[str, Any]]]] = {
         },
         # ARS paper (Mania et al. 2018): variant, step size, N, b, nu, survival-reward shift
         "ars": {
-            "Swimmer": _ars("V1", 0.02, 1, 1, 0.01, 0.0),
-            "Hopper": _ars("V2-t", 0.01, 8, 4, 0.025, 1.0),
-            "HalfCheetah": _ars("V2-t", 0.02, 32, 4, 0.03, 0.0),
-            "Walker2d": _ars("V2-t", 0.03, 40, 30, 0.025, 1.0),
-            "Ant": _ars("V2-t", 0.015, 60, 20, 0.025, 1.0),
-            "Humanoid": _ars("V2", 0.02, 230, 230, 0.0075, 5.0),
+            "Swimmer": _ars("V1", 0.02, 1, 1, 0.01, ARS_SHIFT["Swimmer"]),
+            "Hopper": _ars("V2-t", 0.01, 8, 4, 0.025, ARS_SHIFT["Hopper"]),
+            "HalfCheetah": _ars("V2-t", 0.02, 32, 4, 0.03, ARS_SHIFT["HalfCheetah"]),
+            "Walker2d": _ars("V2-t", 0.03, 40, 30, 0.025, ARS_SHIFT["Walker2d"]),
+            "Ant": _ars("V2-t", 0.015, 60, 20, 0.025, ARS_SHIFT["Ant"]),
+            "Humanoid": _ars("V2", 0.02, 230, 230, 0.0075, ARS_SHIFT["Humanoid"]),
         },
     },
     "authors": {
@@ -111,11 +126,23 @@ PRESETS: dict[str, dict[str, dict[str, dict[str, Any]]]] = {
     },
 }
 
+# Table II as printed: `paper` before the entropy reading was decided (fig2's and fig3's MEPS runs).
+PRESETS["paper-literal"] = {
+    **PRESETS["paper"],
+    "meps": {family: {**values, **LITERAL_ENTROPY} for family, values in TABLE_II.items()},
+}
+
 # Where each preset's values come from (`meps-dist presets` prints it).
 AUTHORS_REPO = "shilx001/max_entropy_evolution_policy_search@ce108ad"
 SOURCES: dict[str, dict[str, dict[str, str]]] = {
     "paper": {
-        "meps": {family: "MEPS paper, Table II" for family in PAPER_TASKS},
+        "meps": {family: "MEPS paper, Table II; entropy reading, baseline and shift beyond it (README)" for family in PAPER_TASKS},
+        "ves": {family: "MEPS paper, Table III" for family in PAPER_TASKS},
+        "cmaes": {family: "MEPS paper, Table IV" for family in PAPER_TASKS},
+        "ars": {family: "ARS paper (Mania et al. 2018)" for family in PRESETS["paper"]["ars"]},
+    },
+    "paper-literal": {
+        "meps": {family: "MEPS paper, Table II as printed (eq. 19 with the factor n, no baseline, no shift)" for family in PAPER_TASKS},
         "ves": {family: "MEPS paper, Table III" for family in PAPER_TASKS},
         "cmaes": {family: "MEPS paper, Table IV" for family in PAPER_TASKS},
         "ars": {family: "ARS paper (Mania et al. 2018)" for family in PRESETS["paper"]["ars"]},

@@ -42,14 +42,14 @@ ENTROPY = [-20.0, -10.0, 0.0, -10.0, 0.0, 0.0]
 def test_meps_update_by_hand():
     # G_e = shaped + 0.1 * entropy: dir 1 (8, 3), dir 2 (1, 5), dir 3 (2, 2).
     # b = 2 keeps dirs 1 and 2 (max 8 and 5); their returns [8, 3, 1, 5] have std sqrt(6.6875).
-    config = MEPSConfig(lr=0.1, n_directions=3, top_b=2, sigma=0.5, alpha=0.1)
+    config = MEPSConfig(lr=0.1, n_directions=3, top_b=2, sigma=0.5, alpha=0.1, entropy_baseline="none")
     meps = MEPS(config, (2, 1), run_seed=0, table=known_table())
     meps.tell(0, CANDIDATES, results(SHAPED, ENTROPY))
     delta_r = math.sqrt(((8 - 4.25) ** 2 + (3 - 4.25) ** 2 + (1 - 4.25) ** 2 + (5 - 4.25) ** 2) / 4)
     expected = 0.1 / (2 * delta_r) * ((8 - 3) * np.array([1, 0]) + (1 - 5) * np.array([0, 1]))
     np.testing.assert_allclose(meps.mean.ravel(), expected, rtol=1e-12)
 
-    paper = MEPS(MEPSConfig(lr=0.1, n_directions=3, top_b=2, sigma=0.5, alpha=0.1, step_scale="paper"), (2, 1), 0, known_table())
+    paper = MEPS(dataclasses.replace(config, step_scale="paper"), (2, 1), 0, known_table())
     paper.tell(0, CANDIDATES, results(SHAPED, ENTROPY))
     np.testing.assert_allclose(paper.mean.ravel(), expected / 0.5, rtol=1e-12)
 
@@ -94,7 +94,7 @@ def test_length_neutral_entropy_does_not_change_the_update_at_equal_lengths():
     # HalfCheetah and Swimmer never end early: every rollout has the same length, so the baseline
     # shifts every G_e by the same constant, which neither the ranking nor the differences see.
     res = results(SHAPED, ENTROPY)
-    plain = MEPS(MEPSConfig(lr=0.1, n_directions=3, top_b=2, sigma=0.5, alpha=0.1), (2, 1), 0, known_table())
+    plain = MEPS(MEPSConfig(lr=0.1, n_directions=3, top_b=2, sigma=0.5, alpha=0.1, entropy_baseline="none"), (2, 1), 0, known_table())
     neutral = MEPS(dataclasses.replace(plain.config, entropy_baseline="iteration_mean"), (2, 1), 0, known_table())
     plain.tell(0, CANDIDATES, res)
     neutral.tell(0, CANDIDATES, res)
@@ -102,7 +102,8 @@ def test_length_neutral_entropy_does_not_change_the_update_at_equal_lengths():
 
 
 def test_fixed_step_scale_divides_by_a_constant_instead_of_delta_r():
-    config = MEPSConfig(lr=0.1, n_directions=3, top_b=2, sigma=0.5, alpha=0.1, step_scale="fixed", fixed_delta_R=100.0)
+    config = MEPSConfig(lr=0.1, n_directions=3, top_b=2, sigma=0.5, alpha=0.1, step_scale="fixed", fixed_delta_R=100.0,
+                        entropy_baseline="none")
     meps = MEPS(config, (2, 1), run_seed=0, table=known_table())
     meps.tell(0, CANDIDATES, results(SHAPED, ENTROPY))
     expected = 0.1 / (2 * 100.0) * ((8 - 3) * np.array([1, 0]) + (1 - 5) * np.array([0, 1]))

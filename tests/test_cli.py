@@ -85,7 +85,7 @@ BAD_INPUTS = [
     (["--set", "sigmaa=1"], "unknown config key 'sigmaa' for MEPSConfig. Did you mean sigma"),
     (["--set", "N=abc"], "n_directions = 'abc' is not a valid int"),
     (["--set", "nonsense"], "--set expects key=value"),
-    (["--preset", "fast"], "unknown preset 'fast'; available: authors, paper"),
+    (["--preset", "fast"], "unknown preset 'fast'; available: authors, paper, paper-literal"),
     (["--env", "Walker2d-v5", "--preset", "paper"], "preset 'paper' has no meps values for 'Walker2d-v5'"),
     (["--executor", "ray", "--ray-address", "127.0.0.1:1"], "cannot reach the Ray cluster at '127.0.0.1:1'"),
     (["--set", "env.forward_reward_wieght=2"], "'HalfCheetah-v5' takes no keyword argument 'forward_reward_wieght'. "
@@ -126,7 +126,7 @@ def test_task_kwargs_reach_the_task_config_json_and_eval(tmp_path, capsys):
 def test_authors_preset_replays_the_authors_scripts(capsys):
     assert main(["presets", "--algo", "meps"]) == 0
     out = capsys.readouterr().out
-    hopper = next(line for line in out.splitlines() if line.startswith("authors meps   Hopper"))
+    hopper = next(line for line in out.splitlines() if line.split()[:3] == ["authors", "meps", "Hopper"])
     for value in ("policy_std=0.02", "entropy=eq19_scalar", "step_scale=fixed", "fixed_delta_R=100.0",
                   "obs_std_floor=0.1", "reward_shift=0.0", "hopper_meARS.py"):
         assert value in hopper, value

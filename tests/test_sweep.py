@@ -56,6 +56,12 @@ def test_the_shipped_specs_load_and_name_their_runs(name):
         assert "Swimmer-v5__meps-neutral__entropy=eq19_scalar,reward_shift=0__s5" in by_name
         assert not any(r.env_id == "Swimmer-v5" and ("eq19," in r.name or "ars" in r.name) for r in runs)
         assert len(runs) == 5 * (2 * 2 + 2 * 1 + 2)
+        # what `--preset paper` runs today is exactly the eq19_scalar rows: the runs behind the claims
+        from meps_dist.engine.configure import build_configs
+
+        for run in runs:
+            if "eq19_scalar" in run.name:
+                assert build_configs("meps", run.env_id, "paper") == build_configs("meps", run.env_id, run.preset, run.overrides)
     if name == "entropy-screen":
         assert not any(r.env_id == "Ant-v5" and "exact" in r.name for r in runs)
         assert {r.preset for r in runs if "authors" in r.name} == {"authors"}

@@ -20,7 +20,8 @@ from meps_dist.core.messages import Candidate
 
 @dataclass(frozen=True)
 class MEPSConfig:
-    """MEPS hyperparameters (paper Table II); defaults are Table II's HalfCheetah column."""
+    """MEPS hyperparameters (paper Table II); defaults are Table II's HalfCheetah column, with eq. 19
+    read as the `paper` preset reads it (the scalar term, length-neutral; README)."""
 
     lr: float = doc_field(0.02, "step size lr")
     n_directions: int = doc_field(16, "N: directions sampled per iteration")
@@ -36,11 +37,11 @@ class MEPSConfig:
     )
     fixed_delta_R: float = doc_field(100.0, "the constant that replaces delta_R when step_scale = 'fixed'")
     entropy: str = doc_field(
-        "eq19",
-        "entropy term: 'eq19' n*log(v^2 s's) as written; 'eq19_scalar' log(v^2 s's); 'exact' eq. 15",
+        "eq19_scalar",
+        "entropy term: 'eq19' n*log(v^2 s's) as written; 'eq19_scalar' log(v^2 s's) (the authors' code); 'exact' eq. 15",
     )
     entropy_baseline: str = doc_field(
-        "none",
+        "iteration_mean",
         "'none': the entropy term as read; 'iteration_mean': less its mean per step over the iteration's "
         "training rollouts, so that episode length is neither rewarded nor punished (beyond the paper)",
     )
