@@ -36,20 +36,24 @@ bench: install
 	$(BIN)/meps-dist bench --task Ant-v5 --workers 1,2 --iterations 4 --json experiments/results/bench/meps_ant.json
 
 ## The paper reproduction (experiments/REPRODUCTION.md): many hours on 2 cores, resumable (rerun
-## to continue). Swimmer and HalfCheetah first, then Fig. 3, then Hopper, then Ant.
+## to continue). Swimmer and HalfCheetah first, then Fig. 3, then Hopper, then Ant, then the entropy readings.
 reproduce: install
 	$(BIN)/meps-dist sweep experiments/specs/fig2.toml --only 'Swimmer-v5__*' --only 'HalfCheetah-v5__*'
 	$(BIN)/meps-dist sweep experiments/specs/fig3-alpha.toml
 	$(BIN)/meps-dist sweep experiments/specs/fig3-v.toml
 	$(BIN)/meps-dist sweep experiments/specs/fig2.toml --only 'Hopper-v5__*'
 	$(BIN)/meps-dist sweep experiments/specs/fig2.toml
+	$(BIN)/meps-dist sweep experiments/specs/entropy.toml
+	$(BIN)/meps-dist sweep experiments/specs/entropy-screen.toml
 	$(MAKE) report
 
-## Figures and tables of whatever runs exist (experiments/results/fig2, fig3).
+## Figures and tables of whatever runs exist (experiments/results/fig2, fig3, entropy, entropy-screen).
 report: install
 	$(BIN)/meps-dist report experiments/specs/fig2.toml -o experiments/results/fig2
 	-$(BIN)/meps-dist report experiments/specs/fig3-alpha.toml -o experiments/results/fig3/alpha
 	-$(BIN)/meps-dist report experiments/specs/fig3-v.toml -o experiments/results/fig3/v
+	-$(BIN)/meps-dist report experiments/specs/entropy.toml -o experiments/results/entropy
+	-$(BIN)/meps-dist report experiments/specs/entropy-screen.toml -o experiments/results/entropy-screen
 
 clean:
 	rm -rf $(VENV) *.egg-info .pytest_cache
