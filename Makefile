@@ -45,6 +45,7 @@ reproduce: install
 	$(BIN)/meps-dist sweep experiments/specs/fig2.toml
 	$(BIN)/meps-dist sweep experiments/specs/entropy.toml
 	$(BIN)/meps-dist sweep experiments/specs/entropy-screen.toml
+	$(BIN)/meps-dist sweep experiments/specs/entropy-ant10m.toml
 	$(MAKE) report
 
 ## Figures and tables of whatever runs exist (experiments/results/fig2, fig3, entropy, entropy-screen).
@@ -54,6 +55,7 @@ report: install
 	-$(BIN)/meps-dist report experiments/specs/fig3-v.toml -o experiments/results/fig3/v
 	-$(BIN)/meps-dist report experiments/specs/entropy.toml -o experiments/results/entropy
 	-$(BIN)/meps-dist report experiments/specs/entropy-screen.toml -o experiments/results/entropy-screen
+	-$(BIN)/meps-dist report experiments/specs/entropy-ant10m.toml -o experiments/results/entropy-ant10m
 
 clean:
 	rm -rf $(VENV) *.egg-info .pytest_cache

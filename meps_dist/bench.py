@@ -36,7 +36,8 @@ from meps_dist.errors import ConfigError, TaskError
 
 
 def raw_ceiling(env_id: str, seconds: float, seed: int = 0, max_episode_steps: int | None = None,
-                episodes: Sequence[tuple[np.ndarray, np.ndarray, np.ndarray]] | None = None) -> dict[str, float]:
+                episodes: Sequence[tuple[np.ndarray, np.ndarray, np.ndarray]] | None = None,
+                env_kwargs: dict | None = None) -> dict[str, float]:
     """Steps/s of raw `mj_step(model, data, nstep=frame_skip)` in a loop on this process's core.
 
     With `episodes`, (qpos, qvel, actions) each, the loop replays them in a random order, open
@@ -48,7 +49,7 @@ def raw_ceiling(env_id: str, seconds: float, seed: int = 0, max_episode_steps: i
 
     from meps_dist.core.envs import make_env
 
-    env = make_env(env_id, max_episode_steps)
+    env = make_env(env_id, max_episode_steps, env_kwargs)
     unwrapped = env.unwrapped
     if not hasattr(unwrapped, "model") or not hasattr(unwrapped, "frame_skip"):
         env.close()

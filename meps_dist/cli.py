@@ -13,7 +13,18 @@ from pathlib import Path
 from typing import Sequence
 
 from meps_dist.algorithms import ALGORITHMS
-from meps_dist.config import ALIASES, RESUME_SETTABLE, RUN_SETTABLE, RunConfig, coerce, field_docs, parse_overrides, saved_config
+from meps_dist.config import (
+    ALIASES,
+    RESUME_SETTABLE,
+    RUN_SETTABLE,
+    RunConfig,
+    coerce,
+    env_kwargs_from_json,
+    env_kwargs_to_json,
+    field_docs,
+    parse_overrides,
+    saved_config,
+)
 from meps_dist.errors import MepsError
 
 EPILOG_TRAIN = """\
@@ -224,6 +235,7 @@ def _resume_session(args) -> _Session:
         run_fields.update(iterations=args.iterations, timesteps=args.timesteps)
     run_fields.update(executor=args.executor, workers=args.workers, ray_address=args.ray_address)
     run_fields.update({key: coerce(RunConfig, key, text) for key, text in overrides.items()})
+    run_fields["env_kwargs"] = env_kwargs_from_json(run_fields.get("env_kwargs"))
     try:
         run = RunConfig(**run_fields)
         algo_config = saved_config(ALGORITHMS[run.algo][0], config["algo"])
@@ -238,7 +250,7 @@ def _resume_session(args) -> _Session:
             f"pass a larger --iterations or --timesteps to continue it"
         )
     task = task_info(run.env_id, run.max_episode_steps, run.env_kwargs)
-    config["run"] = dataclasses.asdict(run)
+    config["run"] = {**dataclasses.asdict(run), "env_kwargs": env_kwargs_to_json(run.env_kwargs)}
     for note in skipped:
         print(f"meps-dist: skipped a checkpoint that does not load: {note}", file=sys.stderr)
     print(f"meps-dist: resuming {run_dir.path} from {path.name} (iteration {counters['iteration']}, "
@@ -273,8 +285,8 @@ def _train(args: argparse.Namespace, session: _Session) -> int:
     table = NoiseTable(run.noise_seed, run.noise_table_size)
     spec = WorkerSpec(run.env_id, run.noise_seed, run.noise_table_size, run.max_episode_steps, run.rollout_backend,
                       run.env_kwargs)
-    if run.rollout_backend == "auto":
-        progress.message(spec.backend_note())
+    progress.message(spec.backend_note() if run.rollout_backend == "auto" else
+                     "meps-dist: rollouts step through gymnasium (rollout_backend=gymnasium)")
     executor = _make_executor(run, spec, table, progress.message)  # a cluster that cannot be reached fails here
     learner = Learner(run, session.algo_config, session.task, executor, table)
     if state:
@@ -398,7 +410,8 @@ def cmd_eval(args: argparse.Namespace) -> int:
     results = evaluate_policy(policy, args.episodes, seed, args.env, max_steps,
                               Path(args.video) if args.video else None, args.width, args.height,
                               clip_actions=run_settings.get("clip_actions", True),
-                              env_kwargs=None if args.env else run_settings.get("env_kwargs"))
+                              # another task than the policy's own does not take its run's task arguments
+                              env_kwargs=None if args.env not in (None, policy.env_id) else run_settings.get("env_kwargs"))
     returns = np.array([r for r, _ in results])
     lengths = np.array([n for _, n in results])
     print(f"episodes: {len(results)}  return: {returns.mean():.1f} +/- {returns.std():.1f} "

@@ -11,6 +11,8 @@ import ast
 import dataclasses
 import difflib
 import json
+import math
+import re
 import types
 import typing
 from dataclasses import dataclass, field
@@ -214,6 +216,9 @@ def coerce(cls, name: str, text: str) -> Any:
 ENV_PREFIX = "env."
 
 
+_BARE_INF = re.compile(r"(?<![\w.'\"])(-?)inf(?![\w'\"])", re.IGNORECASE)
+
+
 def parse_env_value(text: str) -> Any:
     """The value of --set env.KEY=VALUE: JSON or a Python literal (true/True, 2.5, [0.2, 1.0],
     (0.7, inf)), else the text itself (a string such as an XML file name)."""
@@ -222,10 +227,29 @@ def parse_env_value(text: str) -> Any:
     except ValueError:
         pass
     try:
-        value = ast.literal_eval(text.replace("inf", "1e999"))
+        value = ast.literal_eval(text if "'" in text or '"' in text else _BARE_INF.sub(r"\g<1>1e999", text))
     except (ValueError, SyntaxError, MemoryError, RecursionError):
         return text
     return list(value) if isinstance(value, tuple) else value  # as config.json will hold it
+
+
+def env_kwargs_to_json(env_kwargs: dict[str, Any]) -> dict[str, Any]:
+    """config.json's form of the task's keyword arguments: +-inf as the strings "inf" and "-inf"
+    (the run directory writes strict JSON, where a non-finite number would become null)."""
+    def encode(value):
+        if isinstance(value, float) and math.isinf(value):
+            return "inf" if value > 0 else "-inf"
+        return [encode(v) for v in value] if isinstance(value, (list, tuple)) else value
+    return {key: encode(value) for key, value in env_kwargs.items()}
+
+
+def env_kwargs_from_json(env_kwargs: dict[str, Any] | None) -> dict[str, Any]:
+    """The inverse of env_kwargs_to_json, for --resume and eval."""
+    def decode(value):
+        if value in ("inf", "-inf"):
+            return float(value)
+        return [decode(v) for v in value] if isinstance(value, list) else value
+    return {key: decode(value) for key, value in (env_kwargs or {}).items()}
 
 
 def parse_overrides(pairs: list[str]) -> dict[str, str]:

@@ -58,6 +58,20 @@ def _format_value(value: Any) -> str:
     return str(value).lower() if isinstance(value, bool) else str(value)
 
 
+def _set_overrides(values: dict[str, Any]) -> list[str]:
+    """A [[runs]] `set` table as --set pairs. The task's keyword arguments may be written
+    `"env.KEY" = VALUE` or, TOML's dotted key, `env.KEY = VALUE` (a nested `env` table)."""
+    out = []
+    for key, value in values.items():
+        if key == "env" and isinstance(value, dict):
+            out += [f"env.{k}={json.dumps(v)}" for k, v in value.items()]
+        elif key.startswith("env."):
+            out.append(f"{key}={json.dumps(value)}")
+        else:
+            out.append(f"{key}={_format_value(value)}")
+    return out
+
+
 @dataclass(frozen=True)
 class RunSpec:
     """One training run of a spec."""
@@ -126,7 +140,7 @@ class Spec:
                 if env_id not in entry.get("tasks", [env_id]):
                     continue
                 preset = entry.get("preset", self.preset)
-                fixed = [f"{k}={_format_value(v)}" for k, v in entry.get("set", {}).items()]
+                fixed = _set_overrides(entry.get("set", {}))
                 grid = entry.get("grid", {})
                 keys = list(grid)
                 for values in itertools.product(*(grid[k] for k in keys)) if keys else [()]:
@@ -235,6 +249,11 @@ def load_spec(path: str | Path, _including: bool = True) -> Spec:
         seeds=seeds, preset=data.get("preset"), budget=dict(budget), entries=entries, plot=dict(plot),
         includes=includes,
     )
+    names = [r.name for r in spec.own_runs(Path("."))]
+    twice = sorted({n for n in names if names.count(n) > 1})
+    if twice:
+        raise bad(f"two [[runs]] entries give runs the same name, so they would share a logdir ({', '.join(twice[:3])}"
+                  f"{', ...' if len(twice) > 3 else ''}); give one of them a `label`")
     check_runs(spec)
     return spec
 
@@ -282,6 +301,24 @@ def run_status(run: RunSpec) -> str:
             return "finished"
         return "extend" if has_checkpoint else "new"
     return "resume" if has_checkpoint else "new"
+
+
+def config_drift(run: RunSpec) -> list[str]:
+    """'key=saved (spec: planned)' for each algorithm setting in which the run's config.json
+    differs from what its spec entry resolves to today (a preset whose values changed since the
+    run started, say); [] where they agree or config.json cannot be read."""
+    from meps_dist.algorithms import ALGORITHMS
+    from meps_dist.config import saved_config
+    from meps_dist.engine.configure import build_configs
+
+    try:
+        config = json.loads((run.logdir / "config.json").read_text())
+        saved = dataclasses.asdict(saved_config(ALGORITHMS[run.algo][0], config["algo"]))
+    except (OSError, ValueError, KeyError, TypeError, MepsError):
+        return []
+    _, planned = build_configs(run.algo, run.env_id, run.preset, run.overrides, timesteps=run.timesteps)
+    planned = dataclasses.asdict(planned)
+    return [f"{k}={saved[k]!r} (spec: {planned[k]!r})" for k in planned if saved.get(k) != planned[k]]
 
 
 def run_summary(run: RunSpec) -> dict[str, Any]:
@@ -388,6 +425,12 @@ def sweep(spec: Spec, root: Path, only: Sequence[str] = (), max_concurrent: int 
         f"{len(runs) - len(todo)} finished, {len(todo)} to run "
         f"({sum(statuses[r.logdir] in ('resume', 'extend') for r in todo)} resume from a checkpoint); logdirs under {root / spec.name}"
         + (f" (included runs: under {root}/<their spec>)" if included else ""))
+    for r in runs:
+        if statuses[r.logdir] != "new":
+            drift = config_drift(r)
+            if drift:
+                say(f"sweep: note: {r.display} was configured with {', '.join(drift)}, not as the spec resolves it today; "
+                    f"it {'stays' if statuses[r.logdir] == 'finished' else 'continues'} as configured (remove its logdir to run it anew)")
     if dry_run:
         for r in runs:
             say(f"  {statuses[r.logdir]:9s} {r.display}   meps-dist train {' '.join(r.train_args())}")

@@ -123,6 +123,20 @@ def test_task_kwargs_reach_the_task_config_json_and_eval(tmp_path, capsys):
     assert "return" in capsys.readouterr().out
 
 
+def test_an_infinite_task_kwarg_survives_config_json_resume_and_eval(tmp_path, capsys):
+    logdir = tmp_path / "hopper"
+    base = ["--logdir", str(logdir), "--quiet", "--set", "N=1", "--set", "b=1", "--set", "noise_table_size=10000"]
+    assert main(["train", "--algo", "ars", "--env", "Hopper-v5", "--iterations", "1", *base,
+                 "--set", "env.healthy_z_range=[0.7,inf]"]) == 0
+    assert json.loads((logdir / "config.json").read_text())["run"]["env_kwargs"] == {"healthy_z_range": [0.7, "inf"]}
+    assert main(["train", "--resume", str(logdir), "--iterations", "2", "--quiet"]) == 0
+    config = json.loads((logdir / "config.json").read_text())
+    assert config["run"]["env_kwargs"] == {"healthy_z_range": [0.7, "inf"]} and config["run"]["iterations"] == 2
+    assert main(["eval", str(logdir), "--episodes", "1"]) == 0
+    assert main(["eval", str(logdir / "policy_final.npz"), "--episodes", "1", "--env", "Hopper-v5"]) == 0
+    capsys.readouterr()
+
+
 def test_authors_preset_replays_the_authors_scripts(capsys):
     assert main(["presets", "--algo", "meps"]) == 0
     out = capsys.readouterr().out

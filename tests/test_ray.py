@@ -39,9 +39,9 @@ def local_cluster(tmp_path_factory):
 def ray_learner(algo, workers, env_id=TOY, overrides=(), worker_timeout_s=60.0, log=None, **run_fields):
     overrides = [f"noise_table_size={SMALL_TABLE}", *overrides]
     run, algo_config = build_configs(algo, env_id, None, overrides, **run_fields)
-    task = task_info(run.env_id)
+    task = task_info(run.env_id, run.max_episode_steps, run.env_kwargs)
     table = NoiseTable(run.noise_seed, run.noise_table_size)
-    spec = WorkerSpec(run.env_id, run.noise_seed, run.noise_table_size)
+    spec = WorkerSpec(run.env_id, run.noise_seed, run.noise_table_size, env_kwargs=run.env_kwargs)
     executor = RayExecutor(spec, workers, worker_timeout_s=worker_timeout_s, log=log or (lambda *_: None))
     return Learner(run, algo_config, task, executor, table)
 
@@ -57,10 +57,10 @@ def test_ray_gives_the_serial_numbers_at_1_2_and_3_workers(algo, overrides):
         assert strip_wall_clock(rows) == reference, workers
 
 
-@pytest.mark.parametrize("baseline, workers", [("none", (2,)), ("iteration_mean", (1, 2))])
-def test_ray_gives_the_serial_numbers_on_mujoco(baseline, workers):
+@pytest.mark.parametrize("baseline, draws, workers", [("none", 1, (2,)), ("iteration_mean", 2, (1, 2))])
+def test_ray_gives_the_serial_numbers_on_mujoco(baseline, draws, workers):
     # Hopper's episodes end unequally, so the length-neutral bonus's h_bar is a real average
-    overrides = ["N=3", "b=2", "M=1", f"entropy_baseline={baseline}"]
+    overrides = ["N=3", "b=2", f"M={draws}", f"entropy_baseline={baseline}", "env.healthy_reward=1.5"]
     serial = make_learner("meps", "Hopper-v5", overrides, iterations=2)
     reference = strip_wall_clock(train_rows(serial))
     for count in workers:

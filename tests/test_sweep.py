@@ -97,9 +97,42 @@ def test_a_bad_spec_is_refused_before_anything_runs(tmp_path):
     bad.write_text(good.replace('algo = "meps"', 'algo = "meps"\npreset = "fast"'))
     with pytest.raises(ConfigError, match="unknown preset 'fast'"):
         load_spec(bad)
+    bad.write_text(good + '[[runs]]\nalgo = "meps"\npreset = "paper"\n')
+    with pytest.raises(ConfigError, match="give runs the same name, so they would share a logdir"):
+        load_spec(bad)
     bad.write_text(good + '[[include]]\nspec = "bad.toml"\n')
     with pytest.raises(ConfigError, match="cannot include itself"):
         load_spec(bad)
+
+
+def test_a_specs_task_kwargs_reach_the_runs_dotted_or_quoted(tmp_path):
+    spec = tmp_path / "ant.toml"
+    spec.write_text('seeds = [1]\n[budget]\n"Ant-v5" = 1000\n[[runs]]\nalgo = "ars"\n'
+                    'set = { env.include_cfrc_ext_in_observation = false, "env.healthy_z_range" = [0.3, 1.0] }\n')
+    (run,) = load_spec(spec).runs(Path("root"))
+    assert run.overrides == ("env.include_cfrc_ext_in_observation=false", "env.healthy_z_range=[0.3, 1.0]")
+    from meps_dist.engine.configure import build_configs
+
+    run_config, _ = build_configs("ars", "Ant-v5", None, run.overrides)
+    assert run_config.env_kwargs == {"include_cfrc_ext_in_observation": False, "healthy_z_range": [0.3, 1.0]}
+    spec.write_text(spec.read_text().replace("false", "3"))
+    with pytest.raises(ConfigError, match="env.include_cfrc_ext_in_observation = 3 does not fit"):
+        load_spec(spec)
+
+
+def test_a_run_configured_otherwise_than_its_spec_says_is_named_not_changed(tmp_path):
+    from meps_dist.sweep import config_drift
+
+    spec = tmp_path / "s.toml"
+    spec.write_text('name = "s"\nseeds = [1]\n[budget]\n"meps_dist/LinearTarget-v0" = 1000\n[[runs]]\nalgo = "meps"\n')
+    (run,) = load_spec(spec).runs(tmp_path)
+    run.logdir.mkdir(parents=True)
+    # a config.json written before entropy_baseline existed, when eq19 was the default reading
+    from meps_dist.algorithms.meps import MEPSConfig
+    import dataclasses as dc
+    old = {k: v for k, v in dc.asdict(MEPSConfig(entropy="eq19")).items() if k not in ("entropy_baseline", "fixed_delta_R")}
+    (run.logdir / "config.json").write_text(json.dumps({"run": {}, "algo": old}))
+    assert config_drift(run) == ["entropy='eq19' (spec: 'eq19_scalar')", "entropy_baseline='none' (spec: 'iteration_mean')"]
 
 
 def test_included_runs_are_labelled_with_the_including_specs_grid_values(tmp_path):

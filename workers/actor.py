@@ -54,7 +54,8 @@ class RolloutWorker:
         from meps_dist.bench import raw_ceiling
 
         episodes = self.sims.recorded if replay else None
-        return raw_ceiling(self.spec.env_id, seconds, max_episode_steps=self.spec.max_episode_steps, episodes=episodes)
+        return raw_ceiling(self.spec.env_id, seconds, max_episode_steps=self.spec.max_episode_steps, episodes=episodes,
+                           env_kwargs=self.spec.env_kwargs)
 
 
 RemoteRolloutWorker = ray.remote(num_cpus=1, max_restarts=0, max_task_retries=0)(RolloutWorker)

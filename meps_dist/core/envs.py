@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import difflib
 import inspect
+import math
 from dataclasses import dataclass
 from typing import Any
 
@@ -71,7 +72,11 @@ def task_parameters(env_id: str) -> tuple[dict[str, inspect.Parameter], set[str]
     return own, None
 
 
-def _matches_default(value: Any, default: Any) -> bool:
+def _matches_default(value: Any, default: Any, annotation: Any = inspect.Parameter.empty) -> bool:
+    if isinstance(value, float) and math.isnan(value):
+        return False
+    if isinstance(value, str) and "str" in str(annotation):  # e.g. Ant's main_body: int | str
+        return True
     if default is inspect.Parameter.empty or default is None:
         return True
     if isinstance(default, bool):
@@ -100,7 +105,8 @@ def check_env_kwargs(env_id: str, env_kwargs: dict[str, Any]) -> None:
             hint = f" Did you mean {', '.join(close)}?" if close else ""
             raise TaskError(f"{env_id!r} takes no keyword argument {key!r}.{hint} It accepts: {accepted}")
         default = named[key].default if key in named else inspect.Parameter.empty
-        if not _matches_default(value, default):
+        annotation = named[key].annotation if key in named else inspect.Parameter.empty
+        if not _matches_default(value, default, annotation):
             raise TaskError(
                 f"env.{key} = {value!r} does not fit {env_id!r}: its default is {default!r} "
                 f"({type(default).__name__}). It accepts: {accepted}"

@@ -8,7 +8,7 @@ from importlib import metadata
 from typing import Any, Sequence
 
 from meps_dist.algorithms import ALGORITHMS
-from meps_dist.config import RUN_SETTABLE, RunConfig, parse_overrides, split_overrides
+from meps_dist.config import RUN_SETTABLE, RunConfig, env_kwargs_to_json, parse_overrides, split_overrides
 from meps_dist.core.envs import TaskInfo
 from meps_dist.errors import ConfigError
 from meps_dist.presets import preset_values
@@ -48,7 +48,7 @@ def _version(package: str) -> str | None:
 def resolved_config(run: RunConfig, algo_config: Any, task: TaskInfo) -> dict[str, Any]:
     """The fully resolved configuration written to config.json."""
     return {
-        "run": dataclasses.asdict(run),
+        "run": {**dataclasses.asdict(run), "env_kwargs": env_kwargs_to_json(run.env_kwargs)},
         "algo": dataclasses.asdict(algo_config),
         "task": {
             "env_id": task.env_id,

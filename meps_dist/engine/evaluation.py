@@ -52,7 +52,7 @@ def load_policy(path: str | Path) -> Policy:
         raise LogdirError(f"no policy at {str(path)!r}: give a policy .npz or a run's logdir")
     try:
         with np.load(path, allow_pickle=False) as data:
-            return Policy(
+            policy = Policy(
                 np.asarray(data["mu"], dtype=np.float64),
                 np.asarray(data["obs_mean"], dtype=np.float64),
                 np.asarray(data["obs_std"], dtype=np.float64),
@@ -62,14 +62,21 @@ def load_policy(path: str | Path) -> Policy:
             )
     except (OSError, ValueError, KeyError) as exc:
         raise LogdirError(f"{str(path)!r} is not a meps-dist policy file ({exc})") from None
+    # a policy file in its run's logdir: the run's settings (seed, time limit, task arguments) come along
+    return dataclasses.replace(policy, run_settings=_run_settings(path.parent))
 
 
 def _run_settings(logdir: Path) -> dict:
+    from meps_dist.config import env_kwargs_from_json
+
     try:
         run = json.loads((logdir / "config.json").read_text())["run"]
-        return {k: run[k] for k in ("seed", "max_episode_steps", "clip_actions", "env_kwargs") if k in run}
+        settings = {k: run[k] for k in ("seed", "max_episode_steps", "clip_actions", "env_kwargs") if k in run}
     except (OSError, ValueError, KeyError, TypeError):
         return {}
+    if "env_kwargs" in settings:
+        settings["env_kwargs"] = env_kwargs_from_json(settings["env_kwargs"])
+    return settings
 
 
 def _write_video(frames: list[np.ndarray], path: Path, fps: float) -> None:
