@@ -56,6 +56,7 @@ report: install
 	-$(BIN)/meps-dist report experiments/specs/entropy.toml -o experiments/results/entropy
 	-$(BIN)/meps-dist report experiments/specs/entropy-screen.toml -o experiments/results/entropy-screen
 	-$(BIN)/meps-dist report experiments/specs/entropy-ant10m.toml -o experiments/results/entropy-ant10m
+	-$(BIN)/python experiments/fig2_default.py
 
 clean:
 	rm -rf $(VENV) *.egg-info .pytest_cache
