@@ -17,9 +17,15 @@ def test_ray_job_submit_trains_on_a_loopback_head_node(tmp_path):
     gcs_port, dashboard_port = free_port(), free_port()
     env = ray_env(RAY_ENABLE_WINDOWS_OR_OSX_CLUSTER="0")
     temp_dir = f"/tmp/meps-ray-{gcs_port}"  # short: Ray's socket paths must fit in 107 characters
+    # NOTE: every port the head binds is a free one, not Ray's fixed defaults: with another Ray on
+    # this machine (a user's, a sweep's), the dashboard agent found its default port 52365 taken,
+    # disabled its HTTP service, and every job submit was refused with "No available agent"
+    ports = [f"--{name}={free_port()}" for name in (
+        "dashboard-agent-listen-port", "dashboard-agent-grpc-port", "runtime-env-agent-port", "metrics-export-port",
+        "ray-client-server-port", "node-manager-port", "object-manager-port")]
     head = start_ray(
         ["--head", f"--port={gcs_port}", "--num-cpus=2", "--dashboard-host=127.0.0.1",
-         f"--dashboard-port={dashboard_port}", f"--temp-dir={temp_dir}"],
+         f"--dashboard-port={dashboard_port}", f"--temp-dir={temp_dir}", *ports],
         env, tmp_path / "head.log",
     )
     address = f"http://127.0.0.1:{dashboard_port}"
@@ -32,9 +38,8 @@ def test_ray_job_submit_trains_on_a_loopback_head_node(tmp_path):
 
         def submit(*entrypoint):
             # NOTE: `ray job list` can answer before the head's job agent takes jobs; on a loaded
-            # machine the first submit is then refused with "No available agent": try again (for
-            # minutes: with both cores busy, the agent has been seen to need more than two)
-            deadline = time.monotonic() + 360
+            # machine the first submit is then refused with "No available agent": try again
+            deadline = time.monotonic() + 180
             while True:
                 done = subprocess.run([str(BIN / "ray"), "job", "submit", "--address", address, "--working-dir", str(REPO),
                                        "--", *entrypoint], env=env, capture_output=True, text=True, timeout=600)
