@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import argparse
-import dataclasses
 import os
 import signal
 import sys
@@ -20,7 +19,6 @@ from meps_dist.config import (
     RunConfig,
     coerce,
     env_kwargs_from_json,
-    env_kwargs_to_json,
     field_docs,
     parse_overrides,
     saved_config,
@@ -210,6 +208,7 @@ def _new_session(args) -> _Session:
 def _resume_session(args) -> _Session:
     from meps_dist.core.envs import task_info
     from meps_dist.engine.checkpoint import load_latest_checkpoint
+    from meps_dist.engine.configure import run_json
     from meps_dist.engine.run_dir import POLICY_FINAL, RunDir
 
     overrides = parse_overrides(args.overrides)
@@ -250,7 +249,7 @@ def _resume_session(args) -> _Session:
             f"pass a larger --iterations or --timesteps to continue it"
         )
     task = task_info(run.env_id, run.max_episode_steps, run.env_kwargs)
-    config["run"] = {**dataclasses.asdict(run), "env_kwargs": env_kwargs_to_json(run.env_kwargs)}
+    config["run"] = run_json(run)
     for note in skipped:
         print(f"meps-dist: skipped a checkpoint that does not load: {note}", file=sys.stderr)
     print(f"meps-dist: resuming {run_dir.path} from {path.name} (iteration {counters['iteration']}, "

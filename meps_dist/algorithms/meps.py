@@ -79,28 +79,27 @@ class MEPS(AntitheticStrategy):
             noise_offset=int(offset), sign=sign, param_std=self.config.policy_std, n_rollouts=self.config.n_draws
         )
 
-    def entropy_per_step(self, results, valid) -> float:
-        """h_bar: the entropy term per step over the valid rollouts of this iteration (each
-        candidate's entropy_sum is the mean of its M draws, steps their total)."""
-        draws = self.config.n_draws
-        entropy = np.array([r.entropy_sum for r in results], dtype=np.float64)[valid]
-        steps = np.array([r.steps for r in results], dtype=np.float64)[valid] / draws
-        return per_step_mean(entropy, steps)
+    def _entropy_per_rollout(self, results) -> tuple[np.ndarray, np.ndarray]:
+        """(entropy sum, steps) per rollout of each candidate: its entropy_sum is the mean of its
+        M draws, its steps their total."""
+        entropy = np.array([r.entropy_sum for r in results], dtype=np.float64)
+        steps = np.array([r.steps for r in results], dtype=np.float64) / self.config.n_draws
+        return entropy, steps
 
     def fitness(self, results) -> np.ndarray:
         """G_e (eq. 19): the mean over the M draws of the shaped return plus alpha times the
         entropy sum; with entropy_baseline = 'iteration_mean', the entropy sum less h_bar per step."""
-        alpha = self.config.alpha
         shaped = np.array([r.shaped_return for r in results], dtype=np.float64)
-        entropy = np.array([r.entropy_sum for r in results], dtype=np.float64)
+        entropy, steps = self._entropy_per_rollout(results)
         if self.config.entropy_baseline == "iteration_mean":
             valid = np.array([r.valid for r in results], dtype=bool)
-            steps = np.array([r.steps for r in results], dtype=np.float64) / self.config.n_draws
-            entropy = length_neutral(entropy, steps, self.entropy_per_step(results, valid))
-        return shaped + alpha * entropy
+            entropy = length_neutral(entropy, steps, per_step_mean(entropy[valid], steps[valid]))
+        return shaped + self.config.alpha * entropy
 
     def result_metrics(self, results, valid) -> dict:
-        h_bar = self.entropy_per_step(results, valid) if valid.any() else float("nan")
+        """h_bar, the entropy term per step over the iteration's valid rollouts, and alpha times it."""
+        entropy, steps = self._entropy_per_rollout(results)
+        h_bar = per_step_mean(entropy[valid], steps[valid]) if valid.any() else float("nan")
         return {"entropy_per_step": h_bar, "entropy_bonus_per_step": self.config.alpha * h_bar}
 
     def _update(self, iteration, candidates, fitness, valid) -> dict:

@@ -72,6 +72,11 @@ def task_parameters(env_id: str) -> tuple[dict[str, inspect.Parameter], set[str]
     return own, None
 
 
+def _accepted(named: dict[str, inspect.Parameter]) -> str:
+    """The keys a user may set, for error messages."""
+    return ", ".join(k for k in named if k not in RESERVED_ENV_KWARGS) or "none"
+
+
 def _matches_default(value: Any, default: Any, annotation: Any = inspect.Parameter.empty) -> bool:
     if isinstance(value, float) and math.isnan(value):
         return False
@@ -96,7 +101,7 @@ def check_env_kwargs(env_id: str, env_kwargs: dict[str, Any]) -> None:
     if not env_kwargs:
         return
     named, passed_on = task_parameters(env_id)
-    accepted = ", ".join(k for k in named if k not in RESERVED_ENV_KWARGS) or "none"
+    accepted = _accepted(named)
     for key, value in env_kwargs.items():
         if key in RESERVED_ENV_KWARGS:
             raise TaskError(f"env.{key} cannot be set as a task keyword argument: {RESERVED_ENV_KWARGS[key]}")
@@ -137,10 +142,8 @@ def make_env(env_id: str, max_episode_steps: int | None = None, env_kwargs: dict
         return gym.make(env_id, **kwargs)
     except (gym.error.Error, ValueError, TypeError, ImportError, OSError, AttributeError, KeyError) as exc:
         if env_kwargs:
-            named, _ = task_parameters(env_id)  # the task's own: what a user sets
-            accepted = ", ".join(k for k in named if k not in RESERVED_ENV_KWARGS)
             raise TaskError(f"task {env_id!r} could not be made with {env_kwargs}: {type(exc).__name__}: {exc}. "
-                            f"It accepts: {accepted}") from exc
+                            f"It accepts: {_accepted(task_parameters(env_id)[0])}") from exc
         raise TaskError(f"task {env_id!r} could not be made: {type(exc).__name__}: {exc}") from exc
 
 

@@ -45,10 +45,15 @@ def _version(package: str) -> str | None:
         return None
 
 
+def run_json(run: RunConfig) -> dict[str, Any]:
+    """config.json's `run` block (the task's keyword arguments in their JSON form)."""
+    return {**dataclasses.asdict(run), "env_kwargs": env_kwargs_to_json(run.env_kwargs)}
+
+
 def resolved_config(run: RunConfig, algo_config: Any, task: TaskInfo) -> dict[str, Any]:
     """The fully resolved configuration written to config.json."""
     return {
-        "run": {**dataclasses.asdict(run), "env_kwargs": env_kwargs_to_json(run.env_kwargs)},
+        "run": run_json(run),
         "algo": dataclasses.asdict(algo_config),
         "task": {
             "env_id": task.env_id,
