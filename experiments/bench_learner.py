@@ -24,7 +24,7 @@ from meps_dist.core.envs import TaskInfo
 from meps_dist.core.messages import RolloutResult
 from meps_dist.core.noise import NoiseTable
 from meps_dist.core.running_stats import ObsStats
-from meps_dist.engine.configure import build_configs
+from meps_dist.engine.configure import resolve
 from meps_dist.engine.executor import Executor
 from meps_dist.engine.learner import Learner
 
@@ -54,7 +54,7 @@ def time_learner(algo: str, env_id: str, n: int, iterations: int = 5) -> dict:
     overrides = [f"{key}={n}", "noise_table_size=25000000"]
     if algo in ("meps", "ars"):
         overrides.append(f"top_b={max(1, n // 4)}")
-    run, algo_config = build_configs(algo, env_id, None, overrides, iterations=iterations + 1)
+    run, algo_config = resolve(algo, env_id, None, overrides, iterations=iterations + 1)
     task = TaskInfo(env_id, obs_dim, act_dim, -np.ones(act_dim), np.ones(act_dim), 1000)
     table = NoiseTable(run.noise_seed, run.noise_table_size)
     learner = Learner(run, algo_config, task, InstantExecutor(obs_dim), table)

@@ -21,7 +21,7 @@ from pathlib import Path
 
 from meps_dist.core.envs import task_info
 from meps_dist.core.noise import NoiseTable
-from meps_dist.engine.configure import build_configs
+from meps_dist.engine.configure import resolve
 from meps_dist.engine.executor import WorkerSpec
 from meps_dist.engine.learner import Learner
 from workers.ray_executor import RayExecutor
@@ -40,7 +40,7 @@ CASES = [
 
 
 def measure(env_id, algo, overrides, iterations=3):
-    run, algo_config = build_configs(
+    run, algo_config = resolve(
         algo, env_id, None, [*overrides, "max_episode_steps=10", "noise_table_size=2000000"], iterations=iterations
     )
     task = task_info(env_id, run.max_episode_steps)

@@ -1,3 +1,47 @@
-"""meps-dist: evolution-strategies reinforcement learning on MuJoCo (MEPS, ARS, vanilla ES, CMA-ES)."""
+"""meps-dist: evolution-strategies reinforcement learning on MuJoCo (MEPS, ARS, vanilla ES, CMA-ES).
+
+The Python API is one call, the same path as `meps-dist train`:
+
+    import meps_dist
+    result = meps_dist.train("meps", "Hopper-v5", preset="paper", timesteps=300_000, seed=1, alpha=0.05)
+    result.final_eval["eval_return"], result.logdir
+"""
+
+from __future__ import annotations
+
+import json
+from typing import Any, Callable
 
 __version__ = "0.1.0"
+
+
+def _override(key: str, value: Any) -> str:
+    """KEY=VALUE as --set takes it."""
+    text = value if isinstance(value, str) else "none" if value is None else json.dumps(value)
+    return f"{key}={text}"
+
+
+def train(algo: str, env: str, *, preset: str | None = None, seed: int = 1, iterations: int | None = None,
+          timesteps: int | None = None, logdir: str | None = None, overwrite: bool = False, executor: str = "serial",
+          workers: int = 1, ray_address: str | None = None, env_kwargs: dict | None = None,
+          on_metrics: Callable[[dict], None] | None = None, verbose: bool = False, **overrides: Any):
+    """Train `algo` (meps, ars, ves, cmaes) on the gymnasium task `env` and return a
+    `meps_dist.engine.run.TrainResult` (logdir, finished, final_eval, the metrics rows, ...).
+
+    Keyword arguments beyond the named ones are config values, as `--set` takes them (`lr=0.01`,
+    `N=8`, `alpha=0`, `reward_shift=1`, `eval_episodes=5`); `env_kwargs` are the task's own keyword
+    arguments. The budget defaults to 1M environment steps; `logdir` to runs/{env}__{algo}__{seed}__{time}.
+    `on_metrics` receives each iteration's row (a Ray Tune trial reports it, say). Bad input raises
+    a meps_dist.errors.MepsError whose message says what to change."""
+    from meps_dist.engine import run as run_module
+
+    settings = [_override(k, v) for k, v in overrides.items()]
+    settings += [_override(f"env.{k}", v) for k, v in (env_kwargs or {}).items()]
+    session = run_module.create(algo, env, preset, settings, logdir=logdir, overwrite=overwrite, seed=seed,
+                                iterations=iterations, timesteps=timesteps, executor=executor, workers=workers,
+                                ray_address=ray_address)
+    say = print if verbose else run_module.silent
+    return run_module.train(session, on_row=on_metrics, say=say)
+
+
+__all__ = ["train", "__version__"]

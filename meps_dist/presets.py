@@ -9,7 +9,7 @@ commit ce108ad, January 2020), for meps and their ARS baseline; `SOURCES` names 
 The task family is the id without its version ("HalfCheetah-v5" -> "HalfCheetah"): the paper ran
 the retired -v2 tasks, and v5 is their maintained successor.
 
-A preset may also hold run settings (RunConfig fields such as obs_std_floor); build_configs
+A preset may also hold run settings (RunConfig fields such as obs_std_floor); resolve
 routes each key to the config it belongs to.
 """
 

@@ -10,7 +10,7 @@ import pytest
 
 from meps_dist.core.envs import task_info
 from meps_dist.core.noise import NoiseTable
-from meps_dist.engine.configure import build_configs
+from meps_dist.engine.configure import resolve
 from meps_dist.engine.executor import SerialExecutor, WorkerSpec
 from meps_dist.engine.learner import WALL_CLOCK_FIELDS, Learner
 
@@ -21,7 +21,7 @@ SMALL_TABLE = 200_000
 def make_learner(algo, env_id=TOY, overrides=(), preset=None, **run_fields):
     """A Learner on the serial executor with a small noise table."""
     overrides = [f"noise_table_size={SMALL_TABLE}", *overrides]
-    run, algo_config = build_configs(algo, env_id, preset, overrides, **run_fields)
+    run, algo_config = resolve(algo, env_id, preset, overrides, **run_fields)
     task = task_info(run.env_id, run.max_episode_steps, run.env_kwargs)
     table = NoiseTable(run.noise_seed, run.noise_table_size)
     spec = WorkerSpec(run.env_id, run.noise_seed, run.noise_table_size, run.max_episode_steps, run.rollout_backend, run.env_kwargs)

@@ -10,7 +10,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from meps_dist.cli import main
+from commands.cli import main
 from meps_dist.core.envs import make_env
 from meps_dist.core.seeding import eval_seed
 from meps_dist.engine.run_dir import RUN_FILES, read_metrics
@@ -144,11 +144,11 @@ def test_authors_preset_replays_the_authors_scripts(capsys):
     for value in ("policy_std=0.02", "entropy=eq19_scalar", "step_scale=fixed", "fixed_delta_R=100.0",
                   "obs_std_floor=0.1", "reward_shift=0.0", "hopper_meARS.py"):
         assert value in hopper, value
-    from meps_dist.engine.configure import build_configs
+    from meps_dist.engine.configure import resolve
 
-    run, algo = build_configs("meps", "Ant-v5", "authors")
+    run, algo = resolve("meps", "Ant-v5", "authors")
     assert run.obs_std_floor == 0.1 and algo.n_draws == 1 and algo.fixed_delta_R == 200.0  # their M = 2 ran one draw
-    run, _ = build_configs("meps", "Ant-v5", "authors", ["obs_std_floor=0.5"])
+    run, _ = resolve("meps", "Ant-v5", "authors", ["obs_std_floor=0.5"])
     assert run.obs_std_floor == 0.5  # --set wins over the preset
 
 

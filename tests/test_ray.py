@@ -14,7 +14,7 @@ import ray
 
 from meps_dist.core.envs import task_info
 from meps_dist.core.noise import NoiseTable
-from meps_dist.engine.configure import build_configs
+from meps_dist.engine.configure import resolve
 from meps_dist.engine.executor import WorkerSpec
 from meps_dist.engine.learner import Learner
 from meps_dist.errors import RolloutError, WorkersLostError
@@ -38,7 +38,7 @@ def local_cluster(tmp_path_factory):
 
 def ray_learner(algo, workers, env_id=TOY, overrides=(), worker_timeout_s=60.0, log=None, **run_fields):
     overrides = [f"noise_table_size={SMALL_TABLE}", *overrides]
-    run, algo_config = build_configs(algo, env_id, None, overrides, **run_fields)
+    run, algo_config = resolve(algo, env_id, None, overrides, **run_fields)
     task = task_info(run.env_id, run.max_episode_steps, run.env_kwargs)
     table = NoiseTable(run.noise_seed, run.noise_table_size)
     spec = WorkerSpec(run.env_id, run.noise_seed, run.noise_table_size, env_kwargs=run.env_kwargs)

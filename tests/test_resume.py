@@ -14,7 +14,7 @@ import pytest
 from tensorboard.backend.event_processing.event_accumulator import EventAccumulator
 
 from meps_dist.algorithms import ALGORITHMS
-from meps_dist.cli import main
+from commands.cli import main
 from meps_dist.engine.checkpoint import checkpoint_files
 from meps_dist.engine.learner import WALL_CLOCK_FIELDS
 from meps_dist.engine.run_dir import read_metrics

@@ -19,11 +19,11 @@ from cluster_util import ray_env
 from meps_dist.engine.run_dir import RunDir, read_metrics
 from meps_dist.errors import ConfigError
 from meps_dist.observe.plots import trailing_mean
-from meps_dist.sweep import load_spec
+from commands.sweep import load_spec
 
 REPO = Path(__file__).resolve().parents[1]
 SPECS = REPO / "experiments" / "specs"
-CLI = [sys.executable, "-m", "meps_dist.cli"]
+CLI = [sys.executable, "-m", "commands.cli"]
 
 
 def cli(*args, timeout=600):
@@ -57,11 +57,11 @@ def test_the_shipped_specs_load_and_name_their_runs(name):
         assert not any(r.env_id == "Swimmer-v5" and ("eq19," in r.name or "ars" in r.name) for r in runs)
         assert len(runs) == 5 * (2 * 2 + 2 * 1 + 2)
         # what `--preset paper` runs today is exactly the eq19_scalar rows: the runs behind the claims
-        from meps_dist.engine.configure import build_configs
+        from meps_dist.engine.configure import resolve
 
         for run in runs:
             if "eq19_scalar" in run.name:
-                assert build_configs("meps", run.env_id, "paper") == build_configs("meps", run.env_id, run.preset, run.overrides)
+                assert resolve("meps", run.env_id, "paper") == resolve("meps", run.env_id, run.preset, run.overrides)
     if name == "entropy-screen":
         assert not any(r.env_id == "Ant-v5" and "exact" in r.name for r in runs)
         assert {r.preset for r in runs if "authors" in r.name} == {"authors"}
@@ -111,9 +111,9 @@ def test_a_specs_task_kwargs_reach_the_runs_dotted_or_quoted(tmp_path):
                     'set = { env.include_cfrc_ext_in_observation = false, "env.healthy_z_range" = [0.3, 1.0] }\n')
     (run,) = load_spec(spec).runs(Path("root"))
     assert run.overrides == ("env.include_cfrc_ext_in_observation=false", "env.healthy_z_range=[0.3, 1.0]")
-    from meps_dist.engine.configure import build_configs
+    from meps_dist.engine.configure import resolve
 
-    run_config, _ = build_configs("ars", "Ant-v5", None, run.overrides)
+    run_config, _ = resolve("ars", "Ant-v5", None, run.overrides)
     assert run_config.env_kwargs == {"include_cfrc_ext_in_observation": False, "healthy_z_range": [0.3, 1.0]}
     spec.write_text(spec.read_text().replace("false", "3"))
     with pytest.raises(ConfigError, match="env.include_cfrc_ext_in_observation = 3 does not fit"):
@@ -121,7 +121,7 @@ def test_a_specs_task_kwargs_reach_the_runs_dotted_or_quoted(tmp_path):
 
 
 def test_a_run_configured_otherwise_than_its_spec_says_is_named_not_changed(tmp_path):
-    from meps_dist.sweep import config_drift
+    from commands.sweep import config_drift
 
     spec = tmp_path / "s.toml"
     spec.write_text('name = "s"\nseeds = [1]\n[budget]\n"meps_dist/LinearTarget-v0" = 1000\n[[runs]]\nalgo = "meps"\n')
@@ -274,7 +274,7 @@ def test_a_signal_stops_the_sweep_and_a_rerun_resumes(tmp_path):
 
 
 def test_time_left_is_measured_per_task_and_algorithm_and_names_the_tasks_not_timed_yet():
-    from meps_dist.sweep import time_left
+    from commands.sweep import time_left
 
     # (task, algo) -> wall seconds and steps of the runs finished: ARS steps HalfCheetah at 8000/s, Hopper at 4000/s
     timed = {("HalfCheetah-v5", "ars"): (625.0, 5_000_000), ("Hopper-v5", "ars"): (750.0, 3_000_000)}
@@ -302,7 +302,7 @@ def test_a_run_another_process_finished_meanwhile_is_kept_not_retrained(tmp_path
     """The sweep looks at every run's state when it starts; a run that another process (a sweep of
     a spec that includes it, say) finishes before this sweep reaches it must not be retrained with
     --overwrite, which would delete the finished run."""
-    import meps_dist.sweep as sweep_module
+    import commands.sweep as sweep_module
 
     spec_file = tmp_path / "two.toml"
     spec_file.write_text('name = "two"\nseeds = [1, 2]\n[budget]\n"meps_dist/LinearTarget-v0" = 1000\n[[runs]]\nalgo = "ars"\n')

@@ -15,6 +15,7 @@ import ray
 
 from meps_dist.core.noise import NoiseTable
 from meps_dist.core.rollout import JobFailure, run_jobs
+from workers.ceiling import RecordingSims, raw_ceiling
 
 
 class RolloutWorker:
@@ -46,14 +47,12 @@ class RolloutWorker:
 
     def record(self) -> None:
         """Record from now on every episode (first state, actions), for ceiling(replay=True)."""
-        self.sims.recorded = []
+        self.sims = RecordingSims(self.sims)
 
     def ceiling(self, seconds: float, replay: bool = False) -> dict:
-        """The raw simulator rate of the task on this worker's core (meps_dist.bench.raw_ceiling):
+        """The raw simulator rate of the task on this worker's core (workers/ceiling.py):
         replaying the recorded episodes, or with random actions."""
-        from meps_dist.bench import raw_ceiling
-
-        episodes = self.sims.recorded if replay else None
+        episodes = self.sims.recorded() if replay and isinstance(self.sims, RecordingSims) else None
         return raw_ceiling(self.spec.env_id, seconds, max_episode_steps=self.spec.max_episode_steps, episodes=episodes,
                            env_kwargs=self.spec.env_kwargs)
 

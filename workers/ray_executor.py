@@ -20,10 +20,9 @@ learner applies anything of that iteration.
 
 from __future__ import annotations
 
+import contextlib
 import math
-import os
 import pickle
-import socket
 import time
 from collections import deque
 from dataclasses import dataclass, field
@@ -37,6 +36,7 @@ from meps_dist.core.rollout import JobFailure
 from meps_dist.engine.executor import Executor, WorkerSpec
 from meps_dist.errors import MepsError, RolloutError, WorkersLostError
 from workers.actor import RemoteRolloutWorker
+from workers.cluster import cluster
 
 # Errors that mean "the worker is gone", after which its chunk runs again elsewhere.
 WORKER_LOST = (
@@ -61,49 +61,6 @@ MAX_ATTEMPTS_PER_JOB = 3
 IN_FLIGHT_PER_WORKER = 2
 
 
-def _check_reachable(address: str, timeout_s: float = 3.0) -> None:
-    host, _, port = address.removeprefix("ray://").rpartition(":")
-    try:
-        with socket.create_connection((host or "127.0.0.1", int(port)), timeout=timeout_s):
-            pass
-    except (OSError, ValueError) as exc:
-        raise MepsError(
-            f"cannot reach the Ray cluster at {address!r} ({exc}); start one with `ray start --head`, "
-            f"check the address (host:port of the head's GCS, default port 6379), or drop --ray-address "
-            f"and unset RAY_ADDRESS to run on a local cluster"
-        ) from None
-
-
-def connect(address: str | None, workers: int) -> bool:
-    """Join the cluster at `address` (or RAY_ADDRESS); else start a local one with `workers` CPUs on
-    loopback. Returns True when this call started Ray (and so must shut it down)."""
-    if ray.is_initialized():
-        return False
-    address = address or os.environ.get("RAY_ADDRESS") or None
-    if address and address.startswith(("http://", "https://")):
-        raise MepsError(
-            f"Ray address {address!r} is the dashboard / job-submission address; meps-dist joins a cluster "
-            f"at its GCS address, HOST:6379 (--ray-address HOST:6379), or is submitted with `ray job submit`"
-        )
-    if address and address not in ("auto", "local"):
-        _check_reachable(address)
-    if address and address != "local":
-        try:
-            ray.init(address=address, log_to_driver=False, configure_logging=False)
-        except (ConnectionError, RuntimeError, ValueError) as exc:
-            raise MepsError(
-                f"could not join the Ray cluster at {address!r}: {exc}. Is a Ray head (`ray start --head`) "
-                f"running there, with the same Ray version ({ray.__version__})?"
-            ) from None
-        return False
-    # NOTE: makes Ray use 127.0.0.1 instead of the machine's interface address (DESIGN.md). Ray
-    # reads it when it is imported, so the CLI sets it before importing this module; a library
-    # user who imported ray earlier sets RAY_ENABLE_WINDOWS_OR_OSX_CLUSTER=0 themselves.
-    os.environ.setdefault("RAY_ENABLE_WINDOWS_OR_OSX_CLUSTER", "0")
-    ray.init(num_cpus=workers, include_dashboard=False, log_to_driver=False, configure_logging=False)
-    return True
-
-
 @dataclass
 class _Slot:
     index: int
@@ -112,6 +69,24 @@ class _Slot:
     info: dict = field(default_factory=dict)
     failed_starts: int = 0  # replacements in a row that died before answering
     retired: bool = False  # given up after MAX_FAILED_STARTS
+
+
+@dataclass(frozen=True)
+class _Ping:
+    """A pending `info` call: a worker starting."""
+
+    slot: _Slot
+    handle: Any
+
+
+@dataclass(frozen=True)
+class _Chunk:
+    """A pending `run` call: `jobs` on a worker, in evaluate() call number `call`."""
+
+    slot: _Slot
+    handle: Any
+    jobs: list
+    call: int
 
 
 class RayExecutor(Executor):
@@ -126,8 +101,10 @@ class RayExecutor(Executor):
         self.spec = spec
         self.worker_timeout_s = worker_timeout_s
         self.log = log
-        self._started_ray = connect(address, workers)
-        cpus = int(ray.cluster_resources().get("CPU", 0))
+        self._slots: list[_Slot] = []
+        self._pending: dict[Any, _Ping | _Chunk] = {}
+        self._cluster = contextlib.ExitStack()
+        cpus = self._cluster.enter_context(cluster(address, workers))
         if cpus < 1:
             self.close()
             raise MepsError("the Ray cluster has no CPUs for rollout workers; add a worker node (`ray start --address ...`)")
@@ -140,7 +117,6 @@ class RayExecutor(Executor):
         self.busy_s = 0.0
         self.workers_replaced = 0
         self._call = 0  # evaluate() calls so far: a chunk left over from a failed call is ignored
-        self._pending: dict[Any, tuple] = {}  # object ref -> ("ping", slot, handle) | ("chunk", slot, handle, jobs, call)
         self._slots = [self._spawn(i) for i in range(workers)]
         self._wait_until_ready()
 
@@ -148,7 +124,7 @@ class RayExecutor(Executor):
     def _spawn(self, index: int) -> _Slot:
         handle = RemoteRolloutWorker.remote(self.spec, index)
         slot = _Slot(index, handle)
-        self._pending[handle.info.remote()] = ("ping", slot, handle)
+        self._pending[handle.info.remote()] = _Ping(slot, handle)
         return slot
 
     def _replace(self, slot: _Slot) -> None:
@@ -158,7 +134,7 @@ class RayExecutor(Executor):
             pass
         fresh = RemoteRolloutWorker.remote(self.spec, slot.index)
         slot.handle, slot.ready, slot.info = fresh, False, {}
-        self._pending[fresh.info.remote()] = ("ping", slot, fresh)
+        self._pending[fresh.info.remote()] = _Ping(slot, fresh)
         self.workers_replaced += 1
 
     def _wait_until_ready(self) -> None:
@@ -179,7 +155,7 @@ class RayExecutor(Executor):
         return [dict(s.info) for s in self._slots if s.ready]
 
     def _in_flight(self, slot: _Slot) -> int:
-        return sum(1 for entry in self._pending.values() if entry[0] == "chunk" and entry[2] is slot.handle)
+        return sum(1 for entry in self._pending.values() if isinstance(entry, _Chunk) and entry.handle is slot.handle)
 
     def _collect(self, timeout_s: float, on_chunk) -> bool:
         """Handle one finished call, if any within `timeout_s`; True if a worker answered."""
@@ -189,109 +165,127 @@ class RayExecutor(Executor):
         ready, _ = ray.wait(list(self._pending), num_returns=1, timeout=timeout_s)
         if not ready:
             return False
-        ref = ready[0]
-        entry = self._pending.pop(ref)
-        kind, slot, handle = entry[:3]
+        entry = self._pending.pop(ready[0])
+        current = isinstance(entry, _Chunk) and on_chunk is not None and entry.call == self._call
         try:
-            value = ray.get(ref)
+            value = ray.get(ready[0])
         except WORKER_LOST as exc:
-            if kind == "chunk" and on_chunk is not None and entry[4] == self._call:
-                on_chunk(entry[3], None)
-            if handle is slot.handle:
-                name = slot.info.get("name", f"worker {slot.index}")
-                if kind == "ping":
-                    slot.failed_starts += 1
-                    if slot.failed_starts >= MAX_FAILED_STARTS:
-                        # NOTE: the slot is given up, not the run: the other workers carry on
-                        slot.retired = True
-                        self.log(f"meps-dist: worker {slot.index} failed to start {MAX_FAILED_STARTS} times in a row; "
-                                 f"giving it up. The last error: {str(exc)[-1500:]}")
-                        if all(s.retired for s in self._slots):
-                            raise WorkersLostError(f"no Ray worker could be started; the last error: {str(exc)[-1500:]}") from None
-                        return False
-                self.log(f"meps-dist: {name} lost ({type(exc).__name__}); its jobs run again on the other workers, "
-                         f"and a replacement starts when a CPU is free")
-                self._replace(slot)
+            if current:
+                on_chunk(entry.jobs, None)
+            if entry.handle is entry.slot.handle:
+                self._worker_lost(entry, exc)
             return False
         except ray_errors.RayError as exc:  # not a lost worker: a message that could not be (de)serialised, say
             detail = f"{type(exc).__name__}: {str(exc)[-3000:]}"
-            raise RolloutError(f"a Ray call to {slot.info.get('name', f'worker {slot.index}')} failed: {detail}") from None
-        if kind == "ping":
-            slot.ready, slot.info, slot.failed_starts = True, value, 0
-        elif on_chunk is not None and entry[4] == self._call:
-            on_chunk(entry[3], value)
+            name = entry.slot.info.get("name", f"worker {entry.slot.index}")
+            raise RolloutError(f"a Ray call to {name} failed: {detail}") from None
+        if isinstance(entry, _Ping):
+            entry.slot.ready, entry.slot.info, entry.slot.failed_starts = True, value, 0
+        elif current:
+            on_chunk(entry.jobs, value)
         return True
+
+    def _worker_lost(self, entry: _Ping | _Chunk, exc: Exception) -> None:
+        """Replace the worker of `entry`, or give its slot up after MAX_FAILED_STARTS failed starts."""
+        slot = entry.slot
+        if isinstance(entry, _Ping):
+            slot.failed_starts += 1
+            if slot.failed_starts >= MAX_FAILED_STARTS:
+                # NOTE: the slot is given up, not the run: the other workers carry on
+                slot.retired = True
+                self.log(f"meps-dist: worker {slot.index} failed to start {MAX_FAILED_STARTS} times in a row; "
+                         f"giving it up. The last error: {str(exc)[-1500:]}")
+                if all(s.retired for s in self._slots):
+                    raise WorkersLostError(f"no Ray worker could be started; the last error: {str(exc)[-1500:]}") from None
+                return
+        name = slot.info.get("name", f"worker {slot.index}")
+        self.log(f"meps-dist: {name} lost ({type(exc).__name__}); its jobs run again on the other workers, "
+                 f"and a replacement starts when a CPU is free")
+        self._replace(slot)
 
     # --- the executor interface ---------------------------------------------------------------
     def evaluate(self, context: RolloutContext, jobs: Sequence[RolloutJob]) -> list[RolloutResult]:
         self._call += 1
         context_ref = ray.put(context)
         self.bytes_sent += len(pickle.dumps(context, protocol=pickle.HIGHEST_PROTOCOL))
-        queue = deque(jobs)
-        attempts: dict[int, int] = {}
-        results: dict[int, RolloutResult] = {}
-        failure: list[JobFailure] = []
-
-        def on_chunk(chunk, value):
-            if value is None:  # the worker died: the chunk goes back to the front of the queue
-                for job in chunk:
-                    attempts[job.job_id] = attempts.get(job.job_id, 0) + 1
-                    if attempts[job.job_id] >= MAX_ATTEMPTS_PER_JOB:
-                        raise RolloutError(
-                            f"iteration {context.iteration + 1}: the worker running job {job.job_id} died "
-                            f"{MAX_ATTEMPTS_PER_JOB} times; the job itself probably crashes the worker process "
-                            f"(env seed {job.seeds(context.run_seed, context.iteration)[0]}, noise offset {job.noise_offset}, sign {job.sign:+d})"
-                        )
-                queue.extendleft(reversed(chunk))
-                return
-            out, busy_s = value
-            self.busy_s += busy_s
-            if isinstance(out, JobFailure):
-                failure.append(out)
-                return
-            self.bytes_received += len(pickle.dumps(out, protocol=pickle.HIGHEST_PROTOCOL))
-            for result in out:
-                results[result.job_id] = result
-
+        call = _Call(self, context, jobs)
         last_answer = time.monotonic()
-        while len(results) < len(jobs):
-            if failure:
-                raise RolloutError(failure[0].message(context.iteration))
-            ready_slots = [s for s in self._slots if s.ready]
-            idle = [s for s in ready_slots if self._in_flight(s) == 0]
-            for slot in ready_slots:
-                while queue and self._in_flight(slot) < (
-                    IN_FLIGHT_PER_WORKER if len(queue) > MAX_CHUNK_JOBS * len(ready_slots) else 1
-                ):
-                    share = math.ceil(len(queue) / max(1, len(idle)))
-                    if slot in idle:
-                        idle.remove(slot)
-                    size = min(MAX_CHUNK_JOBS, share)
-                    chunk = [queue.popleft() for _ in range(min(size, len(queue)))]
-                    self.bytes_sent += len(pickle.dumps(chunk, protocol=pickle.HIGHEST_PROTOCOL))
-                    self._pending[slot.handle.run.remote(context_ref, chunk)] = ("chunk", slot, slot.handle, chunk, self._call)
-            if self._collect(timeout_s=1.0, on_chunk=on_chunk):
+        while len(call.results) < len(jobs):
+            call.raise_failure()
+            self._dispatch(call.queue, context_ref)
+            if self._collect(timeout_s=1.0, on_chunk=call.on_chunk):
                 last_answer = time.monotonic()
             elif time.monotonic() - last_answer > self.worker_timeout_s:
                 live = sum(s.ready for s in self._slots)
                 raise WorkersLostError(
                     f"iteration {context.iteration + 1}: no Ray worker answered for {self.worker_timeout_s:.0f} s "
                     f"({live} of {len(self._slots)} workers ready, {self.workers_replaced} replaced so far, "
-                    f"{len(jobs) - len(results)} jobs unfinished). The iteration was not applied. Check the "
+                    f"{len(jobs) - len(call.results)} jobs unfinished). The iteration was not applied. Check the "
                     f"cluster (`ray status`); raise the limit with --set worker_timeout_s=..."
                 )
-        if failure:
-            raise RolloutError(failure[0].message(context.iteration))
-        return [results[job.job_id] for job in jobs]
+        call.raise_failure()
+        return [call.results[job.job_id] for job in jobs]
+
+    def _dispatch(self, queue: deque, context_ref) -> None:
+        """Give each ready worker its chunk(s) of what is left in `queue` (see the module docstring)."""
+        ready_slots = [s for s in self._slots if s.ready]
+        idle = [s for s in ready_slots if self._in_flight(s) == 0]
+        for slot in ready_slots:
+            while queue and self._in_flight(slot) < (
+                IN_FLIGHT_PER_WORKER if len(queue) > MAX_CHUNK_JOBS * len(ready_slots) else 1
+            ):
+                share = math.ceil(len(queue) / max(1, len(idle)))
+                if slot in idle:
+                    idle.remove(slot)
+                size = min(MAX_CHUNK_JOBS, share)
+                chunk = [queue.popleft() for _ in range(min(size, len(queue)))]
+                self.bytes_sent += len(pickle.dumps(chunk, protocol=pickle.HIGHEST_PROTOCOL))
+                self._pending[slot.handle.run.remote(context_ref, chunk)] = _Chunk(slot, slot.handle, chunk, self._call)
 
     def close(self) -> None:
-        for slot in getattr(self, "_slots", []):
+        for slot in self._slots:
             try:
                 ray.kill(slot.handle, no_restart=True)
             except Exception:  # noqa: BLE001
                 pass
         self._slots = []
         self._pending = {}
-        if self._started_ray and ray.is_initialized():
-            ray.shutdown()
-            self._started_ray = False
+        self._cluster.close()  # shuts down a cluster that this executor started
+
+
+class _Call:
+    """The state of one evaluate() call: the jobs still queued, the results, a failure."""
+
+    def __init__(self, executor: RayExecutor, context: RolloutContext, jobs: Sequence[RolloutJob]):
+        self.executor = executor
+        self.context = context
+        self.queue = deque(jobs)
+        self.attempts: dict[int, int] = {}
+        self.results: dict[int, RolloutResult] = {}
+        self.failure: list[JobFailure] = []
+
+    def raise_failure(self) -> None:
+        if self.failure:
+            raise RolloutError(self.failure[0].message(self.context.iteration))
+
+    def on_chunk(self, chunk: list[RolloutJob], value) -> None:
+        if value is None:  # the worker died: the chunk goes back to the front of the queue
+            for job in chunk:
+                self.attempts[job.job_id] = self.attempts.get(job.job_id, 0) + 1
+                if self.attempts[job.job_id] >= MAX_ATTEMPTS_PER_JOB:
+                    raise RolloutError(
+                        f"iteration {self.context.iteration + 1}: the worker running job {job.job_id} died "
+                        f"{MAX_ATTEMPTS_PER_JOB} times; the job itself probably crashes the worker process "
+                        f"(env seed {job.seeds(self.context.run_seed, self.context.iteration)[0]}, "
+                        f"noise offset {job.noise_offset}, sign {job.sign:+d})"
+                    )
+            self.queue.extendleft(reversed(chunk))
+            return
+        out, busy_s = value
+        self.executor.busy_s += busy_s
+        if isinstance(out, JobFailure):
+            self.failure.append(out)
+            return
+        self.executor.bytes_received += len(pickle.dumps(out, protocol=pickle.HIGHEST_PROTOCOL))
+        for result in out:
+            self.results[result.job_id] = result

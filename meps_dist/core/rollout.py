@@ -40,9 +40,6 @@ class JobFailure:
         )
 
 
-MAX_RECORDED = 5000  # episodes a worker records for the bench's ceiling
-
-
 def job_theta(table: NoiseTable, context: RolloutContext, job: RolloutJob, draw_seed: int) -> np.ndarray:
     """The parameters job `job` runs, from (mu, offset, sign, draw seed)."""
     mu = context.mu
@@ -97,15 +94,6 @@ def run_jobs(
     next_job = 0
     current = -1  # the job being started or finished, for error reports
 
-    # `meps-dist bench` records every episode (first state, actions) for its ceiling to replay
-    recording = sims.recorded is not None and len(sims.recorded) < MAX_RECORDED and sims.state(0) is not None
-    tick_actions: list[np.ndarray] = []
-    first_tick, first_state = [0] * n, [None] * n
-
-    def record(slot: int) -> None:
-        actions = np.array([row[slot] for row in tick_actions[first_tick[slot]:]])
-        sims.recorded.append((*first_state[slot], actions))
-
     def start(slots: np.ndarray) -> None:
         nonlocal next_job, current
         seeds = []
@@ -121,9 +109,6 @@ def run_jobs(
             seeds.append(env_seed)
             next_job += 1
         sims.reset(slots, seeds)
-        if recording:
-            for slot in slots:
-                first_tick[slot], first_state[slot] = len(tick_actions), sims.state(int(slot))
 
     def finish(slot: int) -> None:
         nonlocal current
@@ -186,8 +171,6 @@ def run_jobs(
                 if context.clip_actions:
                     np.maximum(b.actions, low, out=b.actions)
                     np.minimum(b.actions, high, out=b.actions)
-                if recording:
-                    tick_actions.append(b.actions.copy())
                 current = -1
                 sims.step(rows, b.all_actions)
                 if all_active:
@@ -210,8 +193,6 @@ def run_jobs(
                         b.done &= active
                     ended = np.flatnonzero(b.done)
                     for slot in ended:
-                        if recording:
-                            record(int(slot))
                         finish(int(slot))
                     refill = ended[: len(jobs) - next_job]
                     if len(refill):

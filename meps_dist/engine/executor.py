@@ -14,7 +14,7 @@ from meps_dist.core.messages import RolloutContext, RolloutJob, RolloutResult
 from meps_dist.core.noise import NoiseTable
 from meps_dist.core.rollout import JobFailure, run_jobs
 from meps_dist.core.sims import Sims, fast_path_for, make_sims
-from meps_dist.errors import RolloutError
+from meps_dist.errors import MepsError, RolloutError
 
 
 @dataclass(frozen=True)
@@ -99,3 +99,23 @@ class SerialExecutor(Executor):
 
     def close(self):
         self.sims.close()
+
+
+EXECUTOR_ENTRY_POINTS = "meps_dist.executors"
+
+
+def make_executor(run, spec: WorkerSpec, table: NoiseTable, say=print) -> Executor:
+    """The executor `run.executor` names: the serial one here, any other (Ray's) from the package
+    that registers it under the `meps_dist.executors` entry point, so that the library never
+    imports Ray (workers/ registers "ray" in pyproject.toml)."""
+    if run.executor == "serial":
+        return SerialExecutor(spec, table)
+    from importlib.metadata import entry_points
+
+    found = [ep for ep in entry_points(group=EXECUTOR_ENTRY_POINTS) if ep.name == run.executor]
+    if not found:
+        raise MepsError(
+            f"no executor {run.executor!r} is installed (entry point group {EXECUTOR_ENTRY_POINTS!r}); "
+            f"reinstall meps-dist (`pip install -e .` in the repository), or use --executor serial"
+        )
+    return found[0].load()(spec, run, say)

@@ -150,6 +150,24 @@ class RunDir:
             raise LogdirError(f"{str(path)!r} holds no meps-dist run (no {CONFIG}); nothing to resume")
         return cls(path)
 
+    def finished(self) -> bool:
+        """Whether the run ended at its budget: policy_final.npz is written only then."""
+        return (self.path / POLICY_FINAL).exists()
+
+    def has_checkpoint(self) -> bool:
+        folder = self.path / CHECKPOINT_DIR
+        return folder.is_dir() and any(folder.glob("ckpt_*.pkl"))
+
+    def metrics(self) -> list[dict[str, Any]]:
+        return read_metrics(self.path)
+
+    def final_eval(self) -> dict[str, Any] | None:
+        """final_eval.json, or None where the run has none (unfinished, or its evaluation failed)."""
+        try:
+            return json.loads((self.path / FINAL_EVAL).read_text())
+        except (OSError, ValueError):
+            return None
+
     def read_config(self) -> dict[str, Any]:
         try:
             config = json.loads((self.path / CONFIG).read_text())

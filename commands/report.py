@@ -22,6 +22,7 @@ Every number comes from metrics.jsonl; runs not started yet are counted, not inv
 
 from __future__ import annotations
 
+import argparse
 import csv
 import math
 from dataclasses import dataclass
@@ -30,7 +31,7 @@ from typing import Any, Sequence
 
 import numpy as np
 
-from meps_dist.sweep import RunSpec, Spec
+from commands.sweep import RunSpec, Spec
 
 # The ARS paper's reward thresholds (Mania et al. 2018, Table 1), by task family.
 THRESHOLDS = {"Swimmer": 325.0, "Hopper": 3120.0, "HalfCheetah": 3430.0, "Ant": 3580.0}
@@ -251,3 +252,23 @@ def report(spec: Spec, root: Path, out: Path, command: str, say=print) -> dict[s
     ])
     say(f"report {spec.name}: {len(ran)} of {len(results)} runs finished; wrote " + ", ".join(str(p) for p in paths.values()))
     return paths
+
+
+def add_parser(sub) -> None:
+    report = sub.add_parser(
+        "report", help="figures and tables of an experiment spec's runs",
+        description="From the runs' logs: the Fig. 2/3-style plot, per_seed.csv, and summary.csv/.md per task and "
+        "algorithm (final return mean and std over seeds, best, episodes to the ARS paper's thresholds).",
+    )
+    report.add_argument("spec", metavar="SPEC", help="an experiment spec")
+    report.add_argument("-o", "--out", required=True, metavar="DIR", help="output directory")
+    report.add_argument("--root", default="experiments/runs", metavar="DIR", help="where the run directories are (default experiments/runs)")
+
+
+def cmd_report(args: argparse.Namespace) -> int:
+    from commands.sweep import load_spec
+
+    spec = load_spec(args.spec)
+    command = f"meps-dist report {args.spec} -o {args.out}" + (f" --root {args.root}" if args.root != "experiments/runs" else "")
+    report(spec, Path(args.root), Path(args.out), command)
+    return 0

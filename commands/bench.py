@@ -22,6 +22,7 @@ with the machine and the workers' niceness, to a JSON file.
 
 from __future__ import annotations
 
+import argparse
 import json
 import os
 import platform
@@ -32,60 +33,8 @@ from typing import Sequence
 
 import numpy as np
 
-from meps_dist.errors import ConfigError, TaskError
-
-
-def raw_ceiling(env_id: str, seconds: float, seed: int = 0, max_episode_steps: int | None = None,
-                episodes: Sequence[tuple[np.ndarray, np.ndarray, np.ndarray]] | None = None,
-                env_kwargs: dict | None = None) -> dict[str, float]:
-    """Steps/s of raw `mj_step(model, data, nstep=frame_skip)` in a loop on this process's core.
-
-    With `episodes`, (qpos, qvel, actions) each, the loop replays them in a random order, open
-    loop, each from its first state: the very states those episodes visited, since MuJoCo is
-    deterministic (a step's cost depends on the state: contacts, for one, depend on the gait).
-    Without, it steps uniformly random actions from the model's initial state, a reset every
-    time limit."""
-    import mujoco
-
-    from meps_dist.core.envs import make_env
-
-    env = make_env(env_id, max_episode_steps, env_kwargs)
-    unwrapped = env.unwrapped
-    if not hasattr(unwrapped, "model") or not hasattr(unwrapped, "frame_skip"):
-        env.close()
-        raise TaskError(f"{env_id!r} is not a MuJoCo task: it has no raw simulator rate to compare against")
-    model, frame_skip = unwrapped.model, int(unwrapped.frame_skip)
-    if not episodes:
-        limit = (env.spec.max_episode_steps if env.spec is not None else None) or 1000
-        rng = np.random.default_rng(seed)
-        actions = rng.uniform(env.action_space.low, env.action_space.high, size=(limit, model.nu))
-        episodes = [(model.qpos0.copy(), np.zeros(model.nv), actions)]
-    else:
-        episodes = [episodes[i] for i in np.random.default_rng(seed).permutation(len(episodes))]
-    env.close()
-    data = mujoco.MjData(model)
-    episode, actions = -1, episodes[0][2]
-    steps, t = 0, len(actions)
-    start = time.perf_counter()
-    deadline = start + seconds
-    while True:
-        for _ in range(100):
-            if t == len(actions):  # the next episode, from its first state
-                episode = (episode + 1) % len(episodes)
-                qpos0, qvel0, actions = episodes[episode]
-                mujoco.mj_resetData(model, data)
-                data.qpos[:] = qpos0
-                data.qvel[:] = qvel0
-                mujoco.mj_forward(model, data)
-                t = 0
-            data.ctrl[:] = actions[t]
-            mujoco.mj_step(model, data, nstep=frame_skip)
-            t += 1
-        steps += 100
-        now = time.perf_counter()
-        if now >= deadline:
-            break
-    return {"steps": steps, "seconds": now - start, "steps_per_s": steps / (now - start), "episodes": len(episodes)}
+from meps_dist.algorithms import ALGORITHMS
+from meps_dist.errors import ConfigError, MepsError
 
 
 @dataclass
@@ -117,27 +66,21 @@ def _ceiling(executor, seconds: float, replay: bool = False) -> list[float]:
 def bench_one(task: str, algo: str, workers: int, iterations: int, seconds: float, overrides: Sequence[str] = (),
               say=print) -> BenchRow:
     from meps_dist.core.envs import task_info
-    from meps_dist.core.noise import NoiseTable
-    from meps_dist.engine.configure import build_configs
-    from meps_dist.engine.executor import WorkerSpec
-    from meps_dist.engine.learner import Learner
+    from meps_dist.engine.configure import resolve
+    from meps_dist.engine.run import build_learner
     from meps_dist.presets import preset_values
-    from workers.ray_executor import RayExecutor
 
     try:
         preset_values("paper", algo, task)
         preset = "paper"
     except ConfigError:  # no paper values for this task: the documented defaults
         preset = None
-    run, algo_config = build_configs(algo, task, preset, overrides, iterations=iterations, executor="ray", workers=workers)
-    info = task_info(task, run.max_episode_steps, run.env_kwargs)
-    table = NoiseTable(run.noise_seed, run.noise_table_size)
-    spec = WorkerSpec(task, run.noise_seed, run.noise_table_size, run.max_episode_steps, run.rollout_backend, run.env_kwargs)
-    executor = RayExecutor(spec, workers, run.ray_address, run.worker_timeout_s, log=say)
+    run, algo_config = resolve(algo, task, preset, overrides, iterations=iterations, executor="ray", workers=workers)
+    learner = build_learner(run, algo_config, task_info(task, run.max_episode_steps, run.env_kwargs), say)
+    executor = learner.executor
     try:
         random_actions = _ceiling(executor, seconds)
         executor.call_workers("record")
-        learner = Learner(run, algo_config, info, executor, table)
         counters0 = executor.call_workers("counters")
         rows: list[dict] = []
         start = time.perf_counter()
@@ -187,13 +130,10 @@ def format_table(rows: Sequence[BenchRow]) -> str:
 
 def run_bench(tasks: Sequence[str], algo: str, workers: Sequence[int], iterations: int, seconds: float,
               overrides: Sequence[str], out: Path | None, say=print) -> list[BenchRow]:
-    import ray
+    from workers.cluster import cluster
 
-    from workers.ray_executor import connect
-
-    started = connect(None, max(workers))
     rows = []
-    try:
+    with cluster(None, max(workers)):
         for task in tasks:
             first = None
             for w in workers:
@@ -203,9 +143,6 @@ def run_bench(tasks: Sequence[str], algo: str, workers: Sequence[int], iteration
                 row.speedup = row.trainer_steps_per_s / first.trainer_steps_per_s if len(workers) > 1 else None
                 rows.append(row)
                 say(format_table([row]).splitlines()[-1])
-    finally:
-        if started and ray.is_initialized():
-            ray.shutdown()
     result = {
         "rows": [asdict(r) for r in rows],
         "machine": {
@@ -224,3 +161,44 @@ def run_bench(tasks: Sequence[str], algo: str, workers: Sequence[int], iteration
         out.parent.mkdir(parents=True, exist_ok=True)
         out.write_text(json.dumps(result, indent=2) + "\n")
     return rows
+
+
+def add_parser(sub) -> None:
+    bench = sub.add_parser(
+        "bench", help="trainer env-steps/s against the raw MuJoCo ceiling",
+        description="On the same Ray worker processes: the raw simulator rate (mj_step with the task's frame_skip, "
+        "every worker at once, before and after) and a real training run of K iterations with the paper preset, "
+        "evaluation included; prints both rates, their ratio, the workers' idle fraction, the learner's share and "
+        "the share of worker time inside mj_step, and writes them to a JSON file.",
+    )
+    bench.add_argument("--task", action="append", default=[], metavar="ENV_ID", help="MuJoCo task (repeatable; default HalfCheetah-v5)")
+    bench.add_argument("--algo", choices=list(ALGORITHMS), default="meps", help="algorithm (default meps)")
+    bench.add_argument("--workers", default="2", metavar="W[,W...]", help="worker counts, comma-separated; with several, "
+                       "the speedup is against the first (default 2; e.g. 1,2)")
+    bench.add_argument("--iterations", type=int, default=20, metavar="K", help="training iterations per row (default 20)")
+    bench.add_argument("--seconds", type=float, default=5.0, help="seconds of each ceiling probe (default 5)")
+    bench.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE", help="config override for the training run (repeatable)")
+    bench.add_argument("--json", default="bench.json", metavar="OUT.json", help="where the results go (default bench.json)")
+
+
+def cmd_bench(args: argparse.Namespace) -> int:
+    try:
+        workers = [int(w) for w in args.workers.split(",") if w.strip()]
+    except ValueError:
+        raise MepsError(f"--workers takes worker counts separated by commas, e.g. 1,2; got {args.workers!r}") from None
+    if not workers or min(workers) < 1:
+        raise MepsError(f"--workers needs counts >= 1, got {args.workers!r}")
+    if args.iterations < 1 or args.seconds <= 0:
+        raise MepsError("--iterations must be >= 1 and --seconds > 0")
+    tasks = args.task or ["HalfCheetah-v5"]
+    from meps_dist.core.envs import task_info
+
+    for task in tasks:
+        task_info(task)  # an unknown task id fails here, before Ray starts
+    rows = run_bench(tasks, args.algo, workers, args.iterations, args.seconds, args.overrides, Path(args.json),
+                     say=lambda m: print(m, flush=True))
+    print()
+    print(format_table(rows))
+    print(f"\nworker niceness {rows[0].worker_niceness} (RAY_worker_niceness={os.environ.get('RAY_worker_niceness', 'unset: 15')}); "
+          f"{os.cpu_count()} CPUs; results: {args.json}")
+    return 0

@@ -30,6 +30,7 @@ spec's logdirs, and the report tabulates and draws them with this spec's.
 
 from __future__ import annotations
 
+import argparse
 import dataclasses
 import fnmatch
 import functools
@@ -164,9 +165,9 @@ def _planned_value(run: RunSpec, key: str) -> Any:
     """The value a run's resolved configuration gives `key` (an algorithm or run field, or the
     paper's symbol for one, as --set takes it), or None."""
     from meps_dist.config import ALIASES
-    from meps_dist.engine.configure import build_configs
+    from meps_dist.engine.configure import resolve
 
-    run_config, algo_config = build_configs(run.algo, run.env_id, run.preset, run.overrides, timesteps=run.timesteps)
+    run_config, algo_config = resolve(run.algo, run.env_id, run.preset, run.overrides, timesteps=run.timesteps)
     field_name = ALIASES.get(key, key)
     if field_name == "n_draws" and not hasattr(algo_config, "n_draws"):
         field_name = "n_rollouts"  # vanilla ES's M (config.split_overrides does the same)
@@ -261,7 +262,7 @@ def load_spec(path: str | Path, _including: bool = True) -> Spec:
 def check_runs(spec: Spec) -> None:
     """Build every run's config (no rollout), so a bad task, key or value fails before any run starts."""
     from meps_dist.core.envs import task_info
-    from meps_dist.engine.configure import build_configs
+    from meps_dist.engine.configure import resolve
 
     for env_id in spec.budget:
         task_info(env_id)
@@ -272,7 +273,7 @@ def check_runs(spec: Spec) -> None:
             continue
         seen.add(key)
         try:
-            run_config, _ = build_configs(run.algo, run.env_id, run.preset, run.overrides, timesteps=run.timesteps)
+            run_config, _ = resolve(run.algo, run.env_id, run.preset, run.overrides, timesteps=run.timesteps)
             if run_config.env_kwargs:
                 task_info(run.env_id, run_config.max_episode_steps, run_config.env_kwargs)
         except MepsError as exc:
@@ -309,14 +310,14 @@ def config_drift(run: RunSpec) -> list[str]:
     run started, say); [] where they agree or config.json cannot be read."""
     from meps_dist.algorithms import ALGORITHMS
     from meps_dist.config import saved_config
-    from meps_dist.engine.configure import build_configs
+    from meps_dist.engine.configure import resolve
 
     try:
         config = json.loads((run.logdir / "config.json").read_text())
         saved = dataclasses.asdict(saved_config(ALGORITHMS[run.algo][0], config["algo"]))
     except (OSError, ValueError, KeyError, TypeError, MepsError):
         return []
-    _, planned = build_configs(run.algo, run.env_id, run.preset, run.overrides, timesteps=run.timesteps)
+    _, planned = resolve(run.algo, run.env_id, run.preset, run.overrides, timesteps=run.timesteps)
     planned = dataclasses.asdict(planned)
     return [f"{k}={saved[k]!r} (spec: {planned[k]!r})" for k in planned if saved.get(k) != planned[k]]
 
@@ -348,13 +349,11 @@ def run_summary(run: RunSpec) -> dict[str, Any]:
 
 def _cluster(address: str | None, say: Callable[[str], None]) -> tuple[str, int, bool]:
     """(address, CPUs, started here): join `address`/RAY_ADDRESS, else start a local cluster."""
-    if not (address or os.environ.get("RAY_ADDRESS")):
-        os.environ.setdefault("RAY_ENABLE_WINDOWS_OR_OSX_CLUSTER", "0")  # a local cluster on 127.0.0.1 (DESIGN.md)
-    import ray
-
-    from workers.ray_executor import connect
+    from workers.cluster import connect
 
     started = connect(address, os.cpu_count() or 1)
+    import ray
+
     cpus = int(ray.cluster_resources().get("CPU", 0))
     gcs = ray.get_runtime_context().gcs_address
     say(f"sweep: Ray cluster at {gcs} with {cpus} CPUs ({'started here' if started else 'joined'})")
@@ -452,7 +451,7 @@ def sweep(spec: Spec, root: Path, only: Sequence[str] = (), max_concurrent: int 
 
     env = dict(os.environ)
     env.pop("RAY_ADDRESS", None)  # the children join through --ray-address
-    cli = [sys.executable, "-m", "meps_dist.cli"]
+    cli = [sys.executable, "-m", "commands.cli"]
     pending = list(todo)
     running: dict[int, _Running] = {}
     done: list[str] = []
@@ -546,9 +545,9 @@ def sweep(spec: Spec, root: Path, only: Sequence[str] = (), max_concurrent: int 
                 job.process.terminate()
                 job.process.wait(timeout=60)
         if started:
-            import ray
+            from workers.cluster import shutdown
 
-            ray.shutdown()
+            shutdown()
     say(summary_table(spec, runs))
     if stop:
         return 128 + stop[0]
@@ -568,3 +567,27 @@ def summary_table(spec: Spec, runs: Sequence[RunSpec]) -> str:
         lines.append(_format_row(run, status, info, None))
     return "\n".join(lines)
 
+
+def add_parser(sub) -> None:
+    sweep = sub.add_parser(
+        "sweep", help="run every run of an experiment spec on a Ray cluster",
+        description="Run every (task, algorithm, override, seed) of an experiment spec (experiments/specs/*.toml) as "
+        "`meps-dist train` runs on one Ray cluster (RAY_ADDRESS or --ray-address, else a local one), as many at once as "
+        "its CPUs allow, each into ROOT/SPEC/RUN. Rerunning resumes: finished runs are skipped, interrupted ones "
+        "continue from their checkpoint.",
+    )
+    sweep.add_argument("spec", metavar="SPEC", help="an experiment spec, e.g. experiments/specs/fig2.toml")
+    sweep.add_argument("--only", action="append", default=[], metavar="PATTERN", help="only runs whose name matches this glob, e.g. 'Swimmer-v5__*' (repeatable)")
+    sweep.add_argument("--max-concurrent", type=int, default=None, metavar="K", help="runs at a time (default: the cluster's CPUs / --workers-per-run)")
+    sweep.add_argument("--workers-per-run", type=int, default=1, metavar="W", help="Ray workers of each run (default 1)")
+    sweep.add_argument("--root", default="experiments/runs", metavar="DIR", help="where run directories go (default experiments/runs)")
+    sweep.add_argument("--ray-address", default=None, metavar="HOST:PORT", help="the cluster to use (default RAY_ADDRESS, else a local cluster)")
+    sweep.add_argument("--dry-run", action="store_true", help="list the runs, their state and their commands; run nothing")
+
+
+def cmd_sweep(args: argparse.Namespace) -> int:
+    if args.max_concurrent is not None and args.max_concurrent < 1:
+        raise MepsError(f"--max-concurrent must be >= 1, got {args.max_concurrent}")
+    spec = load_spec(args.spec)
+    return sweep(spec, Path(args.root), args.only, args.max_concurrent, args.workers_per_run, args.ray_address,
+                 args.dry_run, say=lambda m: print(m, flush=True))

@@ -1,0 +1,3 @@
+"""The `meps-dist` command line and the commands built on the library and the Ray edge: train,
+eval, plot and presets (cli.py), bench (bench.py, with workers/ceiling.py), sweep (sweep/) and
+report (report.py). The library (meps_dist/) knows nothing of this package."""

@@ -1,0 +1,134 @@
+"""The fast path's table: how each of gymnasium's MuJoCo v5 locomotion tasks is reproduced.
+
+A `Task` says how the observation is built, which reward terms apply, what "healthy" means, how
+the reset noise is drawn and which of the task's keyword arguments the fast path honours. The
+settings themselves come from gymnasium's public API: `settings` reads the keyword arguments
+the task was made with (its constructor's defaults, then `env.spec.kwargs`), and MujocoSims
+takes `model`, `frame_skip`, `dt`, `init_qpos` and `init_qvel` from the environment.
+"""
+
+from __future__ import annotations
+
+import importlib
+import inspect
+from dataclasses import dataclass
+from functools import cache
+from typing import Any, Callable
+
+import gymnasium as gym
+import numpy as np
+
+# healthy(rows) -> (len(rows),) bool, built once per MujocoSims from (settings, qpos, qvel)
+Health = Callable[[dict[str, Any], np.ndarray, np.ndarray], Callable[[Any], np.ndarray]]
+
+
+def upright(s: dict[str, Any], qpos_all: np.ndarray, qvel_all: np.ndarray):
+    """Walker2dEnv.is_healthy: z and angle strictly inside their ranges."""
+    min_z, max_z = s["healthy_z_range"]
+    min_angle, max_angle = s["healthy_angle_range"]
+
+    def healthy(rows):
+        qpos = qpos_all[rows]
+        z, angle = qpos[:, 1], qpos[:, 2]
+        return (min_z < z) & (z < max_z) & (min_angle < angle) & (angle < max_angle)
+
+    return healthy
+
+
+def upright_and_bounded(s: dict[str, Any], qpos_all: np.ndarray, qvel_all: np.ndarray):
+    """HopperEnv.is_healthy: upright, and every state entry but x and z strictly inside its range."""
+    min_z, max_z = s["healthy_z_range"]
+    min_angle, max_angle = s["healthy_angle_range"]
+    min_state, max_state = s["healthy_state_range"]
+
+    def healthy(rows):
+        qpos = qpos_all[rows]
+        z, angle = qpos[:, 1], qpos[:, 2]
+        healthy = (min_z < z) & (z < max_z) & (min_angle < angle) & (angle < max_angle)
+        state = np.concatenate((qpos[:, 2:], qvel_all[rows]), axis=1)
+        healthy &= np.all((min_state < state) & (state < max_state), axis=1)
+        return healthy
+
+    return healthy
+
+
+def finite_and_high(s: dict[str, Any], qpos_all: np.ndarray, qvel_all: np.ndarray):
+    """AntEnv.is_healthy: a finite state, the torso's z inside its range (bounds included)."""
+    min_z, max_z = s["healthy_z_range"]
+
+    def healthy(rows):
+        qpos, qvel = qpos_all[rows], qvel_all[rows]
+        z = qpos[:, 2]
+        finite = np.isfinite(qpos).all(axis=1) & np.isfinite(qvel).all(axis=1)
+        return finite & (min_z <= z) & (z <= max_z)
+
+    return healthy
+
+
+@dataclass(frozen=True)
+class Task:
+    """One task's recipe. Reward: forward (weight * x velocity) + healthy_reward where `health`
+    is set, minus the control cost and, with `contact_forces`, the contact cost; termination
+    (with terminate_when_unhealthy) where `health` says unhealthy."""
+
+    env_class: str  # "module:Class" under gymnasium.envs.mujoco
+    reads: frozenset[str]  # the keyword arguments whose values MujocoSims reads from `settings`
+    skipped_qpos: int  # the observation leaves out qpos's first entries: x (1) or x and y (2)
+    clip_qvel: bool  # the observation clips qvel to [-10, 10]
+    normal_qvel: bool  # reset: qvel noise drawn from a normal (else uniform, like qpos's)
+    health: Health | None = None  # None: always healthy, no healthy reward, never terminates
+    # Ant: clipped cfrc_ext in the contact cost (and observation); only mj_rnePostConstraint on
+    # an MjData computes them, so such a task steps one MjData per slot
+    contact_forces: bool = False
+    x_body: int | None = None  # the body whose xpos x the forward reward follows; None: qpos[0]
+    # keyword arguments the fast path honours only at this value
+    requires: tuple[tuple[str, Any], ...] = (("exclude_current_positions_from_observation", True),)
+
+    @property
+    def kwargs(self) -> frozenset[str]:
+        """The keyword arguments the fast path reproduces (frame_skip is read as env.frame_skip;
+        default_camera_config only moves the camera); any other makes the task step through gymnasium."""
+        return self.reads | {key for key, _ in self.requires} | {"frame_skip", "default_camera_config"}
+
+
+_COMMON = frozenset({"forward_reward_weight", "ctrl_cost_weight", "reset_noise_scale"})
+_HEALTH = frozenset({"healthy_reward", "terminate_when_unhealthy", "healthy_z_range"})
+
+TASKS: dict[str, Task] = {
+    "half_cheetah": Task("half_cheetah_v5:HalfCheetahEnv", _COMMON, skipped_qpos=1, clip_qvel=False, normal_qvel=True),
+    "swimmer": Task("swimmer_v5:SwimmerEnv", _COMMON, skipped_qpos=2, clip_qvel=False, normal_qvel=False),
+    "hopper": Task("hopper_v5:HopperEnv", _COMMON | _HEALTH | {"healthy_angle_range", "healthy_state_range"},
+                   skipped_qpos=1, clip_qvel=True, normal_qvel=False, health=upright_and_bounded),
+    "walker2d": Task("walker2d_v5:Walker2dEnv", _COMMON | _HEALTH | {"healthy_angle_range"},
+                     skipped_qpos=1, clip_qvel=True, normal_qvel=False, health=upright),
+    "ant": Task("ant_v5:AntEnv", _COMMON | _HEALTH | {"contact_cost_weight", "contact_force_range",
+                                                      "include_cfrc_ext_in_observation"},
+                skipped_qpos=2, clip_qvel=False, normal_qvel=True, health=finite_and_high, contact_forces=True,
+                x_body=1, requires=(("exclude_current_positions_from_observation", True), ("main_body", 1))),
+}
+
+
+@cache
+def _kinds_by_class() -> dict[type, str]:
+    kinds = {}
+    for kind, task in TASKS.items():
+        module, name = task.env_class.split(":")
+        kinds[getattr(importlib.import_module(f"gymnasium.envs.mujoco.{module}"), name)] = kind
+    return kinds
+
+
+def kind_of(env: gym.Env) -> str | None:
+    """The table's kind for this environment's class, or None."""
+    return _kinds_by_class().get(type(env.unwrapped))
+
+
+def settings(env: gym.Env) -> dict[str, Any] | None:
+    """The keyword arguments the task was made with: its constructor's defaults, overridden by
+    env.spec.kwargs (gymnasium.make records there what it passed). None without a spec."""
+    u = env.unwrapped
+    if u.spec is None:
+        return None
+    params = inspect.signature(type(u).__init__).parameters.values()
+    values = {p.name: p.default for p in params if p.default is not p.empty}
+    values.update(u.spec.kwargs)
+    return values

@@ -1,0 +1,111 @@
+"""The raw simulator rate a worker's core reaches on a task: the ceiling `meps-dist bench`
+compares the trainer against (commands/bench.py), and the recording of a training run's episodes
+that the ceiling replays.
+
+Recording is a wrapper around a worker's simulations (`RecordingSims`), put on by the bench only:
+the rollout engine (core/rollout.py) knows nothing of it.
+"""
+
+from __future__ import annotations
+
+import time
+from typing import Sequence
+
+import mujoco
+import numpy as np
+
+from meps_dist.core.envs import make_env
+from meps_dist.core.sims import Sims
+from meps_dist.errors import TaskError
+
+MAX_RECORDED = 5000  # episodes a worker records for the ceiling
+
+
+class RecordingSims:
+    """A `Sims` that also keeps every episode it runs as (qpos, qvel, actions): the first state
+    after its reset and the action of each step. Everything else is the wrapped simulations'."""
+
+    def __init__(self, sims: Sims):
+        self.sims = sims
+        self.episodes: list[tuple[np.ndarray, np.ndarray, np.ndarray]] = []
+        self._open: dict[int, tuple[np.ndarray, np.ndarray, list[np.ndarray]]] = {}
+        self.enabled = sims.state(0) is not None  # only simulations with a MuJoCo state
+
+    def __getattr__(self, name):
+        return getattr(self.sims, name)
+
+    def _close_episode(self, slot: int) -> None:
+        qpos, qvel, actions = self._open.pop(slot)
+        if actions and len(self.episodes) < MAX_RECORDED:
+            self.episodes.append((qpos, qvel, np.array(actions)))
+
+    def reset(self, slots, seeds) -> None:
+        self.sims.reset(slots, seeds)
+        if not self.enabled:
+            return
+        for slot in (int(s) for s in slots):
+            if slot in self._open:  # the slot's previous episode ended: it is complete
+                self._close_episode(slot)
+            self._open[slot] = (*self.sims.state(slot), [])
+
+    def step(self, rows, actions) -> None:
+        if self.enabled:
+            for slot in range(rows.start, rows.stop) if isinstance(rows, slice) else rows:
+                self._open[int(slot)][2].append(actions[slot].copy())
+        self.sims.step(rows, actions)
+
+    def recorded(self) -> list[tuple[np.ndarray, np.ndarray, np.ndarray]]:
+        """The episodes so far (those still open count as ended: a call's jobs are all done
+        when the bench asks)."""
+        for slot in list(self._open):
+            self._close_episode(slot)
+        return self.episodes
+
+
+def raw_ceiling(env_id: str, seconds: float, seed: int = 0, max_episode_steps: int | None = None,
+                episodes: Sequence[tuple[np.ndarray, np.ndarray, np.ndarray]] | None = None,
+                env_kwargs: dict | None = None) -> dict[str, float]:
+    """Steps/s of raw `mj_step(model, data, nstep=frame_skip)` in a loop on this process's core.
+
+    With `episodes`, (qpos, qvel, actions) each, the loop replays them in a random order, open
+    loop, each from its first state: the very states those episodes visited, since MuJoCo is
+    deterministic (a step's cost depends on the state: contacts, for one, depend on the gait).
+    Without, it steps uniformly random actions from the model's initial state, a reset every
+    time limit."""
+    env = make_env(env_id, max_episode_steps, env_kwargs)
+    unwrapped = env.unwrapped
+    if not hasattr(unwrapped, "model") or not hasattr(unwrapped, "frame_skip"):
+        env.close()
+        raise TaskError(f"{env_id!r} is not a MuJoCo task: it has no raw simulator rate to compare against")
+    model, frame_skip = unwrapped.model, int(unwrapped.frame_skip)
+    if not episodes:
+        limit = (env.spec.max_episode_steps if env.spec is not None else None) or 1000
+        rng = np.random.default_rng(seed)
+        actions = rng.uniform(env.action_space.low, env.action_space.high, size=(limit, model.nu))
+        episodes = [(model.qpos0.copy(), np.zeros(model.nv), actions)]
+    else:
+        episodes = [episodes[i] for i in np.random.default_rng(seed).permutation(len(episodes))]
+    env.close()
+    data = mujoco.MjData(model)
+    episode, actions = -1, episodes[0][2]
+    steps, t = 0, len(actions)
+    start = time.perf_counter()
+    deadline = start + seconds
+    while True:
+        for _ in range(100):
+            if t == len(actions):  # the next episode, from its first state
+                episode = (episode + 1) % len(episodes)
+                qpos0, qvel0, actions = episodes[episode]
+                mujoco.mj_resetData(model, data)
+                data.qpos[:] = qpos0
+                data.qvel[:] = qvel0
+                mujoco.mj_forward(model, data)
+                t = 0
+            data.ctrl[:] = actions[t]
+            mujoco.mj_step(model, data, nstep=frame_skip)
+            t += 1
+        steps += 100
+        now = time.perf_counter()
+        if now >= deadline:
+            break
+    return {"steps": steps, "seconds": now - start, "steps_per_s": steps / (now - start), "episodes": len(episodes)}
