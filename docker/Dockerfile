@@ -17,6 +17,7 @@ WORKDIR /opt/meps-dist
 COPY pyproject.toml README.md ./
 COPY meps_dist ./meps_dist
 COPY workers ./workers
+COPY commands ./commands
 RUN pip install --no-cache-dir . "ray[default]==${RAY_VERSION}"
 
 ENV MUJOCO_GL=egl

@@ -25,8 +25,8 @@ def test_dockerfile_installs_this_package_with_a_ray_pin_inside_the_project_rang
     assert arg("MEPS_DIST_VERSION") == PYPROJECT["project"]["version"]
     python = re.search(r"^FROM python:(\d+\.\d+)", DOCKERFILE, re.M).group(1)
     assert tuple(map(int, python.split("."))) >= (3, 11)
-    for package in ("meps_dist", "workers"):
-        assert re.search(rf"^COPY {package} ", DOCKERFILE, re.M)
+    for package in (p.rstrip("*") for p in PYPROJECT["tool"]["setuptools"]["packages"]["find"]["include"]):
+        assert re.search(rf"^COPY {package} ", DOCKERFILE, re.M), f"the image lacks the package {package}"
     assert re.search(r'^RUN pip install .* \. "ray\[default\]==\$\{RAY_VERSION\}"', DOCKERFILE, re.M)
 
 
