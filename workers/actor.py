@@ -1,6 +1,6 @@
 """The Ray actor that runs rollouts on a worker node.
 
-It holds the task's simulations (core/sims.py) and the noise table, which it rebuilds locally from the table's seed:
+It holds the task's simulations (core/sims/) and the noise table, which it rebuilds locally from the table's seed:
 only the seed crosses the network, and a worker never depends on the object store holding a
 100 MB table (see the README's network section for the measurement behind this choice).
 """

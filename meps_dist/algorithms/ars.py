@@ -8,7 +8,8 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
-from meps_dist.algorithms.base import AntitheticStrategy
+from meps_dist.algorithms.base import AntitheticStrategy, RolloutNeeds
+from meps_dist.algorithms.common import top_b_step
 from meps_dist.config import doc_field, require, require_choice, require_top_b
 
 VARIANTS = ("V1", "V1-t", "V2", "V2-t")
@@ -47,5 +48,14 @@ class ARSConfig:
 class ARS(AntitheticStrategy):
     name = "ars"
 
+    def rollout_needs(self) -> RolloutNeeds:
+        c = self.config
+        return RolloutNeeds(sigma=c.sigma, reward_shift=c.reward_shift, normalize_obs=c.normalize_obs)
+
     def _update(self, iteration, candidates, fitness, valid) -> dict:
-        return self.top_b_update(candidates, fitness, valid)
+        r_plus, r_minus, directions = self.pairs(candidates, fitness, valid)  # directions with both sides valid
+        if len(r_plus) == 0:
+            return {"delta_R": float("nan"), "kept_directions": 0}
+        step, metrics = top_b_step(r_plus, r_minus, directions, min(self.config.top_b, len(r_plus)), self.config.lr)
+        self._mean = self._mean + step.reshape(self.param_shape)
+        return metrics

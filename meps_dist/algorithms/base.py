@@ -1,21 +1,35 @@
 """The ask/tell interface every algorithm implements, and the antithetic noise-table template.
 
-A strategy asks for candidates (references into the noise table, or parameter vectors) and is
-told their results. The engine never knows which algorithm asked. `tell` is a fixed pipeline:
-fitness from the results, the algorithm's own `_update`, then the common metrics.
+A strategy states what its rollouts need (`rollout_needs`: sigma, the parameter std, M, the
+reward shift, normalisation, the entropy reading), asks for candidates (references into the
+noise table, or parameter vectors) and is told their results. The engine never knows which
+algorithm asked. `tell` is a fixed pipeline: fitness from the results, the algorithm's own
+`_update`, then the common metrics and the algorithm's own (`result_metrics`).
 """
 
 from __future__ import annotations
 
 from abc import ABC, abstractmethod
+from dataclasses import dataclass
 from typing import Any, Sequence
 
 import numpy as np
 
-from meps_dist.algorithms.common import top_b_step
-from meps_dist.core.messages import Candidate, CandidateResult
+from meps_dist.core.messages import Candidate, CandidateResult, RolloutResult
 from meps_dist.core.noise import NoiseTable
 from meps_dist.core.seeding import STREAM_ASK, generator
+
+
+@dataclass(frozen=True)
+class RolloutNeeds:
+    """What the rollouts of a strategy's candidates need from the engine."""
+
+    sigma: float = 0.0  # scale of the noise-table directions around mu (0: candidates carry their parameters)
+    param_std: float = 0.0  # v: std of every rollout's own parameter draw around its candidate (0: deterministic)
+    rollouts: int = 1  # M: rollouts (parameter draws) per candidate, averaged into its result (eq. 10)
+    reward_shift: float = 0.0  # subtracted from every step's reward in training (shaped_return)
+    normalize_obs: bool = True  # z-score observations with the run's running statistics
+    entropy: str = "eq19"  # the entropy reading of a stochastic policy's rollouts (core/entropy.py)
 
 
 class Strategy(ABC):
@@ -31,7 +45,6 @@ class Strategy(ABC):
         self._mean = np.zeros(self.param_shape, dtype=np.float64)
         self._dim = int(np.prod(self.param_shape))
 
-    # What the engine needs to build a rollout context.
     @property
     def mean(self) -> np.ndarray:
         return self._mean
@@ -40,21 +53,9 @@ class Strategy(ABC):
     def dim(self) -> int:
         return self._dim
 
-    @property
-    def sigma(self) -> float:
-        return float(getattr(self.config, "sigma", 0.0))
-
-    @property
-    def normalize_obs(self) -> bool:
-        return bool(getattr(self.config, "normalize_obs", True))
-
-    @property
-    def reward_shift(self) -> float:
-        return float(getattr(self.config, "reward_shift", 0.0))
-
-    @property
-    def entropy_mode(self) -> str:
-        return "eq19"
+    @abstractmethod
+    def rollout_needs(self) -> RolloutNeeds:
+        """What this strategy's rollouts need: the one place the engine learns it."""
 
     def ask_rng(self, iteration: int) -> np.random.Generator:
         return generator(self.run_seed, STREAM_ASK, iteration)
@@ -67,8 +68,10 @@ class Strategy(ABC):
         """What the update maximises; by default the shaped return (reward shift applied)."""
         return np.array([r.shaped_return for r in results], dtype=np.float64)
 
-    def tell(self, iteration: int, candidates: Sequence[Candidate], results: Sequence[CandidateResult]) -> dict[str, Any]:
-        """Update mu from the results of `ask(iteration)`; return the update's metrics."""
+    def tell(self, iteration: int, candidates: Sequence[Candidate], results: Sequence[CandidateResult],
+             rollouts: Sequence[RolloutResult] = ()) -> dict[str, Any]:
+        """Update mu from the results of `ask(iteration)` (and their finite `rollouts`, one per
+        draw); return the update's metrics."""
         fitness = self.fitness(results)
         valid = np.array([r.valid for r in results], dtype=bool)
         before = self.mean.copy()
@@ -76,10 +79,11 @@ class Strategy(ABC):
         metrics["step_norm"] = float(np.linalg.norm(self.mean - before))
         metrics["mu_norm"] = float(np.linalg.norm(self.mean))
         metrics["fitness_mean"] = float(np.mean(fitness[valid])) if valid.any() else float("nan")
-        metrics.update(self.result_metrics(results, valid))
+        metrics.update(self.result_metrics(results, valid, rollouts))
         return metrics
 
-    def result_metrics(self, results: Sequence[CandidateResult], valid: np.ndarray) -> dict[str, Any]:
+    def result_metrics(self, results: Sequence[CandidateResult], valid: np.ndarray,
+                       rollouts: Sequence[RolloutResult]) -> dict[str, Any]:
         """The algorithm's own metrics of an iteration's results (none by default)."""
         return {}
 
@@ -101,12 +105,9 @@ class AntitheticStrategy(Strategy):
 
     n_directions: int = 0
 
-    def candidate(self, offset: int, sign: int) -> Candidate:
-        return Candidate(noise_offset=int(offset), sign=sign)
-
     def ask(self, iteration: int) -> list[Candidate]:
         offsets = self.table.sample_offsets(self.ask_rng(iteration), self.dim, self.config.n_directions)
-        return [self.candidate(offset, sign) for offset in offsets for sign in (+1, -1)]
+        return [Candidate(noise_offset=int(offset), sign=sign) for offset in offsets for sign in (+1, -1)]
 
     def pairs(self, candidates: Sequence[Candidate], fitness: np.ndarray, valid: np.ndarray):
         """(F+, F-, eps) of the directions whose two sides are both valid; eps is (n, d) float64."""
@@ -115,14 +116,3 @@ class AntitheticStrategy(Strategy):
         directions = np.stack([self.table.get(int(o), self.dim) for o in offsets[keep]]).astype(np.float64) if keep.any() else np.zeros((0, self.dim))
         return fitness[0::2][keep], fitness[1::2][keep], directions
 
-    def top_b_update(
-        self, candidates, fitness: np.ndarray, valid: np.ndarray, sigma_divisor: float = 1.0, fixed_delta_r: float | None = None
-    ) -> dict:
-        """mu += top_b_step(...) over the valid directions (ARS, and MEPS on G_e)."""
-        fit_plus, fit_minus, directions = self.pairs(candidates, fitness, valid)
-        if len(fit_plus) == 0:
-            return {"delta_R": float("nan"), "kept_directions": 0}
-        b = min(self.config.top_b, len(fit_plus))
-        step, metrics = top_b_step(fit_plus, fit_minus, directions, b, self.config.lr, sigma_divisor, fixed_delta_r)
-        self._mean = self._mean + step.reshape(self.param_shape)
-        return metrics

@@ -20,7 +20,7 @@ from typing import Any
 import cma
 import numpy as np
 
-from meps_dist.algorithms.base import Strategy
+from meps_dist.algorithms.base import RolloutNeeds, Strategy
 from meps_dist.config import doc_field, require
 from meps_dist.core.messages import Candidate
 
@@ -85,9 +85,9 @@ class CMAES(Strategy):
     def mean(self) -> np.ndarray:
         return np.asarray(self.es.mean, dtype=np.float64).reshape(self.param_shape)
 
-    @property
-    def sigma(self) -> float:
-        return 0.0  # candidates carry their parameters; there is no noise-table perturbation
+    def rollout_needs(self) -> RolloutNeeds:
+        # sigma 0: candidates carry their parameters; there is no noise-table perturbation
+        return RolloutNeeds(reward_shift=self.config.reward_shift, normalize_obs=self.config.normalize_obs)
 
     def ask(self, iteration: int) -> list[Candidate]:
         self._randn.rng = self.ask_rng(iteration)

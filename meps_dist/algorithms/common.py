@@ -29,30 +29,19 @@ def top_directions(fit_plus: np.ndarray, fit_minus: np.ndarray, b: int) -> np.nd
     return np.argsort(-best, kind="stable")[:b]
 
 
-def top_b_step(
-    fit_plus: np.ndarray,
-    fit_minus: np.ndarray,
-    directions: np.ndarray,
-    b: int,
-    lr: float,
-    sigma_divisor: float = 1.0,
-    fixed_delta_r: float | None = None,
-) -> tuple[np.ndarray, dict]:
-    """The ARS / MEPS update of mu (MEPS Algorithm 1 line 12; ARS V1-t/V2-t step 7):
+def top_b_step(fit_plus: np.ndarray, fit_minus: np.ndarray, directions: np.ndarray, b: int, lr: float) -> tuple[np.ndarray, dict]:
+    """The ARS update of mu (V1-t/V2-t step 7; V1/V2 with b = N):
 
-        step = lr / (b * sigma_divisor * delta_R) * sum_{l <= b} (F+_(l) - F-_(l)) eps_(l)
+        step = lr / (b * delta_R) * sum_{l <= b} (r+_(l) - r-_(l)) eps_(l)
 
-    over the b best directions, delta_R the std of their 2b returns. `directions` has one row
-    per direction (N, d). ARS uses sigma_divisor = 1; the paper's MEPS step uses sigma.
-    `fixed_delta_r` replaces delta_R by a constant (the MEPS authors' code divides by 100);
-    the metrics still report the measured std.
+    over the b best directions by max(r+, r-), delta_R the std of their 2b returns. `directions`
+    has one row per direction (N, d). MEPS's step (algorithms/meps.py) is this one on G_e, with
+    the choice of Algorithm 1's sigma in the divisor.
     """
     keep = top_directions(fit_plus, fit_minus, b)
     kept = np.concatenate([fit_plus[keep], fit_minus[keep]])
     delta_r = float(np.std(kept))
-    weights = fit_plus[keep] - fit_minus[keep]
-    scale = max(delta_r, MIN_RETURN_STD) if fixed_delta_r is None else fixed_delta_r
-    step = (lr / (len(keep) * sigma_divisor * scale)) * (weights @ directions[keep])
+    step = (lr / (len(keep) * max(delta_r, MIN_RETURN_STD))) * ((fit_plus[keep] - fit_minus[keep]) @ directions[keep])
     return step, {"delta_R": delta_r, "kept_directions": int(len(keep))}
 
 

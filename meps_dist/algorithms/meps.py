@@ -12,10 +12,10 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from meps_dist.algorithms.base import AntitheticStrategy
+from meps_dist.algorithms.base import AntitheticStrategy, RolloutNeeds
+from meps_dist.algorithms.common import MIN_RETURN_STD, top_directions
 from meps_dist.config import doc_field, require, require_choice, require_top_b
 from meps_dist.core.entropy import ENTROPY_BASELINES, ENTROPY_MODES, length_neutral, per_step_mean
-from meps_dist.core.messages import Candidate
 
 
 @dataclass(frozen=True)
@@ -68,16 +68,44 @@ class MEPSConfig:
 
 
 class MEPS(AntitheticStrategy):
+    """Algorithm 1. The engine runs lines 5-8 (the 2N stochastic policies mu +/- sigma eps_i, M
+    rollouts each, every rollout with its own draw theta ~ N(mu +/- sigma eps_i, v^2 I)) as
+    `rollout_needs` says; `fitness` and `_update` are lines 9-12."""
+
     name = "meps"
 
-    @property
-    def entropy_mode(self) -> str:
-        return self.config.entropy
+    def rollout_needs(self) -> RolloutNeeds:
+        c = self.config
+        return RolloutNeeds(sigma=c.sigma, param_std=c.policy_std, rollouts=c.n_draws, reward_shift=c.reward_shift,
+                            normalize_obs=c.normalize_obs, entropy=c.entropy)
 
-    def candidate(self, offset: int, sign: int) -> Candidate:
-        return Candidate(
-            noise_offset=int(offset), sign=sign, param_std=self.config.policy_std, n_rollouts=self.config.n_draws
-        )
+    def fitness(self, results) -> np.ndarray:
+        """Line 9, G_e (eq. 19, averaged over the M draws as eq. 10): sum_t r_t + alpha * sum_t H(s_t),
+        the entropy sum less h_bar per step where entropy_baseline = 'iteration_mean'."""
+        shaped = np.array([r.shaped_return for r in results], dtype=np.float64)  # sum_t r_t (reward shift applied)
+        entropy, steps = self._entropy_per_rollout(results)  # sum_t H(s_t) (eq. 18), steps per draw
+        if self.config.entropy_baseline == "iteration_mean":
+            valid = np.array([r.valid for r in results], dtype=bool)
+            entropy = length_neutral(entropy, steps, per_step_mean(entropy[valid], steps[valid]))
+        return shaped + self.config.alpha * entropy
+
+    def _update(self, iteration, candidates, fitness, valid) -> dict:
+        """Lines 10-12: the b best directions by max(G_e+, G_e-), their returns' std delta_R, the step."""
+        g_plus, g_minus, eps = self.pairs(candidates, fitness, valid)  # directions with both sides valid
+        if len(g_plus) == 0:
+            return {"delta_R": float("nan"), "kept_directions": 0}
+        c = self.config
+        b = min(c.top_b, len(g_plus))
+        top = top_directions(g_plus, g_minus, b)  # line 11
+        delta_r = float(np.std(np.concatenate([g_plus[top], g_minus[top]])))  # line 12's delta_R
+        # NOTE: Algorithm 1 divides by b * sigma * delta_R ('paper'); ARS by b * delta_R ('ars', the
+        # default: with lr = 0.02 and sigma = 0.03 the paper's step is 33x larger and diverged here,
+        # DESIGN.md); the authors' code by b * 100 ('fixed').
+        sigma_divisor = c.sigma if c.step_scale == "paper" else 1.0
+        scale = c.fixed_delta_R if c.step_scale == "fixed" else max(delta_r, MIN_RETURN_STD)
+        step = (c.lr / (b * sigma_divisor * scale)) * ((g_plus[top] - g_minus[top]) @ eps[top])  # line 12
+        self._mean = self._mean + step.reshape(self.param_shape)
+        return {"delta_R": delta_r, "kept_directions": int(b)}
 
     def _entropy_per_rollout(self, results) -> tuple[np.ndarray, np.ndarray]:
         """(entropy sum, steps) per rollout of each candidate: its entropy_sum is the mean of its
@@ -86,25 +114,11 @@ class MEPS(AntitheticStrategy):
         steps = np.array([r.steps for r in results], dtype=np.float64) / self.config.n_draws
         return entropy, steps
 
-    def fitness(self, results) -> np.ndarray:
-        """G_e (eq. 19): the mean over the M draws of the shaped return plus alpha times the
-        entropy sum; with entropy_baseline = 'iteration_mean', the entropy sum less h_bar per step."""
-        shaped = np.array([r.shaped_return for r in results], dtype=np.float64)
-        entropy, steps = self._entropy_per_rollout(results)
-        if self.config.entropy_baseline == "iteration_mean":
-            valid = np.array([r.valid for r in results], dtype=bool)
-            entropy = length_neutral(entropy, steps, per_step_mean(entropy[valid], steps[valid]))
-        return shaped + self.config.alpha * entropy
-
-    def result_metrics(self, results, valid) -> dict:
-        """h_bar, the entropy term per step over the iteration's valid rollouts, and alpha times it."""
+    def result_metrics(self, results, valid, rollouts) -> dict:
+        """The entropy sum per rollout and its bonus (over the finite rollouts); h_bar, the entropy
+        term per step over the iteration's valid candidates, and alpha times it."""
         entropy, steps = self._entropy_per_rollout(results)
         h_bar = per_step_mean(entropy[valid], steps[valid]) if valid.any() else float("nan")
-        return {"entropy_per_step": h_bar, "entropy_bonus_per_step": self.config.alpha * h_bar}
-
-    def _update(self, iteration, candidates, fitness, valid) -> dict:
-        # NOTE: Algorithm 1 divides by b * sigma * delta_R; ARS by b * delta_R. With lr = 0.02 and
-        # sigma = 0.03 the paper's step is 33x larger and diverged here (DESIGN.md); ARS's is default.
-        sigma_divisor = self.config.sigma if self.config.step_scale == "paper" else 1.0
-        fixed = self.config.fixed_delta_R if self.config.step_scale == "fixed" else None
-        return self.top_b_update(candidates, fitness, valid, sigma_divisor, fixed)
+        sums = np.array([r.entropy_sum for r in rollouts]) if len(rollouts) else np.array([np.nan])
+        return {"entropy_sum_mean": float(np.mean(sums)), "entropy_bonus_mean": float(self.config.alpha * np.mean(sums)),
+                "entropy_per_step": h_bar, "entropy_bonus_per_step": self.config.alpha * h_bar}

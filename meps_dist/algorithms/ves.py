@@ -11,10 +11,9 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from meps_dist.algorithms.base import AntitheticStrategy
+from meps_dist.algorithms.base import AntitheticStrategy, RolloutNeeds
 from meps_dist.algorithms.common import MIN_RETURN_STD, antithetic_gradient, centered_ranks
 from meps_dist.config import doc_field, require, require_choice
-from meps_dist.core.messages import Candidate
 
 SHAPINGS = ("centered_rank", "std", "none")
 
@@ -45,8 +44,9 @@ class VESConfig:
 class VES(AntitheticStrategy):
     name = "ves"
 
-    def candidate(self, offset: int, sign: int) -> Candidate:
-        return Candidate(noise_offset=int(offset), sign=sign, n_rollouts=self.config.n_rollouts)
+    def rollout_needs(self) -> RolloutNeeds:
+        c = self.config
+        return RolloutNeeds(sigma=c.sigma, rollouts=c.n_rollouts, reward_shift=c.reward_shift, normalize_obs=c.normalize_obs)
 
     def _update(self, iteration, candidates, fitness, valid) -> dict:
         fit_plus, fit_minus, directions = self.pairs(candidates, fitness, valid)

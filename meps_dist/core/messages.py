@@ -20,7 +20,7 @@ NO_OFFSET = -1
 
 @dataclass(frozen=True)
 class Candidate:
-    """One policy distribution a strategy wants scored, as `n_rollouts` rollouts.
+    """One policy distribution a strategy wants scored, as M rollouts (the strategy's RolloutNeeds).
 
     theta = base + param_std * xi, xi ~ N(0, I) drawn afresh for every rollout, where base is
     `params` if given (CMA-ES), else mu + sign * sigma * table[noise_offset : noise_offset + d].
@@ -29,8 +29,6 @@ class Candidate:
     noise_offset: int = NO_OFFSET
     sign: int = 0
     params: np.ndarray | None = None
-    param_std: float = 0.0
-    n_rollouts: int = 1
 
 
 @dataclass(frozen=True)

@@ -80,7 +80,12 @@ def run_jobs(
     sims: Sims, table: NoiseTable, context: RolloutContext, jobs: Sequence[RolloutJob], worker: str = "the serial executor"
 ) -> list[RolloutResult] | JobFailure:
     """Run `jobs` on `sims`, results in job order; an exception becomes a JobFailure naming the
-    job and the worker, with the original traceback, instead of an opaque remote error."""
+    job and the worker, with the original traceback, instead of an opaque remote error.
+
+    NOTE: this is the one function longer than 60 lines, on purpose: the lockstep step loop is
+    the trainer's hot path, and its state lives in locals and in-place numpy calls (no method
+    call or attribute lookup per step that it can avoid), which is what keeps rollouts at about
+    0.9 of the raw MuJoCo rate (README, Performance)."""
     if not jobs:
         return []
     obs_dim, act_dim = context.mu.shape

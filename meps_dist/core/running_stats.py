@@ -40,18 +40,6 @@ class ObsStats:
         mean = obs.mean(axis=0)
         return cls(obs.shape[0], mean, ((obs - mean) ** 2).sum(axis=0))
 
-    def merge(self, other: "ObsStats") -> "ObsStats":
-        """Chan, Golub and LeVeque's pairwise update: stats of the union of both batches."""
-        if other.count == 0:
-            return self
-        if self.count == 0:
-            return other
-        count = self.count + other.count
-        delta = other.mean - self.mean
-        mean = self.mean + delta * (other.count / count)
-        m2 = self.m2 + other.m2 + delta**2 * (self.count * other.count / count)
-        return ObsStats(count, mean, m2)
-
     @property
     def var(self) -> np.ndarray:
         return self.m2 / self.count if self.count > 0 else np.ones_like(self.mean)

@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import dataclasses
-import json
 import os
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -11,10 +10,11 @@ from pathlib import Path
 import numpy as np
 
 from meps_dist.core.envs import make_env
+from meps_dist.core.messages import RolloutContext
 from meps_dist.core.policy import act, normalise
 from meps_dist.core.seeding import eval_seed
-from meps_dist.engine.run_dir import POLICY_FINAL, POLICY_LAST
-from meps_dist.errors import LogdirError, TaskError
+from meps_dist.engine.run_dir import CONFIG, POLICY_FINAL, POLICY_LAST, RunDir
+from meps_dist.errors import LogdirError, RolloutError, TaskError
 
 
 @dataclass(frozen=True)
@@ -69,11 +69,13 @@ def load_policy(path: str | Path) -> Policy:
 def _run_settings(logdir: Path) -> dict:
     from meps_dist.config import env_kwargs_from_json
 
+    if not (logdir / CONFIG).is_file():
+        return {}  # a policy file on its own
     try:
-        run = json.loads((logdir / "config.json").read_text())["run"]
-        settings = {k: run[k] for k in ("seed", "max_episode_steps", "clip_actions", "env_kwargs") if k in run}
-    except (OSError, ValueError, KeyError, TypeError):
+        run = RunDir(logdir).read_config()["run"]
+    except LogdirError:
         return {}
+    settings = {k: run[k] for k in ("seed", "max_episode_steps", "clip_actions", "env_kwargs") if k in run}
     if "env_kwargs" in settings:
         settings["env_kwargs"] = env_kwargs_from_json(settings["env_kwargs"])
     return settings
@@ -94,6 +96,14 @@ def _write_video(frames: list[np.ndarray], path: Path, fps: float) -> None:
         raise LogdirError(f"cannot write the video {str(path)!r}: {exc}") from None
 
 
+def _check_shape(policy: Policy, env_id: str, obs_dim: int, act_dim: int) -> None:
+    if policy.mu.shape != (obs_dim, act_dim) or policy.obs_mean.shape != (obs_dim,):
+        raise TaskError(
+            f"the policy in {str(policy.source)!r} maps {policy.mu.shape[0]} observations to {policy.mu.shape[1]} actions, "
+            f"but {env_id!r} observes {obs_dim} and acts with {act_dim}; it was trained on {policy.env_id!r}"
+        )
+
+
 def evaluate_policy(
     policy: Policy,
     episodes: int,
@@ -107,55 +117,58 @@ def evaluate_policy(
     env_kwargs: dict | None = None,
 ) -> list[tuple[float, int]]:
     """(return, length) of `episodes` episodes from env seeds eval_seed(seed, k), the mean
-    policy without noise; with `video`, the first episode is rendered offscreen to MP4 (or GIF)."""
+    policy without noise, run by the rollout engine (core/rollout.py) as a run's own evaluation
+    is; with `video`, the first episode is rendered offscreen to MP4 (or GIF)."""
+    from meps_dist.core.noise import NoiseTable
+    from meps_dist.core.rollout import JobFailure, run_jobs
+    from meps_dist.core.sims import make_sims
+    from meps_dist.engine.learner import eval_jobs
+
     env_id = env_id or policy.env_id
-    if video is None:
-        env = make_env(env_id, max_episode_steps, env_kwargs)
-    else:
-        os.environ.setdefault("MUJOCO_GL", "egl")
-        try:
-            # NOTE: gymnasium 1.4 renders with a free camera that does not follow HalfCheetah unless a
-            # camera is named; the MuJoCo tasks' "track" camera follows the body (absent: free camera)
-            env = make_env(env_id, max_episode_steps, env_kwargs, render_mode="rgb_array", width=width, height=height,
-                           camera_name="track")
-        except TaskError:
-            env = make_env(env_id, max_episode_steps, env_kwargs, render_mode="rgb_array", width=width, height=height)
+    sims = make_sims(lambda: make_env(env_id, max_episode_steps, env_kwargs))
     try:
-        obs_dim, act_dim = env.observation_space.shape[0], env.action_space.shape[0]
-        if policy.mu.shape != (obs_dim, act_dim) or policy.obs_mean.shape != (obs_dim,):
+        _check_shape(policy, env_id, sims.obs_dim, sims.act_dim)
+        context = RolloutContext(iteration=0, mu=policy.mu, sigma=0.0, obs_mean=policy.obs_mean, obs_std=policy.obs_std,
+                                 clip_actions=clip_actions, run_seed=seed)
+        results = run_jobs(sims, NoiseTable(0, 1), context, eval_jobs(seed, episodes), worker="this process")
+    finally:
+        sims.close()
+    if isinstance(results, JobFailure):
+        raise RolloutError(results.message(0))
+    out = [(r.env_return, r.steps) for r in results]
+    if video is not None:
+        _record_video(policy, env_id, max_episode_steps, env_kwargs, eval_seed(seed, 0), clip_actions, Path(video), width, height)
+    return out
+
+
+def _record_video(policy, env_id, max_episode_steps, env_kwargs, env_seed, clip_actions, path, width, height) -> None:
+    """Render the episode from `env_seed` offscreen, every step, into `path`."""
+    os.environ.setdefault("MUJOCO_GL", "egl")
+    try:
+        # NOTE: gymnasium 1.4 renders with a free camera that does not follow HalfCheetah unless a
+        # camera is named; the MuJoCo tasks' "track" camera follows the body (absent: free camera)
+        env = make_env(env_id, max_episode_steps, env_kwargs, render_mode="rgb_array", width=width, height=height,
+                       camera_name="track")
+    except TaskError:
+        env = make_env(env_id, max_episode_steps, env_kwargs, render_mode="rgb_array", width=width, height=height)
+
+    def render():
+        try:
+            return env.render()
+        except Exception as exc:  # noqa: BLE001 - a missing GL library surfaces here
             raise TaskError(
-                f"the policy in {str(policy.source)!r} maps {policy.mu.shape[0]} observations to {policy.mu.shape[1]} actions, "
-                f"but {env_id!r} observes {obs_dim} and acts with {act_dim}; it was trained on {policy.env_id!r}"
-            )
+                f"offscreen rendering failed with MUJOCO_GL={os.environ.get('MUJOCO_GL')!r}: {type(exc).__name__}: {exc}. "
+                f"Install EGL (Debian: libegl1) or set MUJOCO_GL=osmesa"
+            ) from None
+
+    try:
         low, high = env.action_space.low, env.action_space.high
-        out, frames = [], []
-
-        def render():
-            try:
-                return env.render()
-            except Exception as exc:  # noqa: BLE001 - a missing GL library surfaces here
-                raise TaskError(
-                    f"offscreen rendering failed with MUJOCO_GL={os.environ.get('MUJOCO_GL')!r}: {type(exc).__name__}: {exc}. "
-                    f"Install EGL (Debian: libegl1) or set MUJOCO_GL=osmesa"
-                ) from None
-
-        for episode in range(episodes):
-            obs, _ = env.reset(seed=eval_seed(seed, episode))
-            recording = video is not None and episode == 0
-            if recording:
-                frames.append(render())
-            total, steps, done = 0.0, 0, False
-            while not done:
-                obs, reward, terminated, truncated, _ = env.step(policy.act(obs, low, high, clip_actions))
-                total += float(reward)
-                steps += 1
-                done = terminated or truncated
-                if recording:
-                    frames.append(render())
-            out.append((total, steps))
-        if video is not None:
-            fps = env.metadata.get("render_fps") or 30
-            _write_video(frames, Path(video), fps)
-        return out
+        obs, _ = env.reset(seed=env_seed)
+        frames, done = [render()], False
+        while not done:
+            obs, _, terminated, truncated, _ = env.step(policy.act(obs, low, high, clip_actions))
+            done = terminated or truncated
+            frames.append(render())
+        _write_video(frames, path, env.metadata.get("render_fps") or 30)
     finally:
         env.close()

@@ -12,6 +12,7 @@ from typing import Any, Callable, Sequence
 import numpy as np
 
 from meps_dist.algorithms import ALGORITHMS, Strategy
+from meps_dist.algorithms.base import RolloutNeeds
 from meps_dist.config import RunConfig
 from meps_dist.core.envs import TaskInfo
 from meps_dist.core.messages import NO_OFFSET, Candidate, CandidateResult, RolloutContext, RolloutJob, RolloutResult
@@ -45,13 +46,13 @@ class Counters:
     wall_time_s: float = 0.0
 
 
-def expand_jobs(candidates: Sequence[Candidate], collect_obs_stats: bool) -> list[RolloutJob]:
-    """One job per rollout: candidate c gets c.n_rollouts consecutive job ids, each with its own
-    seeds from the seed plan (so + and - draw fresh parameters and fresh resets), which the
+def expand_jobs(candidates: Sequence[Candidate], needs: RolloutNeeds) -> list[RolloutJob]:
+    """One job per rollout: each candidate gets needs.rollouts consecutive job ids, each with its
+    own seeds from the seed plan (so + and - draw fresh parameters and fresh resets), which the
     worker derives from (run seed, iteration, job id): RolloutJob.seeds."""
     jobs = []
     for candidate_id, candidate in enumerate(candidates):
-        for _ in range(candidate.n_rollouts):
+        for _ in range(needs.rollouts):
             jobs.append(
                 RolloutJob(
                     job_id=len(jobs),
@@ -59,8 +60,8 @@ def expand_jobs(candidates: Sequence[Candidate], collect_obs_stats: bool) -> lis
                     noise_offset=candidate.noise_offset,
                     sign=candidate.sign,
                     params=candidate.params,
-                    param_std=candidate.param_std,
-                    collect_obs_stats=collect_obs_stats,
+                    param_std=needs.param_std,
+                    collect_obs_stats=needs.normalize_obs,
                 )
             )
     return jobs
@@ -110,6 +111,24 @@ def describe_nonfinite(iteration: int, job: RolloutJob, result: RolloutResult, r
     )
 
 
+def eval_jobs(run_seed: int, episodes: int, first_job_id: int = 0) -> list[RolloutJob]:
+    """Episodes of the mean policy without noise, from the run's fixed evaluation seeds."""
+    return [
+        RolloutJob(
+            job_id=first_job_id + k,
+            candidate_id=-1,
+            noise_offset=NO_OFFSET,
+            sign=0,
+            params=None,
+            param_std=0.0,
+            draw_seed=0,
+            env_seed=eval_seed(run_seed, k),
+            collect_obs_stats=False,
+        )
+        for k in range(episodes)
+    ]
+
+
 @dataclass
 class Learner:
     """Owns the strategy, the normaliser statistics and the counters of one run."""
@@ -132,23 +151,23 @@ class Learner:
     # --- what the loop and the outside world read -------------------------------------------
     def normaliser(self) -> tuple[np.ndarray, np.ndarray]:
         """The frozen (mean, std) of the current iteration; identity where the algorithm does not normalise."""
-        if not self.strategy.normalize_obs:
+        if not self.strategy.rollout_needs().normalize_obs:
             return np.zeros(self.task.obs_dim), np.ones(self.task.obs_dim)
         return self.obs_stats.normaliser(self.run.obs_std_floor)
 
     def done(self) -> bool:
         return self.run.budget_spent(self.counters.iteration, self.counters.timesteps)
 
-    def _context(self, sigma: float, reward_shift: float) -> RolloutContext:
+    def _context(self, needs: RolloutNeeds) -> RolloutContext:
         obs_mean, obs_std = self.normaliser()
         return RolloutContext(
             iteration=self.counters.iteration,
             mu=self.strategy.mean.copy(),
-            sigma=sigma,
+            sigma=needs.sigma,
             obs_mean=obs_mean,
             obs_std=obs_std,
-            reward_shift=reward_shift,
-            entropy_mode=self.strategy.entropy_mode,
+            reward_shift=needs.reward_shift,
+            entropy_mode=needs.entropy,
             clip_actions=self.run.clip_actions,
             run_seed=self.run.seed,
         )
@@ -168,28 +187,37 @@ class Learner:
 
     def _step(self) -> dict[str, Any]:
         t_start = time.perf_counter()
-        executor = self.executor
-        sent0, received0, busy0 = executor.bytes_sent, executor.bytes_received, executor.busy_s
-        iteration = self.counters.iteration
-        strategy = self.strategy
-
+        executor, strategy, iteration = self.executor, self.strategy, self.counters.iteration
+        io0 = (executor.bytes_sent, executor.bytes_received, executor.busy_s)
+        needs = strategy.rollout_needs()
         candidates = strategy.ask(iteration)
-        jobs = expand_jobs(candidates, strategy.normalize_obs)
+        jobs = expand_jobs(candidates, needs)
         # NOTE: the mean this iteration starts from is scored in the same executor call as the
         # training rollouts (they share mu and the normaliser), so no worker idles through a
         # separate evaluation call. The final mean is scored by final_evaluation().
         scoring = iteration % self.run.eval_every == 0
         eval_jobs = self._eval_jobs(self.run.eval_episodes, first_job_id=len(jobs)) if scoring else []
-        context = self._context(strategy.sigma, strategy.reward_shift)
+        context = self._context(needs)
         t_ask = time.perf_counter()
-        all_results = self.executor.evaluate(context, jobs + eval_jobs)
+        all_results = executor.evaluate(context, jobs + eval_jobs)
         t_rollouts = time.perf_counter()
         if [r.job_id for r in all_results] != [j.job_id for j in jobs + eval_jobs]:
             raise RuntimeError(f"iteration {iteration}: the executor returned results for the wrong jobs")
         results, eval_results = all_results[: len(jobs)], all_results[len(jobs) :]
-        eval_returns = [r.env_return for r in eval_results]
-        eval_lengths = [r.steps for r in eval_results]
+        bad = self._check_finite(iteration, jobs, results)
+        finite = [r for r in results if r.finite]
+        tell_metrics = strategy.tell(iteration, candidates, aggregate(len(candidates), jobs, results), finite)
+        if needs.normalize_obs:
+            self.obs_stats = merge_all(self.obs_stats, (r.obs_stats for r in finite if r.obs_stats is not None))
+        self._count(results, eval_results)
+        t_end = time.perf_counter()
+        row = self._row(finite, results, eval_results, len(bad))
+        row.update(tell_metrics)
+        row.update(self._timing(t_start, t_ask, t_rollouts, t_end, io0, results, eval_results))
+        return row
 
+    def _check_finite(self, iteration: int, jobs, results) -> list:
+        """The (job, result) pairs with a non-finite number; NonFiniteReturnError under nan_policy = stop."""
         bad = [(job, result) for job, result in zip(jobs, results) if not result.finite]
         if bad and self.run.nan_policy == "stop":
             raise NonFiniteReturnError(
@@ -199,30 +227,26 @@ class Learner:
                 "Check the task, or drop such directions and go on with --set nan_policy=skip "
                 "(meps-dist train --resume LOGDIR --set nan_policy=skip continues this run)."
             )
-        candidate_results = aggregate(len(candidates), jobs, results)
-        tell_metrics = strategy.tell(iteration, candidates, candidate_results)
-        if strategy.normalize_obs:
-            self.obs_stats = merge_all(
-                self.obs_stats, (r.obs_stats for r in results if r.finite and r.obs_stats is not None)
-            )
+        return bad
 
+    def _count(self, results, eval_results) -> None:
         train_steps = sum(r.steps for r in results)
+        eval_steps = int(sum(r.steps for r in eval_results))
         c = self.counters
         c.train_timesteps += train_steps
         c.train_episodes += len(results)
-        eval_steps, eval_episodes = int(sum(eval_lengths)), len(eval_lengths)
-
         c.iteration += 1
         c.timesteps += train_steps + eval_steps
         c.eval_timesteps += eval_steps
-        c.episodes += len(results) + eval_episodes
-        t_end = time.perf_counter()
-        iteration_s = t_end - t_start
-        c.wall_time_s += iteration_s
+        c.episodes += len(results) + len(eval_results)
 
-        finite = [r for r in results if r.finite]
+    def _row(self, finite, results, eval_results, n_bad: int) -> dict[str, Any]:
+        """The iteration's metrics row: counters, the evaluation, the training returns."""
+        c = self.counters
+        eval_returns = [r.env_return for r in eval_results]
+        eval_lengths = [r.steps for r in eval_results]
         train_returns = np.array([r.env_return for r in finite]) if finite else np.array([np.nan])
-        row: dict[str, Any] = {
+        return {
             "iteration": c.iteration,
             "timesteps": c.timesteps,
             "train_timesteps": c.train_timesteps,
@@ -237,49 +261,38 @@ class Learner:
             "train_return_min": float(np.min(train_returns)),
             "train_return_std": float(np.std(train_returns)),
             "train_episode_length": float(np.mean([r.steps for r in results])),
-            "n_nonfinite": len(bad),
+            "n_nonfinite": n_bad,
         }
-        if strategy.name == "meps":
-            entropy = np.array([r.entropy_sum for r in finite]) if finite else np.array([np.nan])
-            row["entropy_sum_mean"] = float(np.mean(entropy))
-            row["entropy_bonus_mean"] = float(self.algo_config.alpha * np.mean(entropy))
-        row.update(tell_metrics)
-        row.update(
-            {
-                "wall_time_s": c.wall_time_s,
-                "iteration_s": iteration_s,
-                "rollout_s": t_rollouts - t_ask,
-                "learner_s": (t_ask - t_start) + (t_end - t_rollouts),
-                "steps_per_s": (train_steps + eval_steps) / iteration_s if iteration_s > 0 else None,
-                # the share of worker time spent waiting while the rollouts of this iteration ran
-                "idle_fraction": 1.0 - (executor.busy_s - busy0) / (executor.workers * (t_rollouts - t_ask))
-                if t_rollouts > t_ask
-                else None,
-                "bytes_sent": executor.bytes_sent - sent0,
-                "bytes_received": executor.bytes_received - received0,
-            }
-        )
-        return row
+
+    def _timing(self, t_start, t_ask, t_rollouts, t_end, io0, results, eval_results) -> dict[str, Any]:
+        """WALL_CLOCK_FIELDS of the iteration."""
+        executor = self.executor
+        sent0, received0, busy0 = io0
+        iteration_s = t_end - t_start
+        self.counters.wall_time_s += iteration_s
+        steps = sum(r.steps for r in results) + int(sum(r.steps for r in eval_results))
+        return {
+            "wall_time_s": self.counters.wall_time_s,
+            "iteration_s": iteration_s,
+            "rollout_s": t_rollouts - t_ask,
+            "learner_s": (t_ask - t_start) + (t_end - t_rollouts),
+            "steps_per_s": steps / iteration_s if iteration_s > 0 else None,
+            # the share of worker time spent waiting while the rollouts of this iteration ran
+            "idle_fraction": 1.0 - (executor.busy_s - busy0) / (executor.workers * (t_rollouts - t_ask))
+            if t_rollouts > t_ask
+            else None,
+            "bytes_sent": executor.bytes_sent - sent0,
+            "bytes_received": executor.bytes_received - received0,
+        }
 
     def _eval_jobs(self, episodes: int, first_job_id: int = 0) -> list[RolloutJob]:
-        return [
-            RolloutJob(
-                job_id=first_job_id + k,
-                candidate_id=-1,
-                noise_offset=NO_OFFSET,
-                sign=0,
-                params=None,
-                param_std=0.0,
-                draw_seed=0,
-                env_seed=eval_seed(self.run.seed, k),
-                collect_obs_stats=False,
-            )
-            for k in range(episodes)
-        ]
+        return eval_jobs(self.run.seed, episodes, first_job_id)
 
     def evaluate(self, episodes: int) -> tuple[list[float], list[int]]:
         """Score mu without parameter noise on the run's fixed evaluation seeds (environment return only)."""
-        results = self.executor.evaluate(self._context(0.0, 0.0), self._eval_jobs(episodes))
+        needs = self.strategy.rollout_needs()
+        context = self._context(RolloutNeeds(normalize_obs=needs.normalize_obs, entropy=needs.entropy))  # mu itself
+        results = self.executor.evaluate(context, self._eval_jobs(episodes))
         return [r.env_return for r in results], [r.steps for r in results]
 
     def final_evaluation(self) -> dict[str, Any]:

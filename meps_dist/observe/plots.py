@@ -4,7 +4,6 @@ with a right-aligned moving average over the last `smooth` iterations."""
 
 from __future__ import annotations
 
-import json
 import textwrap
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -12,7 +11,7 @@ from typing import Any, Sequence
 
 import numpy as np
 
-from meps_dist.engine.run_dir import CONFIG, METRICS, read_metrics
+from meps_dist.engine.run_dir import CONFIG, METRICS, RunDir, read_metrics
 from meps_dist.errors import LogdirError
 
 
@@ -49,9 +48,9 @@ def find_runs(paths: Sequence[str | Path]) -> list[RunData]:
                 continue
             seen.add(run_path.resolve())
             try:
-                config = json.loads((run_path / CONFIG).read_text())
+                config = RunDir(run_path).read_config()
                 rows = read_metrics(run_path)
-            except (OSError, ValueError):
+            except (OSError, ValueError, LogdirError):
                 continue
             if rows and isinstance(config, dict) and "run" in config:
                 runs.append(RunData(run_path, config, rows))

@@ -1,0 +1,70 @@
+"""The Python API (`meps_dist.train`) and the layout it rests on: the library runs without Ray."""
+
+import ast
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+import meps_dist
+from commands.cli import main
+from meps_dist.engine.learner import WALL_CLOCK_FIELDS
+from meps_dist.engine.run_dir import read_metrics
+from meps_dist.errors import ConfigError, LogdirError
+
+ROOT = Path(__file__).resolve().parent.parent
+TOY = "meps_dist/LinearTarget-v0"
+
+
+def numbers(rows):
+    return [{k: v for k, v in row.items() if k not in WALL_CLOCK_FIELDS} for row in rows]
+
+
+def test_train_returns_the_run_and_matches_the_command_line(tmp_path):
+    seen = []
+    result = meps_dist.train("meps", TOY, seed=4, iterations=3, logdir=str(tmp_path / "api"), N=4, b=2,
+                             noise_table_size=200_000, alpha=0.05, on_metrics=seen.append)
+    assert result.finished and result.iterations == 3 and result.logdir == tmp_path / "api"
+    assert [r["iteration"] for r in result.rows] == [1, 2, 3] and seen == result.rows
+    assert result.final_eval == json.loads((tmp_path / "api" / "final_eval.json").read_text())
+    config = json.loads((tmp_path / "api" / "config.json").read_text())
+    assert config["algo"]["alpha"] == 0.05 and config["algo"]["n_directions"] == 4
+
+    assert main(["train", "--algo", "meps", "--env", TOY, "--seed", "4", "--iterations", "3", "--quiet",
+                 "--set", "N=4", "--set", "b=2", "--set", "noise_table_size=200000", "--set", "alpha=0.05",
+                 "--logdir", str(tmp_path / "cli")]) == 0
+    assert numbers(read_metrics(tmp_path / "cli")) == numbers(result.rows)  # one path, the same numbers
+
+
+def test_bad_input_raises_an_error_that_says_what_to_change(tmp_path):
+    with pytest.raises(ConfigError, match="top_b"):
+        meps_dist.train("meps", TOY, iterations=1, logdir=str(tmp_path / "a"), N=4, b=8)
+    with pytest.raises(ConfigError, match="unknown config key 'sigmaa'"):
+        meps_dist.train("ars", TOY, iterations=1, logdir=str(tmp_path / "b"), sigmaa=0.1)
+    meps_dist.train("ars", TOY, iterations=1, logdir=str(tmp_path / "c"), noise_table_size=200_000)
+    with pytest.raises(LogdirError, match="overwrite"):
+        meps_dist.train("ars", TOY, iterations=1, logdir=str(tmp_path / "c"))
+
+
+def test_the_library_imports_and_trains_without_ray():
+    code = (
+        "import sys, tempfile, meps_dist\n"
+        "with tempfile.TemporaryDirectory() as d:\n"
+        f"    meps_dist.train('ars', {TOY!r}, iterations=2, logdir=d + '/r', noise_table_size=200_000)\n"
+        "bad = sorted(m for m in sys.modules if m == 'ray' or m.startswith(('ray.', 'workers', 'commands')))\n"
+        "assert not bad, bad\n"
+    )
+    proc = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120, cwd=ROOT)
+    assert proc.returncode == 0, proc.stderr
+
+
+def test_no_module_of_the_library_imports_ray_workers_or_commands():
+    offenders = []
+    for path in (ROOT / "meps_dist").rglob("*.py"):
+        for node in ast.walk(ast.parse(path.read_text())):
+            names = [a.name for a in node.names] if isinstance(node, ast.Import) else \
+                [node.module or ""] if isinstance(node, ast.ImportFrom) else []
+            offenders += [f"{path.relative_to(ROOT)}: {n}" for n in names if n.split(".")[0] in ("ray", "workers", "commands")]
+    assert not offenders, offenders
