@@ -31,7 +31,8 @@ from typing import Any, Sequence
 
 import numpy as np
 
-from commands.sweep import RunSpec, Spec
+from commands.sweep.spec import RunSpec, Spec
+from meps_dist.engine.run_dir import RunDir
 
 # The ARS paper's reward thresholds (Mania et al. 2018, Table 1), by task family.
 THRESHOLDS = {"Swimmer": 325.0, "Hopper": 3120.0, "HalfCheetah": 3430.0, "Ant": 3580.0}
@@ -77,12 +78,12 @@ def threshold_of(env_id: str) -> float | None:
 
 
 def collect(spec: Spec, root: Path) -> list[RunResult]:
-    from meps_dist.engine.run_dir import POLICY_FINAL, read_metrics
+    from commands.sweep.status import run_status
 
     out = []
     for run in spec.runs(root):
         try:
-            rows = read_metrics(run.logdir) if (run.logdir / "metrics.jsonl").is_file() else []
+            rows = RunDir(run.logdir).metrics() if (run.logdir / "metrics.jsonl").is_file() else []
         except (OSError, ValueError):
             rows = []
         evaluated = [r for r in rows if r.get("eval_return") is not None]
@@ -95,7 +96,7 @@ def collect(spec: Spec, root: Path) -> list[RunResult]:
             iterations=rows[-1]["iteration"] if rows else 0,
             timesteps=rows[-1]["timesteps"] if rows else 0,
             episodes=rows[-1]["episodes"] if rows else 0,
-            finished=(run.logdir / POLICY_FINAL).exists() and bool(rows) and rows[-1]["timesteps"] >= run.timesteps,
+            finished=run_status(run) == "finished",
             final=float(np.mean(returns[-FINAL_ITERATIONS:])) if returns else None,
             best=float(max(returns)) if returns else None,
             episodes_to_threshold=reached,
@@ -232,14 +233,11 @@ def report(spec: Spec, root: Path, out: Path, command: str, say=print) -> dict[s
     _write_csv(paths["per_seed"], per_seed)
     _write_csv(paths["summary_csv"], summary)
     paths["summary_md"].write_text(markdown(spec, summary, command))
-    import json
-
     order = [(row["task"], row["run"]) for row in summary]
     ran.sort(key=lambda r: order.index((r.run.env_id, r.label)))  # panels and legends in the table's order
     runs = []
     for r in ran:
-        config = json.loads((r.run.logdir / "config.json").read_text())
-        runs.append(RunData(r.run.logdir, config, r.rows))
+        runs.append(RunData(r.run.logdir, RunDir(r.run.logdir).read_config(), r.rows))
     smooth = int(spec.plot.get("smooth", 50))
     x = str(spec.plot.get("x", "episodes"))
     labels = [r.label for r in ran]
@@ -266,7 +264,7 @@ def add_parser(sub) -> None:
 
 
 def cmd_report(args: argparse.Namespace) -> int:
-    from commands.sweep import load_spec
+    from commands.sweep.spec import load_spec
 
     spec = load_spec(args.spec)
     command = f"meps-dist report {args.spec} -o {args.out}" + (f" --root {args.root}" if args.root != "experiments/runs" else "")

@@ -302,7 +302,7 @@ def test_a_run_another_process_finished_meanwhile_is_kept_not_retrained(tmp_path
     """The sweep looks at every run's state when it starts; a run that another process (a sweep of
     a spec that includes it, say) finishes before this sweep reaches it must not be retrained with
     --overwrite, which would delete the finished run."""
-    import commands.sweep as sweep_module
+    import commands.sweep.runner as sweep_module
 
     spec_file = tmp_path / "two.toml"
     spec_file.write_text('name = "two"\nseeds = [1, 2]\n[budget]\n"meps_dist/LinearTarget-v0" = 1000\n[[runs]]\nalgo = "ars"\n')
@@ -323,3 +323,26 @@ def test_a_run_another_process_finished_meanwhile_is_kept_not_retrained(tmp_path
     assert sweep_module.sweep(spec, tmp_path / "runs", say=said.append) == 0
     kept = [line for line in said if line.startswith("finished  ") and "by another process" in line]
     assert len(kept) == 2, said
+
+
+def test_a_runs_status_is_read_from_its_run_directory(tmp_path):
+    """'new' without a readable config.json; 'resume' with a checkpoint; 'finished' with
+    policy_final.npz and at least the spec's budget, else 'extend' (with a checkpoint) or 'new'."""
+    from commands.sweep import run_status
+
+    spec = tmp_path / "s.toml"
+    spec.write_text('name = "s"\nseeds = [1]\n[budget]\n"meps_dist/LinearTarget-v0" = 1000\n[[runs]]\nalgo = "ars"\n')
+    (run,) = load_spec(spec).runs(tmp_path)
+    assert run_status(run) == "new"
+    run.logdir.mkdir(parents=True)
+    (run.logdir / "config.json").write_text('{"run": {"timesteps": 1000}')  # torn
+    assert run_status(run) == "new"
+    (run.logdir / "config.json").write_text(json.dumps({"run": {"timesteps": 500}, "algo": {}}))
+    assert run_status(run) == "new"
+    (run.logdir / "checkpoints").mkdir()
+    (run.logdir / "checkpoints" / "ckpt_00000002.pkl").write_bytes(b"")
+    assert run_status(run) == "resume"
+    (run.logdir / "policy_final.npz").write_bytes(b"")
+    assert run_status(run) == "extend"
+    (run.logdir / "config.json").write_text(json.dumps({"run": {"timesteps": 1000}, "algo": {}}))
+    assert run_status(run) == "finished"

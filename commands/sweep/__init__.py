@@ -1,0 +1,44 @@
+"""`meps-dist sweep`: every (task, algorithm, override, seed) of an experiment spec as a
+`meps-dist train` run on one Ray cluster, as many at once as its CPUs allow.
+
+spec.py: the spec format (experiments/specs/*.toml) and its loader; status.py: a run's state on
+disk (finished, to extend, to resume, new) and the lines that report it; runner.py: the runner.
+"""
+
+from __future__ import annotations
+
+import argparse
+from pathlib import Path
+
+from commands.sweep.runner import sweep
+from commands.sweep.spec import RunSpec, Spec, check_runs, load_spec
+from commands.sweep.status import config_drift, run_status, run_summary, summary_table, time_left
+from meps_dist.errors import MepsError
+
+__all__ = ["RunSpec", "Spec", "add_parser", "check_runs", "cmd_sweep", "config_drift", "load_spec", "run_status",
+           "run_summary", "summary_table", "sweep", "time_left"]
+
+
+def add_parser(sub) -> None:
+    sweep = sub.add_parser(
+        "sweep", help="run every run of an experiment spec on a Ray cluster",
+        description="Run every (task, algorithm, override, seed) of an experiment spec (experiments/specs/*.toml) as "
+        "`meps-dist train` runs on one Ray cluster (RAY_ADDRESS or --ray-address, else a local one), as many at once as "
+        "its CPUs allow, each into ROOT/SPEC/RUN. Rerunning resumes: finished runs are skipped, interrupted ones "
+        "continue from their checkpoint.",
+    )
+    sweep.add_argument("spec", metavar="SPEC", help="an experiment spec, e.g. experiments/specs/fig2.toml")
+    sweep.add_argument("--only", action="append", default=[], metavar="PATTERN", help="only runs whose name matches this glob, e.g. 'Swimmer-v5__*' (repeatable)")
+    sweep.add_argument("--max-concurrent", type=int, default=None, metavar="K", help="runs at a time (default: the cluster's CPUs / --workers-per-run)")
+    sweep.add_argument("--workers-per-run", type=int, default=1, metavar="W", help="Ray workers of each run (default 1)")
+    sweep.add_argument("--root", default="experiments/runs", metavar="DIR", help="where run directories go (default experiments/runs)")
+    sweep.add_argument("--ray-address", default=None, metavar="HOST:PORT", help="the cluster to use (default RAY_ADDRESS, else a local cluster)")
+    sweep.add_argument("--dry-run", action="store_true", help="list the runs, their state and their commands; run nothing")
+
+
+def cmd_sweep(args: argparse.Namespace) -> int:
+    if args.max_concurrent is not None and args.max_concurrent < 1:
+        raise MepsError(f"--max-concurrent must be >= 1, got {args.max_concurrent}")
+    spec = load_spec(args.spec)
+    return sweep(spec, Path(args.root), args.only, args.max_concurrent, args.workers_per_run, args.ray_address,
+                 args.dry_run, say=lambda m: print(m, flush=True))
