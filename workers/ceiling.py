@@ -62,6 +62,14 @@ class RecordingSims:
         return self.episodes
 
 
+def replay_order(episodes: Sequence[tuple[np.ndarray, np.ndarray, np.ndarray]], seed: int = 0) -> list:
+    """The episodes in the order the ceiling replays them: sorted by first state, then shuffled
+    with `seed`. NOTE: so the order (which episodes a probe of a few seconds gets to) depends on
+    the set of episodes, not on the order in which a worker happened to record them."""
+    ordered = sorted(episodes, key=lambda e: (e[0].tobytes(), e[1].tobytes()))
+    return [ordered[i] for i in np.random.default_rng(seed).permutation(len(ordered))]
+
+
 def raw_ceiling(env_id: str, seconds: float, seed: int = 0, max_episode_steps: int | None = None,
                 episodes: Sequence[tuple[np.ndarray, np.ndarray, np.ndarray]] | None = None,
                 env_kwargs: dict | None = None) -> dict[str, float]:
@@ -84,7 +92,7 @@ def raw_ceiling(env_id: str, seconds: float, seed: int = 0, max_episode_steps: i
         actions = rng.uniform(env.action_space.low, env.action_space.high, size=(limit, model.nu))
         episodes = [(model.qpos0.copy(), np.zeros(model.nv), actions)]
     else:
-        episodes = [episodes[i] for i in np.random.default_rng(seed).permutation(len(episodes))]
+        episodes = replay_order(episodes, seed)
     env.close()
     data = mujoco.MjData(model)
     episode, actions = -1, episodes[0][2]
