@@ -11,6 +11,7 @@ import numpy as np
 import pytest
 
 from commands.cli import main
+from tests.fault_envs import task as fault_task
 from meps_dist.core.envs import make_env
 from meps_dist.core.seeding import eval_seed
 from meps_dist.engine.run_dir import RUN_FILES, read_metrics
@@ -75,6 +76,7 @@ def test_help_documents_every_option(capsys):
 BAD_INPUTS = [
     (["--env", "HalfCheetah-v55"], "unknown task id 'HalfCheetah-v55'. Did you mean 'HalfCheetah-v5'"),
     (["--env", "CartPole-v1"], "Discrete actions"),
+    (["--env", "no_such_module:Mine-v0"], "cannot import its module 'no_such_module'"),
     (["--set", "b=20"], "top_b (b) = 20 is out of range: <= n_directions (N) = 16"),
     (["--set", "b=0"], "top_b (b) = 0 is out of range: an integer >= 1"),
     (["--set", "sigma=0"], "sigma = 0.0 is out of range: > 0"),
@@ -208,7 +210,7 @@ def test_unwritable_logdir_is_refused(tmp_path, capsys):
 
 def test_nan_return_stops_with_the_job_named_and_keeps_the_results(tmp_path, capsys):
     logdir = tmp_path / "run"
-    args = ["train", "--algo", "ars", "--env", "meps_dist/NaNReward-v0", "--iterations", "3", "--quiet",
+    args = ["train", "--algo", "ars", "--env", fault_task("NaNReward"), "--iterations", "3", "--quiet",
             "--set", "noise_table_size=10000", "--set", "N=8", "--set", "b=4", "--logdir", str(logdir)]
     assert main(args) == 2
     err = capsys.readouterr().err

@@ -10,6 +10,7 @@ from meps_dist.core.messages import RolloutContext, RolloutJob
 from meps_dist.engine.executor import SerialExecutor, WorkerSpec
 from meps_dist.errors import NonFiniteReturnError, WorkersLostError
 
+from tests.fault_envs import task as fault_task
 from conftest import SMALL_TABLE, TOY, make_learner, strip_wall_clock, train_rows
 
 
@@ -130,7 +131,7 @@ def test_serial_executor_pickles_every_message():
 
 
 def test_nan_return_stops_the_run_naming_the_job_and_leaves_mu_untouched():
-    learner = make_learner("ars", "meps_dist/NaNReward-v0", ["N=8", "b=4"], iterations=3)
+    learner = make_learner("ars", fault_task("NaNReward"), ["N=8", "b=4"], iterations=3)
     with pytest.raises(NonFiniteReturnError, match=r"iteration 1: job \d+ \(direction offset \d+, sign [+-]1, env seed \d+"):
         learner.train()
     assert np.array_equal(learner.strategy.mean, np.zeros((4, 2)))
@@ -138,7 +139,7 @@ def test_nan_return_stops_the_run_naming_the_job_and_leaves_mu_untouched():
 
 
 def test_nan_return_skip_drops_the_directions_and_goes_on():
-    learner = make_learner("ars", "meps_dist/NaNReward-v0", ["N=8", "b=4", "nan_policy=skip"], iterations=4)
+    learner = make_learner("ars", fault_task("NaNReward"), ["N=8", "b=4", "nan_policy=skip"], iterations=4)
     rows = train_rows(learner)
     assert len(rows) == 4
     assert sum(r["n_nonfinite"] for r in rows) > 0

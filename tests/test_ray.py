@@ -7,6 +7,7 @@ import re
 import signal
 import threading
 import time
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -20,6 +21,7 @@ from meps_dist.engine.learner import Learner
 from meps_dist.errors import RolloutError, WorkersLostError
 from workers.ray_executor import RayExecutor
 
+from tests.fault_envs import task as fault_task
 from conftest import SMALL_TABLE, TOY, make_learner, strip_wall_clock, train_rows
 
 CLUSTER_CPUS = 3
@@ -29,11 +31,18 @@ CLUSTER_CPUS = 3
 def local_cluster(tmp_path_factory):
     marker = tmp_path_factory.mktemp("crash") / "crashed-once"
     os.environ["MEPS_DIST_CRASH_MARKER"] = str(marker)  # inherited by the workers (CrashOnce-v0)
+    # the workers import tests.fault_envs for its tasks, from the repository root, wherever pytest runs
+    pythonpath = os.environ.get("PYTHONPATH")
+    os.environ["PYTHONPATH"] = os.pathsep.join(filter(None, [str(Path(__file__).resolve().parent.parent), pythonpath]))
     os.environ.setdefault("RAY_ENABLE_WINDOWS_OR_OSX_CLUSTER", "0")
     ray.init(num_cpus=CLUSTER_CPUS, include_dashboard=False, log_to_driver=False, configure_logging=False)
     yield marker
     ray.shutdown()
     os.environ.pop("MEPS_DIST_CRASH_MARKER", None)
+    if pythonpath is None:
+        os.environ.pop("PYTHONPATH", None)
+    else:
+        os.environ["PYTHONPATH"] = pythonpath
 
 
 def ray_learner(algo, workers, env_id=TOY, overrides=(), worker_timeout_s=60.0, log=None, **run_fields):
@@ -97,7 +106,7 @@ def test_a_worker_whose_process_crashes_is_replaced(local_cluster):
     assert not local_cluster.exists()
     serial = make_learner("ars", overrides=["N=4", "b=2"], iterations=2)
     reference = strip_wall_clock(train_rows(serial))
-    learner = ray_learner("ars", 2, "meps_dist/CrashOnce-v0", ["N=4", "b=2"], iterations=2)
+    learner = ray_learner("ars", 2, fault_task("CrashOnce"), ["N=4", "b=2"], iterations=2)
     assert strip_wall_clock(train_rows(learner)) == reference  # CrashOnce is LinearTarget once it has crashed
     assert local_cluster.exists(), "no worker crashed"
     assert learner.executor.workers_replaced >= 1
@@ -130,15 +139,15 @@ def test_all_workers_gone_stops_with_a_clear_error_and_nothing_half_applied():
 @pytest.mark.parametrize("executor", ["serial", "ray"])
 def test_an_exception_inside_a_rollout_names_the_job_the_worker_and_the_traceback(executor):
     if executor == "serial":
-        learner = make_learner("ars", "meps_dist/RaiseInStep-v0", ["N=2", "b=1"], iterations=1)
+        learner = make_learner("ars", fault_task("RaiseInStep"), ["N=2", "b=1"], iterations=1)
     else:
-        learner = ray_learner("ars", 2, "meps_dist/RaiseInStep-v0", ["N=2", "b=1"], iterations=1)
+        learner = ray_learner("ars", 2, fault_task("RaiseInStep"), ["N=2", "b=1"], iterations=1)
     with pytest.raises(RolloutError) as info:
         learner.step()
     message = str(info.value)
     assert re.search(r"iteration 1: job \d+ failed on (worker \d+ \(.*, pid \d+\)|the serial executor): ", message)
     assert "FloatingPointError: simulated physics blow-up at step 5" in message
-    assert "original traceback" in message and "toy.py" in message
+    assert "original traceback" in message and "fault_envs.py" in message
     learner.executor.close()
 
 

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import difflib
+import importlib
 import inspect
 import math
 from dataclasses import dataclass
@@ -25,9 +26,21 @@ class TaskInfo:
     max_episode_steps: int | None
 
 
-def _import_registering_modules() -> None:
-    # The library's own small tasks (used by tests and smoke runs) register on import.
-    import meps_dist.envs  # noqa: F401
+def _registered_id(env_id: str) -> str:
+    """The registry id of `env_id`. For gymnasium's "module:TaskId" form the module is imported
+    first, and registers its tasks: a task of one's own reaches every Ray worker that way, as the
+    id travels and each worker imports the module itself (it must be importable there)."""
+    import meps_dist.envs  # noqa: F401 - the library's own small tasks register on import
+
+    module, sep, task_id = env_id.rpartition(":")
+    if not sep:
+        return env_id
+    try:
+        importlib.import_module(module)
+    except ImportError as exc:
+        raise TaskError(f"task {env_id!r}: cannot import its module {module!r} ({exc}); it must be importable "
+                        f"in every process that runs the task (installed, or on PYTHONPATH)") from None
+    return task_id
 
 
 # Keyword arguments meps-dist passes itself: a task's --set env.KEY may not name them.
@@ -123,15 +136,15 @@ def make_env(env_id: str, max_episode_steps: int | None = None, env_kwargs: dict
     """gymnasium.make with a clear error for an unknown id (with close matches). `env_kwargs` are
     the task's own keyword arguments (--set env.KEY=VALUE); `render_kwargs` go to the task too
     (render_mode, width, height, camera_name for videos)."""
-    _import_registering_modules()
-    if env_id not in gym.registry:
-        close = difflib.get_close_matches(env_id, list(gym.registry.keys()), n=3, cutoff=0.6)
+    registered = _registered_id(env_id)
+    if registered not in gym.registry:
+        close = difflib.get_close_matches(registered, list(gym.registry.keys()), n=3, cutoff=0.6)
         hint = f" Did you mean {', '.join(repr(c) for c in close)}?" if close else ""
         raise TaskError(
             f"unknown task id {env_id!r}.{hint} Any registered gymnasium task with continuous (Box) "
             f"actions works, e.g. 'HalfCheetah-v5', 'Hopper-v5', 'Swimmer-v5', 'Ant-v5'."
         )
-    check_env_kwargs(env_id, env_kwargs or {})
+    check_env_kwargs(registered, env_kwargs or {})
     kwargs = {"disable_env_checker": True, **(env_kwargs or {}), **{k: v for k, v in render_kwargs.items() if v is not None}}
     if kwargs.get("render_mode") is None:
         for key in ("width", "height", "camera_name"):
@@ -139,11 +152,11 @@ def make_env(env_id: str, max_episode_steps: int | None = None, env_kwargs: dict
     if max_episode_steps is not None:
         kwargs["max_episode_steps"] = max_episode_steps
     try:
-        return gym.make(env_id, **kwargs)
+        return gym.make(registered, **kwargs)
     except (gym.error.Error, ValueError, TypeError, ImportError, OSError, AttributeError, KeyError) as exc:
         if env_kwargs:
             raise TaskError(f"task {env_id!r} could not be made with {env_kwargs}: {type(exc).__name__}: {exc}. "
-                            f"It accepts: {_accepted(task_parameters(env_id)[0])}") from exc
+                            f"It accepts: {_accepted(task_parameters(registered)[0])}") from exc
         raise TaskError(f"task {env_id!r} could not be made: {type(exc).__name__}: {exc}") from exc
 
 

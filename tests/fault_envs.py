@@ -1,36 +1,28 @@
-"""Cheap tasks for tests and smoke runs (see meps_dist.envs)."""
+"""Tasks that fail on purpose, for the tests of the trainer's error handling, registered on import.
+Tests name them as "tests.fault_envs:meps_dist_tests/NAME-v0" (`task`): gymnasium's module:id
+form, so every process that makes the task, a Ray worker too, imports this file first
+(core/envs.py). It imports from the repository root (pyproject's pytest pythonpath; test_ray
+puts the root on the workers' PYTHONPATH).
+
+- NaNReward-v0 returns a NaN reward in some episodes (non-finite returns);
+- RaiseInStep-v0 raises inside `step` (a task with a bug in it);
+- CrashOnce-v0 ends its worker process once (a worker that dies).
+"""
 
 from __future__ import annotations
 
 import os
 
 import gymnasium as gym
-import numpy as np
+
+from meps_dist.envs.linear_target import LinearTargetEnv
+
+MODULE = "tests.fault_envs"
 
 
-class LinearTargetEnv(gym.Env):
-    """Observation s ~ N(c, I) each step; reward -||a - W s||^2; never terminates."""
-
-    def __init__(self, obs_dim: int = 4, act_dim: int = 2):
-        rng = np.random.Generator(np.random.PCG64(2024))
-        self.target = rng.uniform(-0.5, 0.5, size=(obs_dim, act_dim))
-        self.centre = rng.uniform(-1.0, 1.0, size=obs_dim)
-        self.observation_space = gym.spaces.Box(-np.inf, np.inf, shape=(obs_dim,), dtype=np.float64)
-        self.action_space = gym.spaces.Box(-5.0, 5.0, shape=(act_dim,), dtype=np.float64)
-        self._obs = np.zeros(obs_dim)
-
-    def _draw(self) -> np.ndarray:
-        self._obs = self.centre + self.np_random.standard_normal(self.centre.shape)
-        return self._obs.copy()
-
-    def reset(self, *, seed=None, options=None):
-        super().reset(seed=seed)
-        return self._draw(), {}
-
-    def step(self, action):
-        error = np.asarray(action) - self._obs @ self.target
-        reward = -float(error @ error)
-        return self._draw(), reward, False, False, {}
+def task(name: str) -> str:
+    """The task id of one of these tasks, e.g. task("NaNReward") -> "tests.fault_envs:meps_dist_tests/NaNReward-v0"."""
+    return f"{MODULE}:meps_dist_tests/{name}-v0"
 
 
 class NaNRewardEnv(LinearTargetEnv):
@@ -88,3 +80,8 @@ class CrashOnceEnv(LinearTargetEnv):
                 fh.write(str(os.getpid()))
             os._exit(3)
         return super().reset(seed=seed, options=options)
+
+
+for _name, _cls in (("NaNReward", NaNRewardEnv), ("RaiseInStep", RaiseInStepEnv), ("CrashOnce", CrashOnceEnv)):
+    if f"meps_dist_tests/{_name}-v0" not in gym.registry:
+        gym.register(id=f"meps_dist_tests/{_name}-v0", entry_point=_cls, max_episode_steps=50)
