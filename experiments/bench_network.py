@@ -20,11 +20,8 @@ import sys
 from pathlib import Path
 
 from meps_dist.core.envs import task_info
-from meps_dist.core.noise import NoiseTable
 from meps_dist.engine.configure import resolve
-from meps_dist.engine.executor import WorkerSpec
-from meps_dist.engine.learner import Learner
-from workers.ray_executor import RayExecutor
+from meps_dist.engine.run import build_learner
 
 OUT = Path(__file__).resolve().parent / "results" / "network.md"
 CASES = [
@@ -41,17 +38,15 @@ CASES = [
 
 def measure(env_id, algo, overrides, iterations=3):
     run, algo_config = resolve(
-        algo, env_id, None, [*overrides, "max_episode_steps=10", "noise_table_size=2000000"], iterations=iterations
+        algo, env_id, None, [*overrides, "max_episode_steps=10", "noise_table_size=2000000"], iterations=iterations,
+        executor="ray", workers=2,
     )
     task = task_info(env_id, run.max_episode_steps)
-    table = NoiseTable(run.noise_seed, run.noise_table_size)
-    spec = WorkerSpec(env_id, run.noise_seed, run.noise_table_size, run.max_episode_steps)
-    executor = RayExecutor(spec, 2, log=lambda *_: None)
-    learner = Learner(run, algo_config, task, executor, table)
+    learner = build_learner(run, algo_config, task)
     rows = []
     learner.train(rows.append)
-    context_bytes = len(__import__("pickle").dumps(learner._context(0.0, 0.0), protocol=5))
-    executor.close()
+    context_bytes = len(__import__("pickle").dumps(learner._context(learner.strategy.rollout_needs()), protocol=5))
+    learner.executor.close()
     last = rows[-1]
     jobs = last["train_episodes"] // last["iteration"]
     return task, jobs, last["bytes_sent"], last["bytes_received"], context_bytes

@@ -1,7 +1,6 @@
 """The command line end to end, and every bad input refused before any work starts."""
 
 import json
-import os
 import subprocess
 import time
 import sys

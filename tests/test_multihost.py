@@ -5,7 +5,6 @@ undisturbed run. Namespaces and processes are removed afterwards, also on failur
 
 import os
 import subprocess
-import time
 import uuid
 
 import numpy as np

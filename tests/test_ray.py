@@ -14,10 +14,9 @@ import pytest
 import ray
 
 from meps_dist.core.envs import task_info
-from meps_dist.core.noise import NoiseTable
 from meps_dist.engine.configure import resolve
 from meps_dist.engine.executor import WorkerSpec
-from meps_dist.engine.learner import Learner
+from meps_dist.engine.run import build_learner
 from meps_dist.errors import RolloutError, WorkersLostError
 from workers.ray_executor import RayExecutor
 
@@ -46,13 +45,11 @@ def local_cluster(tmp_path_factory):
 
 
 def ray_learner(algo, workers, env_id=TOY, overrides=(), worker_timeout_s=60.0, log=None, **run_fields):
-    overrides = [f"noise_table_size={SMALL_TABLE}", *overrides]
-    run, algo_config = resolve(algo, env_id, None, overrides, **run_fields)
+    """A Learner on the Ray executor, built as every run is (engine/run.py)."""
+    overrides = [f"noise_table_size={SMALL_TABLE}", f"worker_timeout_s={worker_timeout_s}", *overrides]
+    run, algo_config = resolve(algo, env_id, None, overrides, executor="ray", workers=workers, **run_fields)
     task = task_info(run.env_id, run.max_episode_steps, run.env_kwargs)
-    table = NoiseTable(run.noise_seed, run.noise_table_size)
-    spec = WorkerSpec(run.env_id, run.noise_seed, run.noise_table_size, env_kwargs=run.env_kwargs)
-    executor = RayExecutor(spec, workers, worker_timeout_s=worker_timeout_s, log=log or (lambda *_: None))
-    return Learner(run, algo_config, task, executor, table)
+    return build_learner(run, algo_config, task, say=log or (lambda *_: None))
 
 
 @pytest.mark.parametrize("algo, overrides", [("meps", ["N=6", "b=3", "M=2"]), ("ars", ["N=5", "b=2"]), ("ves", ["N=5", "M=2"]), ("cmaes", ["population=7"])])

@@ -2,7 +2,6 @@
 the same metrics rows as a run that was never interrupted, for every algorithm."""
 
 import json
-import pickle
 import signal
 import subprocess
 import sys

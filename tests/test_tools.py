@@ -11,7 +11,6 @@ import numpy as np
 import pytest
 
 from commands.cli import main
-from meps_dist.engine.run_dir import read_metrics
 from meps_dist.observe.plots import trailing_mean
 from meps_dist.observe.progress import Progress
 
