@@ -17,7 +17,7 @@ WORKDIR /opt/meps-dist
 COPY pyproject.toml README.md ./
 COPY meps_dist ./meps_dist
 COPY workers ./workers
-COPY commands ./commands
+COPY meps_dist_cli ./meps_dist_cli
 RUN pip install --no-cache-dir . "ray[default]==${RAY_VERSION}"
 
 ENV MUJOCO_GL=egl

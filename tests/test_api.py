@@ -9,7 +9,7 @@ from pathlib import Path
 import pytest
 
 import meps_dist
-from commands.cli import main
+from meps_dist_cli.cli import main
 from meps_dist.engine.learner import WALL_CLOCK_FIELDS
 from meps_dist.engine.run_dir import read_metrics
 from meps_dist.errors import ConfigError, LogdirError
@@ -53,18 +53,18 @@ def test_the_library_imports_and_trains_without_ray():
         "import sys, tempfile, meps_dist\n"
         "with tempfile.TemporaryDirectory() as d:\n"
         f"    meps_dist.train('ars', {TOY!r}, iterations=2, logdir=d + '/r', noise_table_size=200_000)\n"
-        "bad = sorted(m for m in sys.modules if m == 'ray' or m.startswith(('ray.', 'workers', 'commands')))\n"
+        "bad = sorted(m for m in sys.modules if m == 'ray' or m.startswith(('ray.', 'workers', 'meps_dist_cli')))\n"
         "assert not bad, bad\n"
     )
     proc = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120, cwd=ROOT)
     assert proc.returncode == 0, proc.stderr
 
 
-def test_no_module_of_the_library_imports_ray_workers_or_commands():
+def test_no_module_of_the_library_imports_ray_workers_or_the_cli():
     offenders = []
     for path in (ROOT / "meps_dist").rglob("*.py"):
         for node in ast.walk(ast.parse(path.read_text())):
             names = [a.name for a in node.names] if isinstance(node, ast.Import) else \
                 [node.module or ""] if isinstance(node, ast.ImportFrom) else []
-            offenders += [f"{path.relative_to(ROOT)}: {n}" for n in names if n.split(".")[0] in ("ray", "workers", "commands")]
+            offenders += [f"{path.relative_to(ROOT)}: {n}" for n in names if n.split(".")[0] in ("ray", "workers", "meps_dist_cli")]
     assert not offenders, offenders

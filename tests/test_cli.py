@@ -9,7 +9,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from commands.cli import main
+from meps_dist_cli.cli import main
 from tests.fault_envs import task as fault_task
 from meps_dist.core.envs import make_env
 from meps_dist.core.seeding import eval_seed

@@ -13,7 +13,7 @@ import pytest
 from tensorboard.backend.event_processing.event_accumulator import EventAccumulator
 
 from meps_dist.algorithms import ALGORITHMS
-from commands.cli import main
+from meps_dist_cli.cli import main
 from meps_dist.engine.checkpoint import checkpoint_files
 from meps_dist.engine.learner import WALL_CLOCK_FIELDS
 from meps_dist.engine.run_dir import read_metrics
@@ -34,13 +34,15 @@ def strip(rows):
     return [{k: v for k, v in r.items() if k not in WALL_CLOCK_FIELDS} for r in rows]
 
 
-@pytest.mark.parametrize("algo", list(ALGORITHMS))
-def test_sigterm_then_resume_equals_an_uninterrupted_run(tmp_path, algo):
+@pytest.mark.parametrize("algo, executor", [(algo, "serial") for algo in ALGORITHMS] + [("ars", "ray")])
+def test_sigterm_then_resume_equals_an_uninterrupted_run(tmp_path, algo, executor):
     straight, interrupted = tmp_path / "straight", tmp_path / "interrupted"
     subprocess.run([CLI, *train_args(algo, straight, 10), "--quiet"], check=True, timeout=300, capture_output=True)
 
-    # checkpoint_every is large: the only checkpoint is the one the signal makes
-    proc = subprocess.Popen([CLI, *train_args(algo, interrupted, 10, "--set", "checkpoint_every=1000")],
+    # checkpoint_every is large: the only checkpoint is the one the signal makes. On Ray, the
+    # trainer's handler must survive ray.init's own (which would exit at once)
+    proc = subprocess.Popen([CLI, *train_args(algo, interrupted, 10, "--set", "checkpoint_every=1000",
+                                              "--executor", executor, "--workers", "1")],
                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     deadline = time.monotonic() + 120
     while time.monotonic() < deadline:

@@ -20,7 +20,7 @@ from pathlib import Path
 
 import pytest
 
-from commands.cli import main
+from meps_dist_cli.cli import main
 from meps_dist.engine.learner import WALL_CLOCK_FIELDS
 from meps_dist.engine.run_dir import read_metrics
 

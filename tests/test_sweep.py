@@ -19,11 +19,11 @@ from cluster_util import ray_env
 from meps_dist.engine.run_dir import RunDir, read_metrics
 from meps_dist.errors import ConfigError
 from meps_dist.observe.plots import trailing_mean
-from commands.sweep import load_spec
+from meps_dist_cli.sweep import load_spec
 
 REPO = Path(__file__).resolve().parents[1]
 SPECS = REPO / "experiments" / "specs"
-CLI = [sys.executable, "-m", "commands.cli"]
+CLI = [sys.executable, "-m", "meps_dist_cli.cli"]
 
 
 def cli(*args, timeout=600):
@@ -121,7 +121,7 @@ def test_a_specs_task_kwargs_reach_the_runs_dotted_or_quoted(tmp_path):
 
 
 def test_a_run_configured_otherwise_than_its_spec_says_is_named_not_changed(tmp_path):
-    from commands.sweep import config_drift
+    from meps_dist_cli.sweep import config_drift
 
     spec = tmp_path / "s.toml"
     spec.write_text('name = "s"\nseeds = [1]\n[budget]\n"meps_dist/LinearTarget-v0" = 1000\n[[runs]]\nalgo = "meps"\n')
@@ -274,7 +274,7 @@ def test_a_signal_stops_the_sweep_and_a_rerun_resumes(tmp_path):
 
 
 def test_time_left_is_measured_per_task_and_algorithm_and_names_the_tasks_not_timed_yet():
-    from commands.sweep import time_left
+    from meps_dist_cli.sweep import time_left
 
     # (task, algo) -> wall seconds and steps of the runs finished: ARS steps HalfCheetah at 8000/s, Hopper at 4000/s
     timed = {("HalfCheetah-v5", "ars"): (625.0, 5_000_000), ("Hopper-v5", "ars"): (750.0, 3_000_000)}
@@ -302,7 +302,7 @@ def test_a_run_another_process_finished_meanwhile_is_kept_not_retrained(tmp_path
     """The sweep looks at every run's state when it starts; a run that another process (a sweep of
     a spec that includes it, say) finishes before this sweep reaches it must not be retrained with
     --overwrite, which would delete the finished run."""
-    import commands.sweep.runner as sweep_module
+    import meps_dist_cli.sweep.runner as sweep_module
 
     spec_file = tmp_path / "two.toml"
     spec_file.write_text('name = "two"\nseeds = [1, 2]\n[budget]\n"meps_dist/LinearTarget-v0" = 1000\n[[runs]]\nalgo = "ars"\n')
@@ -328,7 +328,7 @@ def test_a_run_another_process_finished_meanwhile_is_kept_not_retrained(tmp_path
 def test_a_runs_status_is_read_from_its_run_directory(tmp_path):
     """'new' without a readable config.json; 'resume' with a checkpoint; 'finished' with
     policy_final.npz and at least the spec's budget, else 'extend' (with a checkpoint) or 'new'."""
-    from commands.sweep import run_status
+    from meps_dist_cli.sweep import run_status
 
     spec = tmp_path / "s.toml"
     spec.write_text('name = "s"\nseeds = [1]\n[budget]\n"meps_dist/LinearTarget-v0" = 1000\n[[runs]]\nalgo = "ars"\n')
@@ -342,7 +342,13 @@ def test_a_runs_status_is_read_from_its_run_directory(tmp_path):
     (run.logdir / "checkpoints").mkdir()
     (run.logdir / "checkpoints" / "ckpt_00000002.pkl").write_bytes(b"")
     assert run_status(run) == "resume"
+    (run.logdir / "metrics.jsonl").write_text(json.dumps({"iteration": 2, "timesteps": 520}) + "\n")
     (run.logdir / "policy_final.npz").write_bytes(b"")
     assert run_status(run) == "extend"
+    # config.json names a larger budget than the last row reached: an extension under way, or one
+    # interrupted before this version removed policy_final.npz on resume: not finished
     (run.logdir / "config.json").write_text(json.dumps({"run": {"timesteps": 1000}, "algo": {}}))
+    assert run_status(run) == "resume"
+    with open(run.logdir / "metrics.jsonl", "a") as fh:
+        fh.write(json.dumps({"iteration": 4, "timesteps": 1040}) + "\n")
     assert run_status(run) == "finished"

@@ -10,7 +10,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from commands.cli import main
+from meps_dist_cli.cli import main
 from meps_dist.observe.plots import trailing_mean
 from meps_dist.observe.progress import Progress
 

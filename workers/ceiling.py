@@ -1,5 +1,5 @@
 """The raw simulator rate a worker's core reaches on a task: the ceiling `meps-dist bench`
-compares the trainer against (commands/bench.py), and the recording of a training run's episodes
+compares the trainer against (meps_dist_cli/bench.py), and the recording of a training run's episodes
 that the ceiling replays.
 
 Recording is a wrapper around a worker's simulations (`RecordingSims`), put on by the bench only:

@@ -119,16 +119,20 @@ def build_learner(run: RunConfig, algo_config: Any, task: TaskInfo, say: Say = s
 
 
 def train(session: Session, on_row: Callable[[dict], None] | None = None, say: Say = silent,
-          should_stop: Callable[[], bool] | None = None) -> TrainResult:
+          should_stop: Callable[[], bool] | None = None, on_ready: Callable[[], None] | None = None) -> TrainResult:
     """Train the session's run until its budget is spent or `should_stop()` says so (checked
     between iterations). Metrics rows go to metrics.jsonl, TensorBoard and `on_row`; a checkpoint
     every run.checkpoint_every iterations and at the end. If anything raises, the last whole
-    iteration is checkpointed and saved as policy_last.npz before the error goes on."""
+    iteration is checkpointed and saved as policy_last.npz before the error goes on.
+
+    `on_ready()` is called once the executor is up and the run directory prepared, just before
+    the first iteration: where the command line installs its signal handlers (ray.init installs
+    its own, which would replace them if they came first)."""
     run_dir = session.run_dir
     run_dir.lock()  # one writer at a time, taken before anything is cleared or written
     try:
         learner = build_learner(session.run, session.algo_config, session.task, say)
-        return _Training(session, learner, on_row, say).train(should_stop)
+        return _Training(session, learner, on_row, say).train(should_stop, on_ready)
     finally:
         run_dir.unlock()
 
@@ -143,7 +147,7 @@ class _Training:
         if session.state:
             restore(learner, session.state)
             self.run_dir.truncate_metrics(learner.counters.iteration)
-            self.run_dir.write_final_eval(None)  # an extended run is not finished until it ends again
+            self.run_dir.unfinish()  # an extended run is not finished until it ends again
         else:
             self.run_dir.clear()  # --overwrite: the old run goes only now that the new one can start
         self.run_dir.write_config(session.config)
@@ -170,8 +174,10 @@ class _Training:
         if row["iteration"] % self.run.checkpoint_every == 0:
             self.checkpoint()
 
-    def train(self, should_stop) -> TrainResult:
+    def train(self, should_stop, on_ready) -> TrainResult:
         learner, t0, final = self.learner, time.perf_counter(), None
+        if on_ready is not None:
+            on_ready()
         try:
             with learner.executor:
                 try:

@@ -151,8 +151,25 @@ class RunDir:
         return cls(path)
 
     def finished(self) -> bool:
-        """Whether the run ended at its budget: policy_final.npz is written only then."""
-        return (self.path / POLICY_FINAL).exists()
+        """Whether the run ended at the budget its config.json names: policy_final.npz is written
+        only then (a resume that extends the run removes it), and the last metrics row is at that
+        budget (which also tells a run extended before policy_final.npz was removed on resume)."""
+        if not (self.path / POLICY_FINAL).exists():
+            return False
+        try:
+            run, rows = self.read_config()["run"], self.metrics()
+        except (LogdirError, OSError, ValueError, KeyError, TypeError):
+            return False
+        if not rows or not isinstance(run, dict):
+            return False
+        last = rows[-1]
+        return ((run.get("iterations") is not None and last.get("iteration", 0) >= run["iterations"])
+                or (run.get("timesteps") is not None and last.get("timesteps", 0) >= run["timesteps"]))
+
+    def unfinish(self) -> None:
+        """A finished run about to be extended: until it ends again it has no final policy or evaluation."""
+        (self.path / POLICY_FINAL).unlink(missing_ok=True)
+        self.write_final_eval(None)
 
     def has_checkpoint(self) -> bool:
         folder = self.path / CHECKPOINT_DIR

@@ -10,7 +10,7 @@ from __future__ import annotations
 import dataclasses
 from typing import Any, Sequence
 
-from commands.sweep.spec import RunSpec, Spec
+from meps_dist_cli.sweep.spec import RunSpec, Spec
 from meps_dist.errors import LogdirError, MepsError
 
 

@@ -31,7 +31,7 @@ from typing import Any, Sequence
 
 import numpy as np
 
-from commands.sweep.spec import RunSpec, Spec
+from meps_dist_cli.sweep.spec import RunSpec, Spec
 from meps_dist.engine.run_dir import RunDir
 
 # The ARS paper's reward thresholds (Mania et al. 2018, Table 1), by task family.
@@ -78,7 +78,7 @@ def threshold_of(env_id: str) -> float | None:
 
 
 def collect(spec: Spec, root: Path) -> list[RunResult]:
-    from commands.sweep.status import run_status
+    from meps_dist_cli.sweep.status import run_status
 
     out = []
     for run in spec.runs(root):
@@ -96,7 +96,7 @@ def collect(spec: Spec, root: Path) -> list[RunResult]:
             iterations=rows[-1]["iteration"] if rows else 0,
             timesteps=rows[-1]["timesteps"] if rows else 0,
             episodes=rows[-1]["episodes"] if rows else 0,
-            finished=run_status(run) == "finished",
+            finished=run_status(run) == "finished" and bool(rows) and rows[-1]["timesteps"] >= run.timesteps,
             final=float(np.mean(returns[-FINAL_ITERATIONS:])) if returns else None,
             best=float(max(returns)) if returns else None,
             episodes_to_threshold=reached,
@@ -264,7 +264,7 @@ def add_parser(sub) -> None:
 
 
 def cmd_report(args: argparse.Namespace) -> int:
-    from commands.sweep.spec import load_spec
+    from meps_dist_cli.sweep.spec import load_spec
 
     spec = load_spec(args.spec)
     command = f"meps-dist report {args.spec} -o {args.out}" + (f" --root {args.root}" if args.root != "experiments/runs" else "")

@@ -10,9 +10,9 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
-from commands.sweep.runner import sweep
-from commands.sweep.spec import RunSpec, Spec, check_runs, load_spec
-from commands.sweep.status import config_drift, run_status, run_summary, summary_table, time_left
+from meps_dist_cli.sweep.runner import sweep
+from meps_dist_cli.sweep.spec import RunSpec, Spec, check_runs, load_spec
+from meps_dist_cli.sweep.status import config_drift, run_status, run_summary, summary_table, time_left
 from meps_dist.errors import MepsError
 
 __all__ = ["RunSpec", "Spec", "add_parser", "check_runs", "cmd_sweep", "config_drift", "load_spec", "run_status",

@@ -8,7 +8,7 @@ import sys
 from pathlib import Path
 from typing import Sequence
 
-from commands import bench, report, sweep, train
+from meps_dist_cli import bench, report, sweep, train
 from meps_dist.algorithms import ALGORITHMS
 from meps_dist.errors import MepsError
 

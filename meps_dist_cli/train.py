@@ -118,10 +118,14 @@ def cmd_train(args: argparse.Namespace) -> int:
         progress.message(f"meps-dist: {signal.Signals(signum).name}: finishing the current iteration, then checkpointing "
                          f"(again to stop at once)")
 
-    previous = {sig: signal.signal(sig, on_signal) for sig in (signal.SIGINT, signal.SIGTERM)}
+    previous = {}
+
+    def install():  # once the executor is up: ray.init installs handlers of its own
+        previous.update({sig: signal.signal(sig, on_signal) for sig in (signal.SIGINT, signal.SIGTERM)})
+
     try:
         result = run_module.train(session, on_row=progress.update, say=progress.message,
-                                  should_stop=lambda: bool(stop_signal))
+                                  should_stop=lambda: bool(stop_signal), on_ready=install)
     finally:
         for sig, handler in previous.items():
             signal.signal(sig, handler)

@@ -18,11 +18,11 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Callable, Sequence
 
-from commands.sweep.spec import RunSpec, Spec
-from commands.sweep.status import config_drift, format_row, run_status, run_summary, summary_table, time_left
+from meps_dist_cli.sweep.spec import RunSpec, Spec
+from meps_dist_cli.sweep.status import config_drift, format_row, run_status, run_summary, summary_table, time_left
 from meps_dist.errors import ConfigError, MepsError
 
-CLI = [sys.executable, "-m", "commands.cli"]
+CLI = [sys.executable, "-m", "meps_dist_cli.cli"]
 
 
 def _cluster(address: str | None, say: Callable[[str], None]) -> tuple[str, int, bool]:
