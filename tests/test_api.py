@@ -68,3 +68,30 @@ def test_no_module_of_the_library_imports_ray_workers_or_the_cli():
                 [node.module or ""] if isinstance(node, ast.ImportFrom) else []
             offenders += [f"{path.relative_to(ROOT)}: {n}" for n in names if n.split(".")[0] in ("ray", "workers", "meps_dist_cli")]
     assert not offenders, offenders
+
+
+def test_config_json_records_the_cpus_and_a_mixed_cluster_is_warned_of(tmp_path, monkeypatch):
+    from meps_dist.core.machine import cpu_info, mixed_cpus
+    from meps_dist.engine import run as run_module
+
+    result = meps_dist.train("ars", TOY, iterations=1, logdir=str(tmp_path / "one"), noise_table_size=200_000)
+    machine = json.loads((result.logdir / "config.json").read_text())["machine"]
+    assert machine["learner"] == cpu_info() and machine["workers"] == [{"name": "the serial executor", "cpu": cpu_info()}]
+    assert cpu_info()["model"] and cpu_info()["signature"].startswith(cpu_info()["model"])
+    assert mixed_cpus([cpu_info(), cpu_info()]) is None
+
+    other = {"model": "AMD EPYC 7B13", "flags": ["avx2", "fma"], "signature": "AMD EPYC 7B13 / 0123456789ab"}
+    real_build = run_module.build_learner
+
+    def two_kinds_of_workers(*args, **kwargs):  # as a cluster of two instance types reports itself
+        learner = real_build(*args, **kwargs)
+        learner.executor.worker_info = lambda: [{"name": "worker 0", "cpu": cpu_info()}, {"name": "worker 1", "cpu": other}]
+        return learner
+
+    monkeypatch.setattr(run_module, "build_learner", two_kinds_of_workers)
+    said = []
+    session = run_module.create("ars", TOY, None, ["noise_table_size=200000"], logdir=tmp_path / "mixed", iterations=1)
+    run_module.train(session, say=said.append)
+    warning = [line for line in said if "CPU types" in line]
+    assert len(warning) == 1 and "AMD EPYC 7B13" in warning[0] and "use nodes of one CPU type" in warning[0]
+    assert json.loads((tmp_path / "mixed" / "config.json").read_text())["machine"]["workers"][1]["cpu"] == other

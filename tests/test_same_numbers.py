@@ -12,7 +12,6 @@ Regenerate only for an intended change of numbers: python tests/test_same_number
 
 from __future__ import annotations
 
-import hashlib
 import json
 import math
 import sys
@@ -21,6 +20,7 @@ from pathlib import Path
 import pytest
 
 from meps_dist_cli.cli import main
+from meps_dist.core.machine import cpu_info
 from meps_dist.engine.learner import WALL_CLOCK_FIELDS
 from meps_dist.engine.run_dir import read_metrics
 
@@ -48,13 +48,7 @@ CASES = {
 
 def cpu_signature() -> str:
     """The CPU model and its flags, hashed: equal on machines that round alike."""
-    try:
-        text = Path("/proc/cpuinfo").read_text()
-    except OSError:
-        return "unknown"
-    model = next((line.split(":", 1)[1].strip() for line in text.splitlines() if line.startswith("model name")), "")
-    flags = next((line.split(":", 1)[1].strip() for line in text.splitlines() if line.startswith("flags")), "")
-    return model + " / " + hashlib.sha256(" ".join(sorted(flags.split())).encode()).hexdigest()[:12]
+    return cpu_info()["signature"]
 
 
 def run_case(name: str, logdir: Path) -> list[dict]:

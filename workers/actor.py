@@ -13,6 +13,7 @@ import time
 
 import ray
 
+from meps_dist.core.machine import cpu_info
 from meps_dist.core.noise import NoiseTable
 from meps_dist.core.rollout import JobFailure, run_jobs
 from workers.ceiling import RecordingSims, raw_ceiling
@@ -30,8 +31,8 @@ class RolloutWorker:
         self.busy_s = 0.0
 
     def info(self) -> dict:
-        """Who and where this worker is (its pid lets tests kill it)."""
-        return {"name": self.name, "pid": os.getpid(), "node_id": ray.get_runtime_context().get_node_id()}
+        """Who and where this worker is (its pid lets tests kill it), and its CPU."""
+        return {"name": self.name, "pid": os.getpid(), "node_id": ray.get_runtime_context().get_node_id(), "cpu": cpu_info()}
 
     def run(self, context, jobs):
         """(results or a JobFailure, seconds spent computing)."""

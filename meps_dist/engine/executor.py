@@ -3,6 +3,7 @@ interface; the serial executor runs everything in process, the Ray executor on a
 
 from __future__ import annotations
 
+import os
 import pickle
 import time
 from abc import ABC, abstractmethod
@@ -10,6 +11,7 @@ from dataclasses import dataclass
 from typing import Sequence
 
 from meps_dist.core.envs import make_env
+from meps_dist.core.machine import cpu_info
 from meps_dist.core.messages import RolloutContext, RolloutJob, RolloutResult
 from meps_dist.core.noise import NoiseTable
 from meps_dist.core.rollout import JobFailure, run_jobs
@@ -60,6 +62,10 @@ class Executor(ABC):
     def evaluate(self, context: RolloutContext, jobs: Sequence[RolloutJob]) -> list[RolloutResult]:
         ...
 
+    def worker_info(self) -> list[dict]:
+        """name, pid and CPU (core/machine.cpu_info) of every worker."""
+        return []
+
     def close(self) -> None:
         """Release environments and workers."""
 
@@ -96,6 +102,9 @@ class SerialExecutor(Executor):
         received = pickle.dumps(results, protocol=pickle.HIGHEST_PROTOCOL)
         self.bytes_received += len(received)
         return sorted(pickle.loads(received), key=lambda r: r.job_id)
+
+    def worker_info(self) -> list[dict]:
+        return [{"name": "the serial executor", "pid": os.getpid(), "cpu": cpu_info()}]
 
     def close(self):
         self.sims.close()

@@ -18,6 +18,7 @@ from typing import Any, Callable, Sequence
 
 from meps_dist.config import RunConfig
 from meps_dist.core.envs import TaskInfo, task_info
+from meps_dist.core.machine import cpu_info, mixed_cpus
 from meps_dist.core.noise import NoiseTable
 from meps_dist.engine.checkpoint import load_latest_checkpoint, restore, save_checkpoint
 from meps_dist.engine.configure import resolve, resolved_config, run_json
@@ -150,6 +151,11 @@ class _Training:
             self.run_dir.unfinish()  # an extended run is not finished until it ends again
         else:
             self.run_dir.clear()  # --overwrite: the old run goes only now that the new one can start
+        workers = learner.executor.worker_info()
+        session.config["machine"] = {"learner": cpu_info(), "workers": [{k: w.get(k) for k in ("name", "cpu")} for w in workers]}
+        warning = mixed_cpus([w.get("cpu") for w in workers])
+        if warning:
+            say(warning)
         self.run_dir.write_config(session.config)
         self.tensorboard = TensorBoardWriter(self.run_dir.path, purge_step=session.start["timesteps"] + 1 if session.state else None)
         if not session.state:
