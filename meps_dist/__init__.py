@@ -21,16 +21,17 @@ def _override(key: str, value: Any) -> str:
     return f"{key}={text}"
 
 
-def train(algo: str, env: str, *, preset: str | None = None, seed: int = 1, iterations: int | None = None,
-          timesteps: int | None = None, logdir: str | None = None, overwrite: bool = False, executor: str = "serial",
-          workers: int = 1, ray_address: str | None = None, env_kwargs: dict | None = None,
+def train(algo: str, env: str, *, preset: str | None = None, seed: int | None = None, iterations: int | None = None,
+          timesteps: int | None = None, logdir: str | None = None, overwrite: bool = False, executor: str | None = None,
+          workers: int | None = None, ray_address: str | None = None, env_kwargs: dict | None = None,
           on_metrics: Callable[[dict], None] | None = None, verbose: bool = False, **overrides: Any):
     """Train `algo` (meps, ars, ves, cmaes) on the gymnasium task `env` and return a
     `meps_dist.engine.run.TrainResult` (logdir, finished, final_eval, the metrics rows, ...).
 
     Keyword arguments beyond the named ones are config values, as `--set` takes them (`lr=0.01`,
     `N=8`, `alpha=0`, `reward_shift=1`, `eval_episodes=5`); `env_kwargs` are the task's own keyword
-    arguments. The budget defaults to 1M environment steps; `logdir` to runs/{env}__{algo}__{seed}__{time}.
+    arguments. What is left out takes meps_dist.config.RunConfig's default (seed 1, the serial
+    executor, 1 worker) and the budget 1M environment steps; `logdir` runs/{env}__{algo}__{seed}__{time}.
     `on_metrics` receives each iteration's row (a Ray Tune trial reports it, say). Bad input raises
     a meps_dist.errors.MepsError whose message says what to change."""
     from meps_dist.engine import run as run_module
