@@ -264,6 +264,14 @@ def parse_overrides(pairs: list[str]) -> dict[str, str]:
     return out
 
 
+def field_name(algo_cls, key: str) -> str:
+    """The config field a --set key names: aliases resolved, and the paper's M, which is n_draws
+    for MEPS, meaning the rollouts per perturbation (n_rollouts) for vanilla ES."""
+    key = ALIASES.get(key, key)
+    names = {f.name for f in dataclasses.fields(algo_cls)}
+    return "n_rollouts" if key == "n_draws" and "n_draws" not in names and "n_rollouts" in names else key
+
+
 def split_overrides(algo_cls, overrides: dict[str, str]) -> tuple[dict[str, Any], dict[str, Any]]:
     """Typed (algorithm overrides, run overrides); an unknown key names close matches."""
     algo_fields = {f.name for f in dataclasses.fields(algo_cls)}
@@ -272,8 +280,7 @@ def split_overrides(algo_cls, overrides: dict[str, str]) -> tuple[dict[str, Any]
         if key.startswith(ENV_PREFIX) and len(key) > len(ENV_PREFIX):
             run_values.setdefault("env_kwargs", {})[key[len(ENV_PREFIX):]] = parse_env_value(text)
             continue
-        if key == "n_draws" and "n_draws" not in algo_fields and "n_rollouts" in algo_fields:
-            key = "n_rollouts"  # the paper's M means the rollouts per perturbation for vanilla ES
+        key = field_name(algo_cls, key)
         if key in algo_fields:
             algo_values[key] = coerce(algo_cls, key, text)
         elif key in RUN_SETTABLE:

@@ -154,15 +154,12 @@ class Spec:
 def _planned_value(run: RunSpec, key: str) -> Any:
     """The value a run's resolved configuration gives `key` (an algorithm or run field, or the
     paper's symbol for one, as --set takes it), or None."""
-    from meps_dist.config import ALIASES
+    from meps_dist.config import field_name
     from meps_dist.engine.configure import resolve
 
     run_config, algo_config = resolve(run.algo, run.env_id, run.preset, run.overrides, timesteps=run.timesteps)
-    field_name = ALIASES.get(key, key)
-    if field_name == "n_draws" and not hasattr(algo_config, "n_draws"):
-        field_name = "n_rollouts"  # vanilla ES's M (config.split_overrides does the same)
-    return getattr(algo_config, field_name, getattr(run_config, field_name, None))
-
+    name = field_name(type(algo_config), key)
+    return getattr(algo_config, name, getattr(run_config, name, None))
 
 
 def _bad(path: Path, message: str) -> ConfigError:
