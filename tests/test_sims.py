@@ -13,9 +13,12 @@ from meps_dist.core.noise import NoiseTable
 from meps_dist.core.rollout import run_jobs
 from meps_dist.core.sims import GymSims, MujocoSims, fast_path_for, make_sims
 
-# Every task the presets name. Humanoid has no fast path: it must fall back to gymnasium.
-FAST_TASKS = ["HalfCheetah-v5", "Hopper-v5", "Swimmer-v5", "Walker2d-v5", "Ant-v5"]
-FALLBACK_TASKS = ["Humanoid-v5", "InvertedPendulum-v5"]  # the second is outside the presets
+# Every task the presets name, and HumanoidStandup. Tasks without a fast path fall back to gymnasium.
+FAST_TASKS = ["HalfCheetah-v5", "Hopper-v5", "Swimmer-v5", "Walker2d-v5", "Ant-v5", "Humanoid-v5", "HumanoidStandup-v5",
+              "InvertedPendulum-v5", "InvertedDoublePendulum-v5", "Reacher-v5"]
+FALLBACK_TASKS = ["Pusher-v5"]
+# one MjData per slot, never mujoco.batch
+PER_DATA_TASKS = {"Ant-v5", "Humanoid-v5", "HumanoidStandup-v5", "InvertedDoublePendulum-v5", "Reacher-v5"}
 
 
 # Non-default task keyword arguments the fast path honours (--set env.KEY=VALUE)
@@ -25,6 +28,16 @@ KWARGS_CASES = [
     ("HalfCheetah-v5", {"forward_reward_weight": 2.0, "reset_noise_scale": 0.2}),
     ("Walker2d-v5", {"healthy_z_range": [0.9, 2.0], "terminate_when_unhealthy": True, "healthy_reward": 0.5}),
     ("Swimmer-v5", {"ctrl_cost_weight": 0.01}),
+    ("Humanoid-v5", {"include_cinert_in_observation": False, "include_qfrc_actuator_in_observation": False,
+                     "contact_cost_weight": 1e-5, "contact_cost_range": [-1.0, 0.5], "healthy_z_range": [0.9, 2.1],
+                     "forward_reward_weight": 1.0, "reset_noise_scale": 0.05}),
+    ("Humanoid-v5", {"include_cvel_in_observation": False, "include_cfrc_ext_in_observation": False,
+                     "terminate_when_unhealthy": False, "healthy_reward": 1.0, "ctrl_cost_weight": 0.2}),
+    ("HumanoidStandup-v5", {"include_cfrc_ext_in_observation": False, "impact_cost_weight": 1e-4,
+                            "impact_cost_range": [0.0, 0.5], "uph_cost_weight": 3.0, "frame_skip": 3}),
+    ("InvertedPendulum-v5", {"reset_noise_scale": 0.1}),
+    ("InvertedDoublePendulum-v5", {"healthy_reward": 5.0, "reset_noise_scale": 0.2}),
+    ("Reacher-v5", {"reward_dist_weight": 2.0, "reward_control_weight": 0.5, "frame_skip": 3}),
 ]
 
 
@@ -44,14 +57,14 @@ def test_fast_path_steps_exactly_as_gymnasium(task, use_batch, kwargs):
     assert kind is not None, why
     n = 3
     sims = MujocoSims(env, kind, capacity=n, use_batch=use_batch)
-    assert sims.use_batch == (use_batch is None and task != "Ant-v5")
-    if kwargs and "include_cfrc_ext_in_observation" in kwargs:
+    assert sims.use_batch == (use_batch is None and task not in PER_DATA_TASKS)
+    if kwargs and "include_cfrc_ext_in_observation" in kwargs and task == "Ant-v5":
         assert sims.obs_dim == 27  # Ant-v5 without its 78 contact forces
     envs = [make_env(task, env_kwargs=kwargs) for _ in range(n)]
     rng = np.random.default_rng(0)
     sims.reset(np.arange(n), [11, 12, 13])
     ref = [e.reset(seed=s)[0] for e, s in zip(envs, [11, 12, 13])]
-    next_seed, resets, steps = 100, 0, 300 if task == "Ant-v5" else 600
+    next_seed, resets, steps = 100, 0, 300 if task in PER_DATA_TASKS else 600
     for t in range(steps):
         for i in range(n):
             assert np.array_equal(ref[i], sims.obs[i]), (task, t, i)
@@ -67,7 +80,8 @@ def test_fast_path_steps_exactly_as_gymnasium(task, use_batch, kwargs):
                 ref[i] = envs[i].reset(seed=next_seed)[0]
                 sims.reset(np.array([i]), [next_seed])
                 next_seed, resets = next_seed + 1, resets + 1
-    if task in ("Hopper-v5", "Walker2d-v5", "Ant-v5"):
+    if task in ("Hopper-v5", "Walker2d-v5", "Ant-v5", "Humanoid-v5", "InvertedPendulum-v5",
+                "InvertedDoublePendulum-v5") and sims.can_terminate:
         assert resets > 0  # the comparison went through terminations and resets
     for e in envs:
         e.close()
@@ -103,7 +117,8 @@ def test_job_results_are_the_same_on_every_backend_and_slot_count(task):
     truncates some episodes): identical results from the fast path with 64 or 3 slots (so slots
     are refilled mid-call) and from gymnasium."""
     table = NoiseTable(0, 100_000)
-    limit = {"Hopper-v5": 40, "Walker2d-v5": 12, "Ant-v5": 15}.get(task, 150)
+    limit = {"Hopper-v5": 40, "Walker2d-v5": 12, "Ant-v5": 15, "Humanoid-v5": 18, "HumanoidStandup-v5": 15,
+             "InvertedPendulum-v5": 30, "InvertedDoublePendulum-v5": 8}.get(task, 150)
     fast = make_sims(lambda: make_env(task, limit))
     gym_sims = make_sims(lambda: make_env(task, limit), "gymnasium")
     few = MujocoSims(make_env(task, limit), fast.kind, capacity=3)

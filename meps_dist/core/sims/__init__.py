@@ -13,14 +13,17 @@ Two kinds, one meaning:
 - `MujocoSims` (mujoco_sims.py): gymnasium's MuJoCo v5 locomotion tasks re-expressed over raw
   MuJoCo, every slot's observation, reward and termination computed in one numpy expression per
   step, with no wrapper stack and no per-step dicts. The planar tasks (HalfCheetah, Hopper,
-  Swimmer, Walker2d) step all slots in one `mujoco.batch.Batch.step` call (mujoco >= 4); Ant
-  reads contact forces, which only `mj_rnePostConstraint` on an `MjData` computes, so it keeps
-  one `MjData` per slot and calls the same two MuJoCo functions gymnasium calls (as the planar
-  tasks do on an older mujoco). Observations, rewards, terminations and truncations are
+  Swimmer, Walker2d) and InvertedPendulum step all slots in one `mujoco.batch.Batch.step` call
+  (mujoco >= 4); Ant, Humanoid and HumanoidStandup read contact forces (and Humanoid's body-level
+  cinert, cvel, qfrc_actuator), which only `mj_rnePostConstraint` on an `MjData` computes, and
+  InvertedDoublePendulum and Reacher read site and body positions, so these keep one `MjData`
+  per slot and call the same two MuJoCo functions gymnasium calls (as the planar tasks do on an
+  older mujoco). Observations, rewards, terminations and truncations are
   bit-identical to gymnasium's for the same seeds and actions (tests/test_sims.py checks every
   step).
 
-The package's files: base.py (`Sims`, `SimStepError`, the slot counts), gym_sims.py, mujoco_sims.py,
+The package's files: base.py (`Sims`, `SimStepError`, the slot counts), gym_sims.py, mujoco_sims.py
+(with formulas.py: the rewards, observations and resets of the tasks with formulas of their own),
 tasks.py (the per-task table, `TASKS`: each task's observation layout, reward terms, health check,
 reset noise and the keyword arguments it honours, with the settings read through gymnasium's
 public API) and choice.py (`fast_path_for`, which says which tasks have the fast path and why a

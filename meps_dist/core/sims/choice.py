@@ -18,6 +18,13 @@ BACKENDS = ("auto", "gymnasium")
 # one makes the task step through gymnasium.
 FAST_PATH_KWARGS = {kind: set(task.kwargs) for kind, task in TASKS.items()}
 _RENDER_KWARGS = {"render_mode", "width", "height", "camera_name"}
+_NAMES = [task.env_class.split(":")[1].removesuffix("Env") for task in TASKS.values()]
+_WITH_FAST_PATH = ", ".join(_NAMES[:-1]) + " and " + _NAMES[-1]
+# gymnasium's other MuJoCo v5 tasks: what their fast path would need beyond the table's terms
+_NOT_YET = {
+    "PusherEnv": "its reset draws the cylinder by rejection sampling and its observation and reward read body "
+                 "positions (get_body_com), which the table has no terms for",
+}
 
 
 def _wrappers_are_plain(env: gym.Env) -> bool:
@@ -35,10 +42,9 @@ def fast_path_for(env: gym.Env) -> tuple[str | None, str]:
     """(kind, why): the MujocoSims kind for this environment, or None and the reason it has none."""
     kind = kind_of(env)
     if kind is None:
-        return None, (
-            f"{type(env.unwrapped).__name__} has no fast path yet (HalfCheetah, Hopper, Swimmer, Walker2d and Ant v5 "
-            f"have one); it steps through gymnasium"
-        )
+        name = type(env.unwrapped).__name__
+        why = _NOT_YET.get(name, "it is not in the fast path's table")
+        return None, f"{name} has no fast path yet ({why}; {_WITH_FAST_PATH} v5 have one); it steps through gymnasium"
     if not _wrappers_are_plain(env):
         return None, "the environment has wrappers of its own, which only gymnasium's step applies"
     u, task, values = env.unwrapped, TASKS[kind], settings(env)

@@ -6,6 +6,7 @@ Everything that differs between tasks comes from the table in tasks.py and is re
 
 from __future__ import annotations
 
+from functools import partial
 from time import perf_counter
 
 import gymnasium as gym
@@ -14,6 +15,7 @@ import numpy as np
 from gymnasium.utils import seeding
 
 from meps_dist.core.sims.base import MAX_SLOTS, Sims
+from meps_dist.core.sims.formulas import OwnFormulas
 from meps_dist.core.sims.tasks import TASKS, settings
 
 try:  # mujoco >= 4: many simulations of one model stepped in one call
@@ -22,11 +24,12 @@ except ImportError:  # older mujoco: the per-MjData loop below, with the same re
     mujoco_batch = None
 
 
-class MujocoSims(Sims):
+class MujocoSims(OwnFormulas, Sims):
     """gymnasium's MuJoCo v5 tasks, every slot's step in a few numpy expressions (see module doc).
 
     `use_batch`: step the slots in one mujoco.batch call (planar tasks, where available); else
-    one MjData per slot in a loop, which is what Ant needs for its contact forces."""
+    one MjData per slot in a loop, which is what the tasks that read more of MjData need (Ant's
+    and the Humanoids' contact forces, InvertedDoublePendulum's and Reacher's positions)."""
 
     backend = "mujoco"
 
@@ -41,9 +44,10 @@ class MujocoSims(Sims):
         self.dt = u.dt  # model.opt.timestep * frame_skip, the same float gymnasium divides by
         self.init_qpos = np.array(u.init_qpos, dtype=np.float64)
         self.init_qvel = np.array(u.init_qvel, dtype=np.float64)
-        self.noise_scale = float(s["reset_noise_scale"])
-        self.fw = s["forward_reward_weight"]
-        self.cw = s["ctrl_cost_weight"]
+        self.noise_scale = float(s.get("reset_noise_scale", 0.0))  # Reacher draws its own noise
+        self._draw = self._draw_reacher if task.reset == "reacher" else self._draw_noise
+        self.fw = s.get("forward_reward_weight")  # HumanoidStandup has no forward reward
+        self.cw = s.get("ctrl_cost_weight")  # InvertedPendulum has no control cost
         self.obs_dim = int(env.observation_space.shape[0])
         self.act_dim = int(env.action_space.shape[0])
         self.act_low = np.asarray(env.action_space.low, dtype=np.float64)
@@ -55,12 +59,12 @@ class MujocoSims(Sims):
         self._init_buffers()
         self._prefix = [np.arange(k) for k in range(capacity + 1)]
         self._x_before = np.zeros(capacity)
-        self._init_state(task, use_batch)
+        self._init_state(task, s, use_batch)
         self._init_terms(task, s)
 
-    def _init_state(self, task, use_batch: bool | None) -> None:
+    def _init_state(self, task, s, use_batch: bool | None) -> None:
         """The slots' qpos and qvel: a mujoco.batch's, or copies gathered from one MjData each."""
-        possible = not task.contact_forces and task.x_body is None and mujoco_batch is not None
+        possible = not task.per_data and mujoco_batch is not None
         self.use_batch = possible if use_batch is None else (use_batch and possible)
         if self.use_batch:
             self.batch = mujoco_batch.Batch(self.model, self.capacity, nthread=1)
@@ -71,47 +75,100 @@ class MujocoSims(Sims):
             self.datas = [mujoco.MjData(self.model) for _ in range(self.capacity)]
             self.qpos = np.zeros((self.capacity, self.nq))
             self.qvel = np.zeros((self.capacity, self.nv))
-        if task.contact_forces or task.x_body is not None:
-            self.cfrc = np.zeros((self.capacity, self.model.nbody, 6))
-            self.torso_x = np.zeros(self.capacity)
+        self.fields: dict[str, np.ndarray] = {}
+        self._x = self.qpos[:, 0]  # the x the forward reward follows: the planar tasks' root joint
+        if task.per_data:
+            self._init_fields(task, s)
+
+    def _init_fields(self, task, s) -> None:
+        """Per-slot copies of the MjData fields the task reads (cfrc_ext, cinert, ...), the pairs
+        (copy's row, MjData's array) that `_gather_fields` copies, and the forward reward's x."""
+        names = [name for flag, name, _ in task.fields if s[flag]]
+        names = list(dict.fromkeys(names + (["cfrc_ext"] if task.contact is not None else []) + list(task.gathers)))
+        self.fields = {name: np.zeros((self.capacity, *getattr(self.datas[0], name).shape)) for name in names}
+        self._copies = [[(self.fields[name][slot], getattr(data, name)) for name in names]
+                        for slot, data in enumerate(self.datas)]
+        self.cfrc = self.fields.get("cfrc_ext")
+        self.torso_x = np.zeros(self.capacity)
+        self._x = self.torso_x
+        self._gather = self._gather_fields
+        if task.x_mass_center:
+            self._body_mass = self.model.body_mass
+            self._mass_sum = self.model.body_mass.sum()
+            self._x_of = self._mass_center_x
+        elif task.x_body is not None:
             self._x_body = task.x_body
-            self._gather = self._gather_with_contacts
-        # the x the forward reward follows: Ant's torso body, the planar tasks' root joint
-        self._x = self.torso_x if task.x_body is not None else self.qpos[:, 0]
+            self._x_of = self._body_x
+        else:
+            self._x_of = self._root_x
 
     def _init_terms(self, task, s) -> None:
         """The observation's layout and the reward's and termination's terms, from the table."""
         self.skip, self.clip_qvel = task.skipped_qpos, task.clip_qvel
         self._k = self.nq - task.skipped_qpos  # qpos entries in the observation
         self._healthy = None if task.health is None else task.health(s, self.qpos, self.qvel)
-        self.can_terminate = self._healthy is not None and bool(s["terminate_when_unhealthy"])
-        if self._healthy is None:
+        # a task without terminate_when_unhealthy (InvertedPendulum) ends every unhealthy episode
+        self.can_terminate = self._healthy is not None and bool(s.get("terminate_when_unhealthy", True))
+        self._costs = self._ctrl_only
+        if task.contact is not None:
+            self.contact_cost_weight = s[task.contact.weight]
+            self.contact_lo, self.contact_hi = s[task.contact.range]
+            clip_forces = task.contact.clip_forces
+            self._contact_cost = self._contact_cost_of_clipped_forces if clip_forces else self._clipped_contact_cost
+            self._costs = self._ctrl_and_contact
+        if task.reward == "standup":
+            self._reward = self._reward_standup
+            self.timestep = self.model.opt.timestep  # what HumanoidStandupEnv divides qpos[2] by
+        elif task.reward == "alive":
+            self._reward = self._reward_alive
+        elif task.reward == "double_pendulum":
+            self._reward = self._reward_double_pendulum
+            self.healthy_reward = s["healthy_reward"]
+            self.can_terminate = True  # where the tip's z falls to 1
+        elif task.reward == "reacher":
+            self._reward = self._reward_reacher
+            self.wd, self.wc = s["reward_dist_weight"], s["reward_control_weight"]
+            self._fingertip, self._target = self.model.body("fingertip").id, self.model.body("target").id
+        elif self._healthy is None:
             self._reward = self._reward_plain
         else:
             self._reward = self._reward_healthy
             self.healthy_reward = s["healthy_reward"]
             self.terminate_when_unhealthy = bool(s["terminate_when_unhealthy"])
-        self.contact = task.contact_forces
-        self.include_cfrc = False
-        if task.contact_forces:
-            self.contact_cost_weight = s["contact_cost_weight"]
-            self.contact_lo, self.contact_hi = s["contact_force_range"]
-            self.include_cfrc = bool(s["include_cfrc_ext_in_observation"])
+        if task.observe == "double_pendulum":
+            self._observe = self._observe_double_pendulum
+        elif task.observe == "reacher":
+            self._observe = self._observe_reacher
+        else:
+            self._init_obs_parts(task, s)
+
+    def _init_obs_parts(self, task, s) -> None:
+        """The observation after qpos and qvel: (start, stop, field's copies, first row, transform)."""
+        start, self._obs_parts = self._k + self.nv, []
+        for flag, name, first in task.fields:
+            clip = task.contact is not None and task.contact.clip_forces and name == "cfrc_ext"
+            if not clip and not isinstance(s[flag], bool):
+                # HumanoidEnv's _get_obs includes a part where `flag is True`, its observation_space where bool(flag)
+                raise AttributeError(f"env.{flag}={s[flag]!r} is not a bool")
+            if not s[flag]:
+                continue
+            buf = self.fields[name]
+            stop = start + buf[0, first:].size
+            transform = partial(np.clip, a_min=self.contact_lo, a_max=self.contact_hi) if clip else _same
+            self._obs_parts.append((start, stop, buf, first, transform))
+            start = stop
+        if start != self.obs_dim:
+            raise AttributeError(f"the observation has {self.obs_dim} entries, the table's layout {start}")
 
     # --- episodes --------------------------------------------------------------------------
     def reset(self, slots, seeds):
         slots = np.asarray(slots, dtype=np.int64)
         qpos = np.empty((len(slots), self.nq))
         qvel = np.empty((len(slots), self.nv))
-        s = self.noise_scale
         for i, seed in enumerate(seeds):
             # MujocoEnv.reset: Env.reset seeds np_random, then reset_model draws qpos, then qvel
             rng, _ = seeding.np_random(int(seed))
-            qpos[i] = self.init_qpos + rng.uniform(low=-s, high=s, size=self.nq)
-            if self.normal_qvel:
-                qvel[i] = self.init_qvel + s * rng.standard_normal(self.nv)
-            else:
-                qvel[i] = self.init_qvel + rng.uniform(low=-s, high=s, size=self.nv)
+            qpos[i], qvel[i] = self._draw(rng)
         if self.use_batch:
             self.batch.reset(slots, stage=0)
             self.qpos[slots] = qpos
@@ -129,6 +186,13 @@ class MujocoSims(Sims):
         self.terminated[slots] = False
         self._observe(slots)
 
+    def _draw_noise(self, rng) -> tuple[np.ndarray, np.ndarray]:
+        s = self.noise_scale
+        qpos = self.init_qpos + rng.uniform(low=-s, high=s, size=self.nq)
+        if self.normal_qvel:
+            return qpos, self.init_qvel + s * rng.standard_normal(self.nv)
+        return qpos, self.init_qvel + rng.uniform(low=-s, high=s, size=self.nv)
+
     def state(self, slot):
         return self.qpos[slot].copy(), self.qvel[slot].copy()
 
@@ -136,11 +200,23 @@ class MujocoSims(Sims):
         self.qpos[slot] = data.qpos
         self.qvel[slot] = data.qvel
 
-    def _gather_with_contacts(self, slot: int, data: mujoco.MjData) -> None:
+    def _gather_fields(self, slot: int, data: mujoco.MjData) -> None:
         self.qpos[slot] = data.qpos
         self.qvel[slot] = data.qvel
-        self.cfrc[slot] = data.cfrc_ext
-        self.torso_x[slot] = data.xpos[self._x_body, 0]  # the main body's position, as AntEnv reads it
+        for copy, field in self._copies[slot]:
+            copy[...] = field
+        self.torso_x[slot] = self._x_of(data)
+
+    def _body_x(self, data: mujoco.MjData) -> float:
+        return data.xpos[self._x_body, 0]  # the main body's position, as AntEnv reads it
+
+    def _mass_center_x(self, data: mujoco.MjData) -> float:
+        # humanoid_v5.mass_center, the same einsum over all of xipos (its x alone may sum differently)
+        num = np.einsum("b,bj->j", self._body_mass, data.xipos)
+        return (num / self._mass_sum)[0]
+
+    def _root_x(self, data: mujoco.MjData) -> float:
+        return data.qpos[0]
 
     # --- one step -----------------------------------------------------------------------------
     def step(self, rows, actions):
@@ -188,6 +264,26 @@ class MujocoSims(Sims):
         cost = np.add.reduce(np.square(a), axis=1)
         return np.multiply(self.cw, cost, out=cost)
 
+    def _ctrl_only(self, rows, a) -> np.ndarray:
+        return self._ctrl_cost(a)
+
+    def _ctrl_and_contact(self, rows, a) -> np.ndarray:
+        return self._ctrl_cost(a) + self._contact_cost(rows)
+
+    def _contact_cost_of_clipped_forces(self, rows) -> np.ndarray:
+        """AntEnv.contact_cost: weight * the sum of the squares of cfrc_ext clipped to the range."""
+        contact = np.clip(self.cfrc[rows], self.contact_lo, self.contact_hi)
+        squares = np.square(contact.reshape(len(contact), -1))
+        return self.contact_cost_weight * np.add.reduce(squares, axis=1)
+
+    def _clipped_contact_cost(self, rows) -> np.ndarray:
+        """HumanoidEnv.contact_cost (HumanoidStandupEnv's impact cost): weight * the sum of the
+        squares of cfrc_ext, the cost clipped to the range."""
+        forces = self.cfrc[rows]
+        squares = np.square(forces.reshape(len(forces), -1))
+        cost = self.contact_cost_weight * np.add.reduce(squares, axis=1)
+        return np.clip(cost, self.contact_lo, self.contact_hi)
+
     def _reward_plain(self, rows, x_velocity, a):
         """HalfCheetahEnv/SwimmerEnv._get_rew: forward reward minus control cost."""
         # NOTE: x * 1.0 is x exactly, so the default weight's product is skipped
@@ -198,19 +294,18 @@ class MujocoSims(Sims):
             self.reward[rows] = forward_reward - self._ctrl_cost(a)
 
     def _reward_healthy(self, rows, x_velocity, a):
-        # NOTE: the same operations, in the same order, as HopperEnv/Walker2dEnv/AntEnv._get_rew;
+        # NOTE: the same operations, in the same order, as Hopper/Walker2d/Ant/HumanoidEnv._get_rew;
         # x * w is w * x exactly, and x * 1.0 is x, so the default weight's product is skipped
         forward_reward = x_velocity if self.fw == 1.0 else np.multiply(self.fw, x_velocity)
         healthy = self._healthy(rows)
         rewards = forward_reward + healthy * self.healthy_reward
-        costs = self._ctrl_cost(a)
-        if self.contact:
-            contact = np.clip(self.cfrc[rows], self.contact_lo, self.contact_hi)
-            squares = np.square(contact.reshape(len(contact), -1))
-            contact_cost = self.contact_cost_weight * np.add.reduce(squares, axis=1)
-            costs = costs + contact_cost
-        self.reward[rows] = rewards - costs
+        self.reward[rows] = rewards - self._costs(rows, a)
         self.terminated[rows] = ~healthy & self.terminate_when_unhealthy
+
+    def _reward_standup(self, rows, x_velocity, a):
+        """HumanoidStandupEnv._get_rew: uph_cost - quad_ctrl_cost - quad_impact_cost + 1, in that order."""
+        uph_cost = (self.qpos[rows, 2] - 0) / self.timestep
+        self.reward[rows] = uph_cost - self._ctrl_cost(a) - self._contact_cost(rows) + 1
 
     def _observe(self, rows) -> None:
         obs, k, nv = self.obs, self._k, self.nv
@@ -219,6 +314,10 @@ class MujocoSims(Sims):
             obs[rows, k : k + nv] = np.clip(self.qvel[rows], -10, 10)
         else:
             obs[rows, k : k + nv] = self.qvel[rows]
-        if self.include_cfrc:
-            contact = np.clip(self.cfrc[rows, 1:], self.contact_lo, self.contact_hi)
-            obs[rows, k + nv :] = contact.reshape(contact.shape[0], -1)
+        for start, stop, copies, first, transform in self._obs_parts:
+            part = transform(copies[rows, first:])
+            obs[rows, start:stop] = part.reshape(len(part), -1)
+
+
+def _same(x: np.ndarray) -> np.ndarray:
+    return x

@@ -65,11 +65,55 @@ def finite_and_high(s: dict[str, Any], qpos_all: np.ndarray, qvel_all: np.ndarra
     return healthy
 
 
+def z_inside(s: dict[str, Any], qpos_all: np.ndarray, qvel_all: np.ndarray):
+    """HumanoidEnv.is_healthy: qpos[2] (the torso's z) strictly inside healthy_z_range."""
+    min_z, max_z = s["healthy_z_range"]
+
+    def healthy(rows):
+        z = qpos_all[rows, 2]
+        return (min_z < z) & (z < max_z)
+
+    return healthy
+
+
+def pole_upright(s: dict[str, Any], qpos_all: np.ndarray, qvel_all: np.ndarray):
+    """InvertedPendulumEnv.step's "not terminated": a finite observation (qpos, qvel) and not
+    |qpos[1]| (the pole's angle) > 0.2."""
+
+    def healthy(rows):
+        qpos, qvel = qpos_all[rows], qvel_all[rows]
+        finite = np.isfinite(qpos).all(axis=1) & np.isfinite(qvel).all(axis=1)
+        return finite & ~(np.abs(qpos[:, 1]) > 0.2)
+
+    return healthy
+
+
+@dataclass(frozen=True)
+class Contact:
+    """A contact cost from cfrc_ext (all bodies): weight * the sum of its squares. AntEnv clips
+    every force to the range first (and observes the clipped forces); HumanoidEnv and
+    HumanoidStandupEnv clip the cost itself."""
+
+    weight: str  # the keyword argument of the weight
+    range: str  # the keyword argument of the clip range
+    clip_forces: bool
+
+
+# HumanoidEnv/HumanoidStandupEnv._get_obs after qpos and qvel: (include flag, MjData field, first row)
+_BODY_FIELDS = (("include_cinert_in_observation", "cinert", 1), ("include_cvel_in_observation", "cvel", 1),
+                ("include_qfrc_actuator_in_observation", "qfrc_actuator", 6),
+                ("include_cfrc_ext_in_observation", "cfrc_ext", 1))
+
+
 @dataclass(frozen=True)
 class Task:
-    """One task's recipe. Reward: forward (weight * x velocity) + healthy_reward where `health`
-    is set, minus the control cost and, with `contact_forces`, the contact cost; termination
-    (with terminate_when_unhealthy) where `health` says unhealthy."""
+    """One task's recipe. Reward ("forward"): forward (weight * x velocity) + healthy_reward where
+    `health` is set, minus the control cost and, with `contact`, the contact cost; termination
+    (with terminate_when_unhealthy) where `health` says unhealthy. Reward "standup":
+    HumanoidStandupEnv's (qpos[2] / timestep - control cost - impact cost + 1), never terminating.
+    Reward "alive": InvertedPendulumEnv's, 1 while `health` says healthy, else 0 and terminated.
+    Reward and observation "double_pendulum", "reacher": InvertedDoublePendulumEnv's and ReacherEnv's
+    own formulas (and reset "reacher": ReacherEnv.reset_model's)."""
 
     env_class: str  # "module:Class" under gymnasium.envs.mujoco
     reads: frozenset[str]  # the keyword arguments whose values MujocoSims reads from `settings`
@@ -77,10 +121,18 @@ class Task:
     clip_qvel: bool  # the observation clips qvel to [-10, 10]
     normal_qvel: bool  # reset: qvel noise drawn from a normal (else uniform, like qpos's)
     health: Health | None = None  # None: always healthy, no healthy reward, never terminates
-    # Ant: clipped cfrc_ext in the contact cost (and observation); only mj_rnePostConstraint on
-    # an MjData computes them, so such a task steps one MjData per slot
-    contact_forces: bool = False
+    # cfrc_ext in the contact cost; only mj_rnePostConstraint on an MjData computes them, so a
+    # task with `contact`, `fields`, `x_body` or `x_mass_center` steps one MjData per slot
+    contact: Contact | None = None
+    # the observation's parts after qpos and qvel, each an MjData field from a first row on, where
+    # its flag is True (Ant's cfrc_ext is clipped to its contact range)
+    fields: tuple[tuple[str, str, int], ...] = ()
     x_body: int | None = None  # the body whose xpos x the forward reward follows; None: qpos[0]
+    x_mass_center: bool = False  # the forward reward follows humanoid_v5.mass_center's x
+    reward: str = "forward"  # or "standup", "alive", "double_pendulum"
+    observe: str = "generic"  # qpos[skipped_qpos:], qvel, `fields`; or "double_pendulum"
+    gathers: tuple[str, ...] = ()  # other MjData fields the reward or observation reads
+    reset: str = "noise"  # qpos, qvel noise of reset_noise_scale (normal_qvel says which); or "reacher"
     # keyword arguments the fast path honours only at this value
     requires: tuple[tuple[str, Any], ...] = (("exclude_current_positions_from_observation", True),)
 
@@ -90,9 +142,17 @@ class Task:
         default_camera_config only moves the camera); any other makes the task step through gymnasium."""
         return self.reads | {key for key, _ in self.requires} | {"frame_skip", "default_camera_config"}
 
+    @property
+    def per_data(self) -> bool:
+        """The task reads MjData fields that mujoco.batch does not give: one MjData per slot."""
+        return (self.contact is not None or bool(self.fields) or bool(self.gathers) or self.x_body is not None
+                or self.x_mass_center)
+
 
 _COMMON = frozenset({"forward_reward_weight", "ctrl_cost_weight", "reset_noise_scale"})
 _HEALTH = frozenset({"healthy_reward", "terminate_when_unhealthy", "healthy_z_range"})
+_INCLUDES = frozenset(flag for flag, _, _ in _BODY_FIELDS)
+_ANT_CONTACT = Contact("contact_cost_weight", "contact_force_range", clip_forces=True)
 
 TASKS: dict[str, Task] = {
     "half_cheetah": Task("half_cheetah_v5:HalfCheetahEnv", _COMMON, skipped_qpos=1, clip_qvel=False, normal_qvel=True),
@@ -103,8 +163,31 @@ TASKS: dict[str, Task] = {
                      skipped_qpos=1, clip_qvel=True, normal_qvel=False, health=upright),
     "ant": Task("ant_v5:AntEnv", _COMMON | _HEALTH | {"contact_cost_weight", "contact_force_range",
                                                       "include_cfrc_ext_in_observation"},
-                skipped_qpos=2, clip_qvel=False, normal_qvel=True, health=finite_and_high, contact_forces=True,
+                skipped_qpos=2, clip_qvel=False, normal_qvel=True, health=finite_and_high, contact=_ANT_CONTACT,
+                fields=(("include_cfrc_ext_in_observation", "cfrc_ext", 1),),
                 x_body=1, requires=(("exclude_current_positions_from_observation", True), ("main_body", 1))),
+    "humanoid": Task("humanoid_v5:HumanoidEnv", _COMMON | _HEALTH | _INCLUDES | {"contact_cost_weight",
+                                                                                 "contact_cost_range"},
+                     skipped_qpos=2, clip_qvel=False, normal_qvel=False, health=z_inside,
+                     contact=Contact("contact_cost_weight", "contact_cost_range", clip_forces=False),
+                     fields=_BODY_FIELDS, x_mass_center=True),
+    # NOTE: HumanoidStandupEnv takes uph_cost_weight but its reward never reads it; so neither does this
+    "humanoid_standup": Task("humanoidstandup_v5:HumanoidStandupEnv",
+                             _INCLUDES | {"ctrl_cost_weight", "impact_cost_weight", "impact_cost_range",
+                                          "reset_noise_scale", "uph_cost_weight"},
+                             skipped_qpos=2, clip_qvel=False, normal_qvel=False,
+                             contact=Contact("impact_cost_weight", "impact_cost_range", clip_forces=False),
+                             fields=_BODY_FIELDS, reward="standup"),
+    "inverted_pendulum": Task("inverted_pendulum_v5:InvertedPendulumEnv", frozenset({"reset_noise_scale"}),
+                              skipped_qpos=0, clip_qvel=False, normal_qvel=False, health=pole_upright,
+                              reward="alive", requires=()),
+    "inverted_double_pendulum": Task("inverted_double_pendulum_v5:InvertedDoublePendulumEnv",
+                                     frozenset({"healthy_reward", "reset_noise_scale"}), skipped_qpos=0,
+                                     clip_qvel=True, normal_qvel=True, reward="double_pendulum",
+                                     observe="double_pendulum", gathers=("site_xpos", "qfrc_constraint"), requires=()),
+    "reacher": Task("reacher_v5:ReacherEnv", frozenset({"reward_dist_weight", "reward_control_weight"}), skipped_qpos=0,
+                    clip_qvel=False, normal_qvel=False, reward="reacher", observe="reacher", gathers=("xpos",),
+                    reset="reacher", requires=()),
 }
 
 
