@@ -15,7 +15,10 @@ Per spec it writes into DIR:
 - `summary.csv` and `summary.md`: per task and algorithm (and grid value), over the seeds whose
   runs finished: the final return's mean and std (the std across seeds is the stability measure the paper
   argues about), the best, and the episodes to the threshold (median over the seeds that got
-  there, and how many did).
+  there, and how many did);
+- `intervals.md` / `.csv`, `comparisons.csv` and `profile.png`: the final returns with 95%
+  bootstrap intervals (mean, IQM), the spec's first run against the others (probability of
+  improvement, std ratio) and a performance profile across tasks (intervals.py, with rliable).
 
 Every number comes from metrics.jsonl; runs not started yet are counted, not invented.
 """
@@ -248,7 +251,30 @@ def report(spec: Spec, root: Path, out: Path, command: str, say=print) -> dict[s
         {"task": c.task, "run": c.label, x: round(float(cx)), "mean": round(float(m), 1), "std": round(float(sd), 1), "seeds": c.runs}
         for c in mean_curves(runs, labels, x, smooth) for cx, m, sd in zip(c.x, c.mean, c.std)
     ])
+    paths.update(_write_intervals(spec, results, out, command))
     say(f"report {spec.name}: {len(ran)} of {len(results)} runs finished; wrote " + ", ".join(str(p) for p in paths.values()))
+    return paths
+
+
+def _write_intervals(spec: Spec, results: Sequence[RunResult], out: Path, command: str) -> dict[str, Path]:
+    """intervals.csv / .md (mean and IQM with bootstrap intervals, P(improvement), std ratios) and
+    profile.png (the performance profile across tasks): meps_dist_cli/intervals.py."""
+    from meps_dist_cli import intervals
+
+    rows, comparisons = intervals.interval_rows(results), intervals.comparison_rows(results)
+    if not rows:  # no task and run with 2 finished seeds: nothing has an interval
+        return {}
+    paths = {"intervals_csv": out / "intervals.csv", "intervals_md": out / "intervals.md"}
+    _write_csv(paths["intervals_csv"], rows)
+    if comparisons:
+        paths["comparisons_csv"] = out / "comparisons.csv"
+        _write_csv(paths["comparisons_csv"], comparisons)
+    paths["intervals_md"].write_text(intervals.markdown(spec.name, rows, comparisons, command))
+    thresholds = {r.run.env_id: threshold_of(r.run.env_id) for r in results}
+    profile = intervals.profile_plot(results, thresholds, out / "profile.png",
+                                     f"{spec.name}: performance profile, 95% bands")
+    if profile is not None:
+        paths["profile"] = profile
     return paths
 
 

@@ -1,0 +1,157 @@
+"""Interval estimates for a spec's final returns (Agarwal et al. 2021, *Deep RL at the Edge of the
+Statistical Precipice*), written by `meps-dist report` beside its summary.
+
+Per task and run (over the seeds whose runs finished): the mean and the IQM of the final return
+with 95% bootstrap intervals, from `rliable` (stratified over seeds within the task, 20,000
+replications, a fixed random state, so a report is the same every time). Per task, the spec's
+first run against each other run: the probability of improvement P(X > Y) (a seed of the first
+beats a seed of the other; ties count half) and the ratio of the seeds' std ("more stable" is a
+claim about spread), each with a 95% percentile interval from resampling each run's seeds
+independently. (rliable resamples paired arrays with shared indices, which needs equal seed
+counts and pairs that mean something; seeds of two algorithms are neither.) And a performance
+profile across tasks: the fraction of runs whose final return, over the ARS paper's threshold
+for the task, exceeds tau.
+
+With 5 seeds an interval is wide: a claim holds where the intervals say so, not where the means do.
+"""
+
+from __future__ import annotations
+
+import warnings
+from pathlib import Path
+from typing import Any, Sequence
+
+import numpy as np
+
+REPS = 20_000
+SEED = 0
+CONFIDENCE = 0.95
+
+
+def _finals(results) -> dict[tuple[str, str], np.ndarray]:
+    """(task, label) -> the final returns of its finished seeds, in spec order."""
+    out: dict[tuple[str, str], list[float]] = {}
+    for r in results:
+        if r.finished and r.final is not None:
+            out.setdefault((r.run.env_id, r.label), []).append(r.final)
+    return {key: np.array(values, dtype=np.float64) for key, values in out.items()}
+
+
+def mean_and_iqm(scores: np.ndarray) -> dict[str, float]:
+    """The mean and the IQM of `scores` (one task's seeds) with rliable's 95% stratified-bootstrap intervals."""
+    from rliable import library as rly
+    from rliable import metrics
+
+    def aggregates(x):
+        return np.array([metrics.aggregate_mean(x), metrics.aggregate_iqm(x)])
+
+    with warnings.catch_warnings():  # arch 7.2 deprecates the random_state that rliable 1.2 passes it
+        warnings.filterwarnings("ignore", category=FutureWarning, module=r"arch\.")
+        point, interval = rly.get_interval_estimates({"x": scores.reshape(-1, 1)}, aggregates, reps=REPS,
+                                                     confidence_interval_size=CONFIDENCE,
+                                                     random_state=np.random.RandomState(SEED))
+    (mean, iqm), ((mean_lo, iqm_lo), (mean_hi, iqm_hi)) = point["x"], interval["x"]
+    return {"mean": float(mean), "mean_lo": float(mean_lo), "mean_hi": float(mean_hi),
+            "iqm": float(iqm), "iqm_lo": float(iqm_lo), "iqm_hi": float(iqm_hi)}
+
+
+def probability_of_improvement(x: np.ndarray, y: np.ndarray) -> float:
+    """P(X > Y) + P(X = Y) / 2 over all pairs of a seed of x and a seed of y (Mann-Whitney's U / (n m))."""
+    x, y = np.asarray(x, dtype=np.float64)[:, None], np.asarray(y, dtype=np.float64)[None, :]
+    return float(np.mean((x > y) + 0.5 * (x == y)))
+
+
+def two_sample_interval(x: np.ndarray, y: np.ndarray, statistic, reps: int = REPS, seed: int = SEED) -> tuple[float, float, float]:
+    """(point, low, high): `statistic(x, y)` and its 95% percentile interval, x and y resampled independently."""
+    rng = np.random.default_rng(seed)
+    xs = x[rng.integers(0, len(x), size=(reps, len(x)))]
+    ys = y[rng.integers(0, len(y), size=(reps, len(y)))]
+    values = np.array([statistic(a, b) for a, b in zip(xs, ys)])
+    values = values[np.isfinite(values)]
+    tail = 100 * (1 - CONFIDENCE) / 2
+    low, high = np.percentile(values, [tail, 100 - tail]) if len(values) else (np.nan, np.nan)
+    return float(statistic(x, y)), float(low), float(high)
+
+
+def _std_ratio(x: np.ndarray, y: np.ndarray) -> float:
+    sy = np.std(y)
+    return float(np.std(x) / sy) if sy > 0 else float("nan")
+
+
+def interval_rows(results) -> list[dict[str, Any]]:
+    """Per task and run with at least 2 finished seeds: n, mean and IQM with their intervals."""
+    return [{"task": task, "run": label, "seeds": len(scores), **mean_and_iqm(scores)}
+            for (task, label), scores in _finals(results).items() if len(scores) >= 2]
+
+
+def comparison_rows(results) -> list[dict[str, Any]]:
+    """Per task: the spec's first run with 2+ seeds there against each other such run."""
+    finals = {key: v for key, v in _finals(results).items() if len(v) >= 2}
+    rows = []
+    for task in dict.fromkeys(task for task, _ in finals):
+        labels = [label for t, label in finals if t == task]
+        reference = labels[0]
+        for other in labels[1:]:
+            x, y = finals[(task, reference)], finals[(task, other)]
+            p, p_lo, p_hi = two_sample_interval(x, y, probability_of_improvement)
+            ratio, ratio_lo, ratio_hi = two_sample_interval(x, y, _std_ratio)
+            rows.append({"task": task, "run": reference, "against": other, "seeds": f"{len(x)} v {len(y)}",
+                         "p_improvement": p, "p_lo": p_lo, "p_hi": p_hi,
+                         "std_ratio": ratio, "std_ratio_lo": ratio_lo, "std_ratio_hi": ratio_hi})
+    return rows
+
+
+def profile_plot(results, thresholds: dict[str, float | None], path: Path, title: str) -> Path | None:
+    """The performance profile across tasks (final return / the task's threshold), one line per
+    algorithm (the run label's first word), with rliable's 95% bands (rliable takes no seed for
+    them: they move a little from one report to the next); None where no task has a threshold."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    from rliable import library as rly
+
+    by_algo: dict[str, list[float]] = {}
+    for (task, label), scores in _finals(results).items():
+        if thresholds.get(task):
+            by_algo.setdefault(label.split()[0], []).extend(scores / thresholds[task])
+    if not by_algo:
+        return None
+    taus = np.linspace(0.0, 1.5, 61)
+    scores = {algo: np.array(v).reshape(-1, 1) for algo, v in by_algo.items()}
+    profiles, bands = rly.create_performance_profile(scores, taus, reps=2000)
+    fig, ax = plt.subplots(figsize=(6.4, 4.0))
+    for algo in scores:
+        ax.plot(taus, profiles[algo], label=f"{algo} ({len(by_algo[algo])} runs)")
+        ax.fill_between(taus, bands[algo][0], bands[algo][1], alpha=0.2)
+    ax.set_xlabel("final return / the ARS paper's threshold for the task (tau)")
+    ax.set_ylabel("fraction of runs above tau")
+    ax.set_title(title, fontsize=10)
+    ax.grid(alpha=0.3)
+    ax.legend(fontsize=8)
+    fig.tight_layout()
+    fig.savefig(path, dpi=100)
+    plt.close(fig)
+    return path
+
+
+def _f(value: float, digits: int = 1) -> str:
+    return "-" if value is None or not np.isfinite(value) else f"{value:,.{digits}f}"
+
+
+def markdown(spec_name: str, intervals: Sequence[dict], comparisons: Sequence[dict], command: str) -> str:
+    lines = [f"# {spec_name}: interval estimates", "",
+             f"Written by `{command}`: the final returns of summary.md (the mean eval return of a seed's last 10 "
+             f"iterations, finished seeds only) with 95% bootstrap intervals ({REPS:,} replications, seed {SEED}; "
+             f"meps_dist_cli/intervals.py says how). A difference is a finding where the intervals say so.", "",
+             "| task | run | seeds | mean [95% CI] | IQM [95% CI] |", "|---|---|---:|---|---|"]
+    lines += [f"| {r['task']} | {r['run']} | {r['seeds']} | {_f(r['mean'])} [{_f(r['mean_lo'])}, {_f(r['mean_hi'])}] | "
+              f"{_f(r['iqm'])} [{_f(r['iqm_lo'])}, {_f(r['iqm_hi'])}] |" for r in intervals]
+    if comparisons:
+        lines += ["", "P(improvement): the chance that a seed of the first run ends above a seed of the other (0.5: "
+                  "level); std ratio: the first run's std over the seeds against the other's (below 1: steadier).", "",
+                  "| task | run | against | seeds | P(improvement) [95% CI] | std ratio [95% CI] |", "|---|---|---|---|---|---|"]
+        lines += [f"| {r['task']} | {r['run']} | {r['against']} | {r['seeds']} | {_f(r['p_improvement'], 2)} "
+                  f"[{_f(r['p_lo'], 2)}, {_f(r['p_hi'], 2)}] | {_f(r['std_ratio'], 2)} [{_f(r['std_ratio_lo'], 2)}, "
+                  f"{_f(r['std_ratio_hi'], 2)}] |" for r in comparisons]
+    return "\n".join(lines) + "\n"
