@@ -1,6 +1,7 @@
 """Fig. 2 under the `paper` preset's entropy reading: MEPS from the entropy spec's report, the
 baselines (and MEPS read literally) from fig2's, drawn from their curves.csv and tabulated from
-their summary.csv, so no run directory is needed.
+their summary.csv, so no run directory is needed; and MEPS against each baseline with 95%
+bootstrap intervals from their per_seed.csv (meps_dist_cli/intervals.py).
 
     python experiments/fig2_default.py     (after `make report`)
 
@@ -13,6 +14,7 @@ import csv
 from pathlib import Path
 
 import matplotlib
+import numpy as np
 
 matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
@@ -60,6 +62,36 @@ def table(entropy: list[dict], fig2: list[dict]) -> str:
     return "\n".join(lines) + "\n"
 
 
+def interval_table(entropy: list[dict], fig2: list[dict]) -> str:
+    """Per task: each algorithm's mean and IQM with intervals; MEPS (paper) against each baseline."""
+    from meps_dist_cli.intervals import _std_ratio, mean_and_iqm, probability_of_improvement, two_sample_interval
+
+    def finals(source, task):
+        groups: dict[str, list[float]] = {}
+        for r in source:
+            label = _label(r["label"], task) if r["task"] == task and r["finished"] == "True" and r["final"] else None
+            if label is not None:
+                groups.setdefault(label, []).append(float(r["final"]))
+        return {k: np.array(v) for k, v in groups.items()}
+
+    f = lambda v, d=1: f"{v:,.{d}f}"  # noqa: E731
+    lines = ["| task | run | seeds | mean [95% CI] | IQM [95% CI] | P(MEPS paper > it) [95% CI] | std ratio MEPS / it [95% CI] |",
+             "|---|---|---:|---|---|---|---|"]
+    for task in TASKS:
+        groups = {**finals(entropy, task), **finals(fig2, task)}
+        meps = next((v for k, v in groups.items() if k.startswith("meps (paper")), None)
+        for label, x in groups.items():
+            m = mean_and_iqm(x)
+            versus = "-", "-"
+            if meps is not None and not label.startswith("meps (paper"):
+                p = two_sample_interval(meps, x, probability_of_improvement)
+                ratio = two_sample_interval(meps, x, _std_ratio)
+                versus = (f"{f(p[0], 2)} [{f(p[1], 2)}, {f(p[2], 2)}]", f"{f(ratio[0], 2)} [{f(ratio[1], 2)}, {f(ratio[2], 2)}]")
+            lines.append(f"| {task} | {label} | {len(x)} | {f(m['mean'])} [{f(m['mean_lo'])}, {f(m['mean_hi'])}] | "
+                         f"{f(m['iqm'])} [{f(m['iqm_lo'])}, {f(m['iqm_hi'])}] | {versus[0]} | {versus[1]} |")
+    return "\n".join(lines) + "\n"
+
+
 def figure(entropy: list[dict], fig2: list[dict], out: Path) -> None:
     fig, axes = plt.subplots(1, 4, figsize=(18, 4.2))
     for ax, task in zip(axes, TASKS):
@@ -103,6 +135,11 @@ def main() -> None:
         "Written by `python experiments/fig2_default.py` from results/entropy/summary.csv (MEPS under today's "
         "`paper` preset) and results/fig2/summary.csv (the baselines, and MEPS with Table II read literally). "
         "*final*: a seed's mean eval return over its last 10 iterations, then mean and std over seeds.\n\n" + table_md
+        + "\n## With intervals\n\nThe same finals (finished seeds) with 95% bootstrap intervals (20,000 replications, "
+        "meps_dist_cli/intervals.py): mean and IQM per run; P(MEPS paper > it), the chance that a seed of MEPS under the "
+        "paper preset ends above a seed of the other (0.5: level); the ratio of their stds over seeds (below 1: MEPS "
+        "steadier). MEPS's seeds ran on an Intel Xeon, fig2's on an AMD EPYC: two samples, not seed pairs.\n\n"
+        + interval_table(_rows(entropy_dir / "per_seed.csv"), _rows(fig2_dir / "per_seed.csv"))
     )
     figure(_rows(entropy_dir / "curves.csv"), _rows(fig2_dir / "curves.csv"), entropy_dir / "fig2-default.png")
     print(f"wrote {entropy_dir / 'fig2-default.md'} and {entropy_dir / 'fig2-default.png'}")

@@ -1,23 +1,28 @@
 """Interval estimates for a spec's final returns (Agarwal et al. 2021, *Deep RL at the Edge of the
 Statistical Precipice*), written by `meps-dist report` beside its summary.
 
-Per task and run (over the seeds whose runs finished): the mean and the IQM of the final return
-with 95% bootstrap intervals, from `rliable` (stratified over seeds within the task, 20,000
-replications, a fixed random state, so a report is the same every time). Per task, the spec's
-first run against each other run: the probability of improvement P(X > Y) (a seed of the first
-beats a seed of the other; ties count half) and the ratio of the seeds' std ("more stable" is a
-claim about spread), each with a 95% percentile interval from resampling each run's seeds
-independently. (rliable resamples paired arrays with shared indices, which needs equal seed
-counts and pairs that mean something; seeds of two algorithms are neither.) And a performance
-profile across tasks: the fraction of runs whose final return, over the ARS paper's threshold
-for the task, exceeds tau.
+Per task and run (over the seeds whose runs finished): the mean and the IQM (the mean of the
+middle half, scipy's trim_mean at 25%) of the final return with 95% percentile-bootstrap
+intervals over the seeds (within one task, Agarwal et al.'s stratified bootstrap is this one;
+20,000 replications from numpy's Generator with a fixed seed, so a report is the same every
+time). Per task, the spec's first run against each other run: the probability of improvement
+P(X > Y) (a seed of the first beats a seed of the other; ties count half) and the ratio of the
+seeds' std ("more stable" is a claim about spread), each with a 95% interval from resampling
+each run's seeds independently. And a performance profile across tasks: the fraction of runs
+whose final return, over the ARS paper's threshold for the task, exceeds tau, with a 95% band
+from resampling the runs within each task.
+
+NOTE: not through `rliable`, which the issue suggested: rliable 1.2.0 needs pandas < 3 and pulls
+in arch, statsmodels, seaborn and six more packages, and with arch 7.2 its bootstraps do not
+honour the random_state they are given (the same data and RandomState(0) gave a lower bound of
+2,473.4 or 2,482.9 from one call to the next), so its reports would not repeat. What it would
+do here is a few lines of numpy, tested against bootstraps by hand (tests/test_intervals.py).
 
 With 5 seeds an interval is wide: a claim holds where the intervals say so, not where the means do.
 """
 
 from __future__ import annotations
 
-import warnings
 from pathlib import Path
 from typing import Any, Sequence
 
@@ -37,22 +42,28 @@ def _finals(results) -> dict[tuple[str, str], np.ndarray]:
     return {key: np.array(values, dtype=np.float64) for key, values in out.items()}
 
 
-def mean_and_iqm(scores: np.ndarray) -> dict[str, float]:
-    """The mean and the IQM of `scores` (one task's seeds) with rliable's 95% stratified-bootstrap intervals."""
-    from rliable import library as rly
-    from rliable import metrics
+def iqm(x: np.ndarray) -> float:
+    """The interquartile mean: the mean after cutting int(n / 4) values from each end (scipy.stats.trim_mean(x, 0.25))."""
+    x = np.sort(np.asarray(x, dtype=np.float64))
+    cut = int(0.25 * len(x))
+    return float(np.mean(x[cut:len(x) - cut]))
 
-    def aggregates(x):
-        return np.array([metrics.aggregate_mean(x), metrics.aggregate_iqm(x)])
 
-    with warnings.catch_warnings():  # arch 7.2 deprecates the random_state that rliable 1.2 passes it
-        warnings.filterwarnings("ignore", category=FutureWarning, module=r"arch\.")
-        point, interval = rly.get_interval_estimates({"x": scores.reshape(-1, 1)}, aggregates, reps=REPS,
-                                                     confidence_interval_size=CONFIDENCE,
-                                                     random_state=np.random.RandomState(SEED))
-    (mean, iqm), ((mean_lo, iqm_lo), (mean_hi, iqm_hi)) = point["x"], interval["x"]
-    return {"mean": float(mean), "mean_lo": float(mean_lo), "mean_hi": float(mean_hi),
-            "iqm": float(iqm), "iqm_lo": float(iqm_lo), "iqm_hi": float(iqm_hi)}
+def _percentiles(values: np.ndarray) -> tuple[float, float]:
+    tail = 100 * (1 - CONFIDENCE) / 2
+    values = values[np.isfinite(values)]
+    return tuple(float(v) for v in np.percentile(values, [tail, 100 - tail])) if len(values) else (np.nan, np.nan)
+
+
+def mean_and_iqm(scores: np.ndarray, reps: int = REPS, seed: int = SEED) -> dict[str, float]:
+    """The mean and the IQM of `scores` (one task's seeds) with 95% percentile-bootstrap intervals."""
+    x = np.sort(np.asarray(scores, dtype=np.float64))  # the same interval whatever order the seeds come in
+    samples = x[np.random.default_rng(seed).integers(0, len(x), size=(reps, len(x)))]
+    mean_lo, mean_hi = _percentiles(samples.mean(axis=1))
+    cut = int(0.25 * len(x))
+    iqm_lo, iqm_hi = _percentiles(np.sort(samples, axis=1)[:, cut:len(x) - cut].mean(axis=1))
+    return {"mean": float(x.mean()), "mean_lo": mean_lo, "mean_hi": mean_hi,
+            "iqm": iqm(x), "iqm_lo": iqm_lo, "iqm_hi": iqm_hi}
 
 
 def probability_of_improvement(x: np.ndarray, y: np.ndarray) -> float:
@@ -64,13 +75,11 @@ def probability_of_improvement(x: np.ndarray, y: np.ndarray) -> float:
 def two_sample_interval(x: np.ndarray, y: np.ndarray, statistic, reps: int = REPS, seed: int = SEED) -> tuple[float, float, float]:
     """(point, low, high): `statistic(x, y)` and its 95% percentile interval, x and y resampled independently."""
     rng = np.random.default_rng(seed)
+    x, y = np.sort(np.asarray(x, dtype=np.float64)), np.sort(np.asarray(y, dtype=np.float64))  # order-free, as above
     xs = x[rng.integers(0, len(x), size=(reps, len(x)))]
     ys = y[rng.integers(0, len(y), size=(reps, len(y)))]
-    values = np.array([statistic(a, b) for a, b in zip(xs, ys)])
-    values = values[np.isfinite(values)]
-    tail = 100 * (1 - CONFIDENCE) / 2
-    low, high = np.percentile(values, [tail, 100 - tail]) if len(values) else (np.nan, np.nan)
-    return float(statistic(x, y)), float(low), float(high)
+    low, high = _percentiles(np.array([statistic(a, b) for a, b in zip(xs, ys)]))
+    return float(statistic(x, y)), low, high
 
 
 def _std_ratio(x: np.ndarray, y: np.ndarray) -> float:
@@ -101,29 +110,41 @@ def comparison_rows(results) -> list[dict[str, Any]]:
     return rows
 
 
+def performance_profile(by_task: dict[str, np.ndarray], taus: np.ndarray, reps: int = 2000, seed: int = SEED):
+    """(profile, low, high) over `taus`: the fraction of all runs (normalised scores, grouped by
+    task) above each tau, and its 95% band from resampling the runs within each task."""
+    pooled = np.concatenate(list(by_task.values()))
+    profile = (pooled[:, None] > taus[None, :]).mean(axis=0)
+    rng = np.random.default_rng(seed)
+    boots = np.empty((reps, len(taus)))
+    for k in range(reps):
+        sample = np.concatenate([v[rng.integers(0, len(v), len(v))] for v in by_task.values()])
+        boots[k] = (sample[:, None] > taus[None, :]).mean(axis=0)
+    tail = 100 * (1 - CONFIDENCE) / 2
+    low, high = np.percentile(boots, [tail, 100 - tail], axis=0)
+    return profile, low, high
+
+
 def profile_plot(results, thresholds: dict[str, float | None], path: Path, title: str) -> Path | None:
     """The performance profile across tasks (final return / the task's threshold), one line per
-    algorithm (the run label's first word), with rliable's 95% bands (rliable takes no seed for
-    them: they move a little from one report to the next); None where no task has a threshold."""
+    algorithm (the run label's first word), with 95% bands; None where no task has a threshold."""
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
-    from rliable import library as rly
 
-    by_algo: dict[str, list[float]] = {}
+    by_algo: dict[str, dict[str, list[float]]] = {}
     for (task, label), scores in _finals(results).items():
         if thresholds.get(task):
-            by_algo.setdefault(label.split()[0], []).extend(scores / thresholds[task])
+            by_algo.setdefault(label.split()[0], {}).setdefault(task, []).extend(scores / thresholds[task])
     if not by_algo:
         return None
     taus = np.linspace(0.0, 1.5, 61)
-    scores = {algo: np.array(v).reshape(-1, 1) for algo, v in by_algo.items()}
-    profiles, bands = rly.create_performance_profile(scores, taus, reps=2000)
     fig, ax = plt.subplots(figsize=(6.4, 4.0))
-    for algo in scores:
-        ax.plot(taus, profiles[algo], label=f"{algo} ({len(by_algo[algo])} runs)")
-        ax.fill_between(taus, bands[algo][0], bands[algo][1], alpha=0.2)
+    for algo, by_task in by_algo.items():
+        profile, low, high = performance_profile({t: np.array(v) for t, v in by_task.items()}, taus)
+        ax.plot(taus, profile, label=f"{algo} ({sum(len(v) for v in by_task.values())} runs)")
+        ax.fill_between(taus, low, high, alpha=0.2)
     ax.set_xlabel("final return / the ARS paper's threshold for the task (tau)")
     ax.set_ylabel("fraction of runs above tau")
     ax.set_title(title, fontsize=10)

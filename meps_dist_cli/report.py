@@ -18,7 +18,7 @@ Per spec it writes into DIR:
   there, and how many did);
 - `intervals.md` / `.csv`, `comparisons.csv` and `profile.png`: the final returns with 95%
   bootstrap intervals (mean, IQM), the spec's first run against the others (probability of
-  improvement, std ratio) and a performance profile across tasks (intervals.py, with rliable).
+  improvement, std ratio) and a performance profile across tasks (intervals.py).
 
 Every number comes from metrics.jsonl; runs not started yet are counted, not invented.
 """

@@ -22,9 +22,9 @@ def test_the_mean_and_its_interval_agree_with_a_bootstrap_by_hand():
     assert out["mean_lo"] == pytest.approx(low, abs=0.01 * np.ptp(FINALS))
     assert out["mean_hi"] == pytest.approx(high, abs=0.01 * np.ptp(FINALS))
     assert out["mean_lo"] < out["mean"] < out["mean_hi"]
-    # the IQM of 5 seeds trims one from each end (scipy's trim_mean at 25%)
+    # the IQM of 5 seeds trims one from each end
     assert out["iqm"] == pytest.approx(np.mean(np.sort(FINALS)[1:-1]))
-    assert out == intervals.mean_and_iqm(FINALS)  # a fixed random state: the same report every time
+    assert out == intervals.mean_and_iqm(FINALS[::-1])  # a fixed random state: the same report every time
 
 
 def test_probability_of_improvement_counts_pairs_and_ties_half():
@@ -43,3 +43,13 @@ def test_a_two_sample_interval_resamples_each_side_on_its_own():
     diffs = x[rng.integers(0, 3, (20_000, 3))].mean(1) - y[rng.integers(0, 4, (20_000, 4))].mean(1)
     assert point == pytest.approx(3.5)
     assert (low, high) == pytest.approx(tuple(np.percentile(diffs, [2.5, 97.5])), abs=0.1)
+
+
+def test_the_iqm_is_scipys_trimmed_mean_and_the_profile_counts_runs_above_tau():
+    x = np.array([5.0, 1.0, 9.0, 3.0, 7.0, 2.0, 8.0, 4.0])
+    assert intervals.iqm(x) == np.mean([3.0, 4.0, 5.0, 7.0])  # 8 values: 2 cut from each end
+    assert intervals.iqm(FINALS) == np.mean(np.sort(FINALS)[1:-1])
+    taus = np.array([0.0, 0.5, 1.0])
+    profile, low, high = intervals.performance_profile({"a": np.array([0.2, 0.6, 1.2]), "b": np.array([0.8])}, taus, reps=500)
+    assert profile.tolist() == [1.0, 0.75, 0.25]
+    assert np.all(low <= profile) and np.all(profile <= high)
