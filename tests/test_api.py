@@ -2,6 +2,7 @@
 
 import ast
 import json
+import os
 import subprocess
 import sys
 from pathlib import Path
@@ -95,3 +96,19 @@ def test_config_json_records_the_cpus_and_a_mixed_cluster_is_warned_of(tmp_path,
     warning = [line for line in said if "CPU types" in line]
     assert len(warning) == 1 and "AMD EPYC 7B13" in warning[0] and "use nodes of one CPU type" in warning[0]
     assert json.loads((tmp_path / "mixed" / "config.json").read_text())["machine"]["workers"][1]["cpu"] == other
+
+
+@pytest.mark.parametrize("address, ray_address, loopback", [
+    (None, None, True), ("local", None, True), (None, "local", True),
+    ("10.0.0.1:6379", None, False), (None, "10.0.0.1:6379", False), ("auto", None, False),
+])
+def test_a_local_cluster_stays_on_loopback_and_a_joined_one_keeps_its_address(monkeypatch, address, ray_address, loopback):
+    from workers.cluster import use_loopback_unless_joining
+
+    monkeypatch.delenv("RAY_ENABLE_WINDOWS_OR_OSX_CLUSTER", raising=False)
+    if ray_address is None:
+        monkeypatch.delenv("RAY_ADDRESS", raising=False)
+    else:
+        monkeypatch.setenv("RAY_ADDRESS", ray_address)
+    use_loopback_unless_joining(address)
+    assert (os.environ.get("RAY_ENABLE_WINDOWS_OR_OSX_CLUSTER") == "0") is loopback

@@ -20,7 +20,8 @@ def use_loopback_unless_joining(address: str | None = None) -> None:
     """A local cluster stays on 127.0.0.1 (DESIGN.md). Ray reads this when it is imported, so it
     is set before the first `import ray`; a process that joins a cluster keeps Ray's choice of
     address (the other hosts must reach it)."""
-    if not (address or os.environ.get("RAY_ADDRESS")):
+    joining = [a for a in (address, os.environ.get("RAY_ADDRESS")) if a and a != "local"]  # "local": start one
+    if not joining:
         os.environ.setdefault("RAY_ENABLE_WINDOWS_OR_OSX_CLUSTER", "0")
 
 
