@@ -31,6 +31,8 @@ import numpy as np
 REPS = 20_000
 SEED = 0
 CONFIDENCE = 0.95
+# Fewer seeds than this get no interval: a bootstrap of 2 values is the 2 values (and a std of 0 half the time)
+MIN_SEEDS = 3
 
 
 def _finals(results) -> dict[tuple[str, str], np.ndarray]:
@@ -88,14 +90,14 @@ def _std_ratio(x: np.ndarray, y: np.ndarray) -> float:
 
 
 def interval_rows(results) -> list[dict[str, Any]]:
-    """Per task and run with at least 2 finished seeds: n, mean and IQM with their intervals."""
+    """Per task and run with at least MIN_SEEDS finished seeds: n, mean and IQM with their intervals."""
     return [{"task": task, "run": label, "seeds": len(scores), **mean_and_iqm(scores)}
-            for (task, label), scores in _finals(results).items() if len(scores) >= 2]
+            for (task, label), scores in _finals(results).items() if len(scores) >= MIN_SEEDS]
 
 
 def comparison_rows(results) -> list[dict[str, Any]]:
-    """Per task: the spec's first run with 2+ seeds there against each other such run."""
-    finals = {key: v for key, v in _finals(results).items() if len(v) >= 2}
+    """Per task: the spec's first run with MIN_SEEDS+ seeds there against each other such run."""
+    finals = {key: v for key, v in _finals(results).items() if len(v) >= MIN_SEEDS}
     rows = []
     for task in dict.fromkeys(task for task, _ in finals):
         labels = [label for t, label in finals if t == task]

@@ -262,7 +262,7 @@ def _write_intervals(spec: Spec, results: Sequence[RunResult], out: Path, comman
     from meps_dist_cli import intervals
 
     rows, comparisons = intervals.interval_rows(results), intervals.comparison_rows(results)
-    if not rows:  # no task and run with 2 finished seeds: nothing has an interval
+    if not rows:  # no task and run with intervals.MIN_SEEDS finished seeds: nothing has an interval
         return {}
     paths = {"intervals_csv": out / "intervals.csv", "intervals_md": out / "intervals.md"}
     _write_csv(paths["intervals_csv"], rows)
