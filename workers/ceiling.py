@@ -23,21 +23,35 @@ MAX_RECORDED = 5000  # episodes a worker records for the ceiling
 
 class RecordingSims:
     """A `Sims` that also keeps every episode it runs as (qpos, qvel, actions): the first state
-    after its reset and the action of each step. Everything else is the wrapped simulations'."""
+    after its reset and the action of each step. Everything else is the wrapped simulations'.
+
+    NOTE: a step costs one copy of the actions array and one numpy add, whatever the number of
+    slots (the bench times training while it records): an episode's actions are cut out of the
+    recorded ticks when it closes, since a slot is stepped at every tick from its reset to its end."""
 
     def __init__(self, sims: Sims):
         self.sims = sims
         self.episodes: list[tuple[np.ndarray, np.ndarray, np.ndarray]] = []
-        self._open: dict[int, tuple[np.ndarray, np.ndarray, list[np.ndarray]]] = {}
+        self._ticks: list[np.ndarray] = []  # the actions array of every step, from tick self._base on
+        self._base = 0
+        self._steps = np.zeros(sims.capacity, dtype=np.int64)  # steps of each slot's open episode
+        self._open: dict[int, tuple[np.ndarray, np.ndarray, int]] = {}  # slot -> (qpos, qvel, first tick)
         self.enabled = sims.state(0) is not None  # only simulations with a MuJoCo state
 
     def __getattr__(self, name):
         return getattr(self.sims, name)
 
     def _close_episode(self, slot: int) -> None:
-        qpos, qvel, actions = self._open.pop(slot)
-        if actions and len(self.episodes) < MAX_RECORDED:
-            self.episodes.append((qpos, qvel, np.array(actions)))
+        qpos, qvel, first = self._open.pop(slot)
+        n = int(self._steps[slot])
+        if n and len(self.episodes) < MAX_RECORDED:
+            ticks = self._ticks[first - self._base:first - self._base + n]
+            self.episodes.append((qpos, qvel, np.array([tick[slot] for tick in ticks])))
+
+    def _forget_old_ticks(self) -> None:
+        first = min((t for _, _, t in self._open.values()), default=self._base + len(self._ticks))
+        del self._ticks[:first - self._base]
+        self._base = first
 
     def reset(self, slots, seeds) -> None:
         self.sims.reset(slots, seeds)
@@ -46,12 +60,14 @@ class RecordingSims:
         for slot in (int(s) for s in slots):
             if slot in self._open:  # the slot's previous episode ended: it is complete
                 self._close_episode(slot)
-            self._open[slot] = (*self.sims.state(slot), [])
+            self._open[slot] = (*self.sims.state(slot), self._base + len(self._ticks))
+            self._steps[slot] = 0
+        self._forget_old_ticks()
 
     def step(self, rows, actions) -> None:
         if self.enabled:
-            for slot in range(rows.start, rows.stop) if isinstance(rows, slice) else rows:
-                self._open[int(slot)][2].append(actions[slot].copy())
+            self._ticks.append(actions.copy())
+            self._steps[rows] += 1
         self.sims.step(rows, actions)
 
     def recorded(self) -> list[tuple[np.ndarray, np.ndarray, np.ndarray]]:
@@ -59,6 +75,7 @@ class RecordingSims:
         when the bench asks)."""
         for slot in list(self._open):
             self._close_episode(slot)
+        self._forget_old_ticks()
         return self.episodes
 
 
