@@ -64,7 +64,7 @@ def table(entropy: list[dict], fig2: list[dict]) -> str:
 
 def interval_table(entropy: list[dict], fig2: list[dict]) -> str:
     """Per task: each algorithm's mean and IQM with intervals; MEPS (paper) against each baseline."""
-    from meps_dist_cli.intervals import _std_ratio, mean_and_iqm, probability_of_improvement, two_sample_interval
+    from meps_dist_cli.intervals import mean_and_iqm, std_ratio, probability_of_improvement, two_sample_interval
 
     def finals(source, task):
         groups: dict[str, list[float]] = {}
@@ -85,7 +85,7 @@ def interval_table(entropy: list[dict], fig2: list[dict]) -> str:
             versus = "-", "-"
             if meps is not None and not label.startswith("meps (paper"):
                 p = two_sample_interval(meps, x, probability_of_improvement)
-                ratio = two_sample_interval(meps, x, _std_ratio)
+                ratio = two_sample_interval(meps, x, std_ratio)
                 versus = (f"{f(p[0], 2)} [{f(p[1], 2)}, {f(p[2], 2)}]", f"{f(ratio[0], 2)} [{f(ratio[1], 2)}, {f(ratio[2], 2)}]")
             lines.append(f"| {task} | {label} | {len(x)} | {f(m['mean'])} [{f(m['mean_lo'])}, {f(m['mean_hi'])}] | "
                          f"{f(m['iqm'])} [{f(m['iqm_lo'])}, {f(m['iqm_hi'])}] | {versus[0]} | {versus[1]} |")

@@ -44,17 +44,22 @@ def _finals(results) -> dict[tuple[str, str], np.ndarray]:
     return {key: np.array(values, dtype=np.float64) for key, values in out.items()}
 
 
-def iqm(x: np.ndarray) -> float:
-    """The interquartile mean: the mean after cutting int(n / 4) values from each end (scipy.stats.trim_mean(x, 0.25))."""
-    x = np.sort(np.asarray(x, dtype=np.float64))
-    cut = int(0.25 * len(x))
-    return float(np.mean(x[cut:len(x) - cut]))
+def iqm(x: np.ndarray, axis: int = -1):
+    """The interquartile mean along `axis`: the mean after cutting int(n / 4) values from each end
+    (scipy.stats.trim_mean(x, 0.25)); a float for a 1-d `x`."""
+    x = np.sort(np.asarray(x, dtype=np.float64), axis=axis)
+    n = x.shape[axis]
+    cut = int(0.25 * n)
+    out = np.take(x, np.arange(cut, n - cut), axis=axis).mean(axis=axis)
+    return float(out) if np.ndim(out) == 0 else out
+
+
+TAILS = [100 * (1 - CONFIDENCE) / 2, 100 - 100 * (1 - CONFIDENCE) / 2]  # the percentiles of a 95% interval
 
 
 def _percentiles(values: np.ndarray) -> tuple[float, float]:
-    tail = 100 * (1 - CONFIDENCE) / 2
     values = values[np.isfinite(values)]
-    return tuple(float(v) for v in np.percentile(values, [tail, 100 - tail])) if len(values) else (np.nan, np.nan)
+    return tuple(float(v) for v in np.percentile(values, TAILS)) if len(values) else (np.nan, np.nan)
 
 
 def mean_and_iqm(scores: np.ndarray, reps: int = REPS, seed: int = SEED) -> dict[str, float]:
@@ -62,8 +67,7 @@ def mean_and_iqm(scores: np.ndarray, reps: int = REPS, seed: int = SEED) -> dict
     x = np.sort(np.asarray(scores, dtype=np.float64))  # the same interval whatever order the seeds come in
     samples = x[np.random.default_rng(seed).integers(0, len(x), size=(reps, len(x)))]
     mean_lo, mean_hi = _percentiles(samples.mean(axis=1))
-    cut = int(0.25 * len(x))
-    iqm_lo, iqm_hi = _percentiles(np.sort(samples, axis=1)[:, cut:len(x) - cut].mean(axis=1))
+    iqm_lo, iqm_hi = _percentiles(iqm(samples, axis=1))
     return {"mean": float(x.mean()), "mean_lo": mean_lo, "mean_hi": mean_hi,
             "iqm": iqm(x), "iqm_lo": iqm_lo, "iqm_hi": iqm_hi}
 
@@ -84,7 +88,7 @@ def two_sample_interval(x: np.ndarray, y: np.ndarray, statistic, reps: int = REP
     return float(statistic(x, y)), low, high
 
 
-def _std_ratio(x: np.ndarray, y: np.ndarray) -> float:
+def std_ratio(x: np.ndarray, y: np.ndarray) -> float:
     sy = np.std(y)
     return float(np.std(x) / sy) if sy > 0 else float("nan")
 
@@ -105,7 +109,7 @@ def comparison_rows(results) -> list[dict[str, Any]]:
         for other in labels[1:]:
             x, y = finals[(task, reference)], finals[(task, other)]
             p, p_lo, p_hi = two_sample_interval(x, y, probability_of_improvement)
-            ratio, ratio_lo, ratio_hi = two_sample_interval(x, y, _std_ratio)
+            ratio, ratio_lo, ratio_hi = two_sample_interval(x, y, std_ratio)
             rows.append({"task": task, "run": reference, "against": other, "seeds": f"{len(x)} v {len(y)}",
                          "p_improvement": p, "p_lo": p_lo, "p_hi": p_hi,
                          "std_ratio": ratio, "std_ratio_lo": ratio_lo, "std_ratio_hi": ratio_hi})
@@ -122,8 +126,7 @@ def performance_profile(by_task: dict[str, np.ndarray], taus: np.ndarray, reps: 
     for k in range(reps):
         sample = np.concatenate([v[rng.integers(0, len(v), len(v))] for v in by_task.values()])
         boots[k] = (sample[:, None] > taus[None, :]).mean(axis=0)
-    tail = 100 * (1 - CONFIDENCE) / 2
-    low, high = np.percentile(boots, [tail, 100 - tail], axis=0)
+    low, high = np.percentile(boots, TAILS, axis=0)
     return profile, low, high
 
 
