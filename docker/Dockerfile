@@ -21,6 +21,10 @@ COPY meps_dist_cli ./meps_dist_cli
 RUN pip install --no-cache-dir . "ray[default]==${RAY_VERSION}"
 
 ENV MUJOCO_GL=egl
+# Token authentication on every node (README, On a Ray cluster): `ray start` refuses to run
+# without a token, which comes at run time (RAY_AUTH_TOKEN_PATH to a mounted secret, as
+# compose.yaml does, or RAY_AUTH_TOKEN), never baked into the image.
+ENV RAY_AUTH_MODE=token
 # Ray head: GCS, dashboard / job API, client server.
 EXPOSE 6379 8265 10001
 CMD ["ray", "start", "--head", "--port=6379", "--dashboard-host=0.0.0.0", "--block"]

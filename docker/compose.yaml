@@ -1,6 +1,9 @@
-# A local meps-dist cluster: one head and two worker nodes, all from docker/Dockerfile.
+# A local meps-dist cluster: one head and two worker nodes, all from docker/Dockerfile, with Ray's
+# token authentication on (README, On a Ray cluster). The token is a compose secret read from the
+# host's ~/.ray/auth_token (never from this repository), so the host's `ray job submit` finds it too:
+#   RAY_AUTH_MODE=token ray get-auth-token --generate > /dev/null      # once: makes ~/.ray/auth_token
 #   docker compose -f docker/compose.yaml up -d --build
-#   ray job submit --address http://127.0.0.1:8265 --working-dir . -- \
+#   RAY_AUTH_MODE=token ray job submit --address http://127.0.0.1:8265 --working-dir . -- \
 #       meps-dist train --algo meps --env HalfCheetah-v5 --preset paper --executor ray --workers 6 --logdir /runs/hc-meps-1
 #   docker compose -f docker/compose.yaml down
 # The driver runs on the head, so results land in /runs there: ./runs beside this file.
@@ -10,6 +13,9 @@ x-node: &node
   shm_size: 2gb  # Ray's object store lives in /dev/shm
   environment:
     RAY_worker_niceness: "0"
+    RAY_AUTH_MODE: token
+    RAY_AUTH_TOKEN_PATH: /run/secrets/ray_auth_token
+  secrets: [ray_auth_token]
 
 services:
   head:
@@ -32,3 +38,7 @@ services:
     <<: *node
     command: ["ray", "start", "--address=head:6379", "--num-cpus=2", "--block"]
     depends_on: [head]
+
+secrets:
+  ray_auth_token:
+    file: ${HOME}/.ray/auth_token

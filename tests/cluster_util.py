@@ -1,9 +1,11 @@
-"""Ray clusters started the way users start them (`ray start`), each in its own process session
-so that the test ends exactly the processes it started, by process group, and nothing else."""
+"""Ray clusters started the way users start them (`ray start`, token authentication on as the
+README says), each in its own process session so that the test ends exactly the processes it
+started, by process group, and nothing else."""
 
 from __future__ import annotations
 
 import os
+import secrets
 import signal
 import socket
 import subprocess
@@ -24,11 +26,33 @@ def free_port() -> int:
 def ray_env(**extra) -> dict:
     env = dict(os.environ)
     env["PATH"] = f"{BIN}{os.pathsep}{env.get('PATH', '')}"
-    env.pop("RAY_ADDRESS", None)
+    for name in ("RAY_ADDRESS", "RAY_AUTH_MODE", "RAY_AUTH_TOKEN", "RAY_AUTH_TOKEN_PATH"):
+        env.pop(name, None)
     # NOTE: set by local clusters earlier in the same pytest process; it forbids multi-node clusters
     env.pop("RAY_ENABLE_WINDOWS_OR_OSX_CLUSTER", None)
     env.update(extra)
     return env
+
+
+def token_file(directory: Path) -> Path:
+    """A fresh random token, readable by its owner only: the test's cluster never depends on (or
+    writes) the user's ~/.ray/auth_token."""
+    path = directory / "ray_auth_token"
+    path.write_text(secrets.token_hex(32))
+    path.chmod(0o600)
+    return path
+
+
+def token_env(token: Path, **extra) -> dict:
+    """The environment of a node or client of a token-authenticated cluster (README recipe)."""
+    return ray_env(RAY_AUTH_MODE="token", RAY_AUTH_TOKEN_PATH=str(token), **extra)
+
+
+def tokenless_env(home: Path, **extra) -> dict:
+    """A client in token mode with no token at all: no RAY_AUTH_TOKEN(_PATH) and a HOME without
+    .ray/auth_token, as on a machine the token was never copied to."""
+    home.mkdir(parents=True, exist_ok=True)
+    return ray_env(RAY_AUTH_MODE="token", HOME=str(home), **extra)
 
 
 def start_ray(args: list[str], env: dict, log: Path, prefix: list[str] = ()) -> subprocess.Popen:

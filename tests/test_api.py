@@ -101,6 +101,9 @@ def test_config_json_records_the_cpus_and_a_mixed_cluster_is_warned_of(tmp_path,
 @pytest.mark.parametrize("address, ray_address, loopback", [
     (None, None, True), ("local", None, True), (None, "local", True),
     ("10.0.0.1:6379", None, False), (None, "10.0.0.1:6379", False), ("auto", None, False),
+    # a head on this machine's loopback is joined there (Ray would rewrite the address to the host's)
+    ("127.0.0.1:6379", None, True), (None, "localhost:6379", True), ("[::1]:6379", None, True),
+    ("127.0.0.1:6379", "10.0.0.1:6379", False),
 ])
 def test_a_local_cluster_stays_on_loopback_and_a_joined_one_keeps_its_address(monkeypatch, address, ray_address, loopback):
     from workers.cluster import use_loopback_unless_joining

@@ -43,3 +43,15 @@ def test_compose_runs_a_head_and_two_workers_from_that_image():
         assert cmd[:2] == ["ray", "start"] and "--address=head:6379" in cmd and "--block" in cmd
         assert services[name]["depends_on"] == ["head"]
     assert "127.0.0.1:8265:8265" in services["head"]["ports"]
+
+
+def test_every_node_runs_with_token_authentication_and_the_token_stays_out_of_the_repo():
+    assert re.search(r"^ENV RAY_AUTH_MODE=token$", DOCKERFILE, re.M)
+    assert not re.search(r"^(ENV|ARG)[^\n]*RAY_AUTH_TOKEN", DOCKERFILE, re.M), "a token baked into the image"
+    for name, service in COMPOSE["services"].items():
+        env = service["environment"]
+        assert env["RAY_AUTH_MODE"] == "token", name
+        assert env["RAY_AUTH_TOKEN_PATH"] == "/run/secrets/ray_auth_token" and "RAY_AUTH_TOKEN" not in env, name
+        assert service["secrets"] == ["ray_auth_token"], name
+    source = COMPOSE["secrets"]["ray_auth_token"]["file"]
+    assert source.startswith("${HOME}/"), f"the token secret {source!r} should come from outside the repository"

@@ -1,7 +1,8 @@
 """Two hosts on one machine: network namespaces joined by a veth pair, each with its own address.
-A Ray head runs in host A, a worker node in host B; training uses actors on both; then host B's
-Ray processes are killed mid-run, and the run must finish on A's workers with the mu of an
-undisturbed run. Namespaces and processes are removed afterwards, also on failure."""
+A Ray head runs in host A, a worker node in host B, both with token authentication on (README,
+On a Ray cluster); training uses actors on both; then host B's Ray processes are killed mid-run,
+and the run must finish on A's workers with the mu of an undisturbed run. Namespaces and
+processes are removed afterwards, also on failure."""
 
 import os
 import subprocess
@@ -12,7 +13,7 @@ import pytest
 
 from meps_dist.engine.run_dir import read_metrics
 
-from cluster_util import BIN, free_port, ray_env, start_ray, stop_ray, wait_for
+from cluster_util import BIN, free_port, start_ray, stop_ray, token_env, token_file, wait_for
 from conftest import make_learner, train_rows
 
 pytestmark = [
@@ -56,7 +57,7 @@ def two_hosts():
 def test_training_survives_losing_a_worker_host(two_hosts, tmp_path):
     hosts, addresses = two_hosts
     in_a, in_b = ["ip", "netns", "exec", hosts["a"]], ["ip", "netns", "exec", hosts["b"]]
-    env = ray_env()
+    env = token_env(token_file(tmp_path))
     port = free_port()
     head_address = f"{addresses['a']}:{port}"
     procs = []

@@ -9,6 +9,7 @@ Ray is imported here, after the loopback setting it reads at import (DESIGN.md).
 from __future__ import annotations
 
 import contextlib
+import ipaddress
 import os
 import socket
 from typing import Iterator
@@ -16,12 +17,22 @@ from typing import Iterator
 from meps_dist.errors import MepsError
 
 
+def _on_loopback(address: str) -> bool:
+    host = (address.removeprefix("ray://").rpartition(":")[0] or address).strip("[]")
+    try:
+        return ipaddress.ip_address(host).is_loopback
+    except ValueError:
+        return host == "localhost"
+
+
 def use_loopback_unless_joining(address: str | None = None) -> None:
     """A local cluster stays on 127.0.0.1 (DESIGN.md). Ray reads this when it is imported, so it
     is set before the first `import ray`; a process that joins a cluster keeps Ray's choice of
-    address (the other hosts must reach it)."""
+    address (the other hosts must reach it), unless the cluster's address is a loopback one."""
+    # NOTE: without it, Ray rewrites a loopback GCS address to this host's network address, where a
+    # head bound to loopback does not answer: a join with a wrong token then hung for minutes
     joining = [a for a in (address, os.environ.get("RAY_ADDRESS")) if a and a != "local"]  # "local": start one
-    if not joining:
+    if all(_on_loopback(a) for a in joining):
         os.environ.setdefault("RAY_ENABLE_WINDOWS_OR_OSX_CLUSTER", "0")
 
 
@@ -57,6 +68,12 @@ def connect(address: str | None, cpus: int) -> bool:
     if address and address != "local":
         try:
             ray.init(address=address, log_to_driver=False, configure_logging=False)
+        except ray.exceptions.AuthenticationError as exc:
+            raise MepsError(
+                f"the Ray cluster at {address!r} refused this process's authentication token: "
+                f"{str(exc).rstrip('.')}. meps-dist passes Ray's token settings on unchanged "
+                f"(RAY_AUTH_MODE, RAY_AUTH_TOKEN, RAY_AUTH_TOKEN_PATH, ~/.ray/auth_token; README, On a Ray cluster)"
+            ) from None
         except (ConnectionError, RuntimeError, ValueError) as exc:
             raise MepsError(
                 f"could not join the Ray cluster at {address!r}: {exc}. Is a Ray head (`ray start --head`) "
