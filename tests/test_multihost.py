@@ -116,3 +116,59 @@ def test_training_survives_losing_a_worker_host(two_hosts, tmp_path):
     train_rows(reference)
     policy = np.load(logdir / "policy_final.npz")
     assert np.array_equal(policy["mu"], reference.strategy.mean)
+
+
+JOIN_ITERATIONS = 40
+
+
+def test_a_worker_host_that_joins_mid_run_is_used_and_the_numbers_stay(two_hosts, tmp_path):
+    """--workers 4 on a head of 2 CPUs: 2 workers start, 2 wait; host B joins after two
+    iterations, its workers start and take jobs, and mu is the serial executor's."""
+    hosts, addresses = two_hosts
+    in_a, in_b = ["ip", "netns", "exec", hosts["a"]], ["ip", "netns", "exec", hosts["b"]]
+    env = token_env(token_file(tmp_path))
+    port = free_port()
+    head_address = f"{addresses['a']}:{port}"
+    procs = []
+    try:
+        procs.append(start_ray(
+            ["--head", f"--node-ip-address={addresses['a']}", f"--port={port}", "--num-cpus=2",
+             "--include-dashboard=false", f"--temp-dir=/tmp/meps-mj-a-{port}"],
+            env, tmp_path / "head.log", prefix=in_a,
+        ))
+        logdir = tmp_path / "run"
+        with open(tmp_path / "driver.log", "w") as log:
+            driver = subprocess.Popen(
+                [*in_a, str(BIN / "meps-dist"), "train", "--algo", "meps", "--env", "Swimmer-v5",
+                 "--iterations", str(JOIN_ITERATIONS), *sum((["--set", o] for o in OVERRIDES), []),
+                 "--set", "noise_table_size=200000", "--executor", "ray", "--workers", "4",
+                 "--ray-address", head_address, "--logdir", str(logdir)],
+                env=env, stdout=log, stderr=subprocess.STDOUT, start_new_session=True,
+            )
+        procs.append(driver)
+        wait_for(lambda: (logdir / "metrics.jsonl").exists() and len(read_metrics(logdir)) >= 2, 300, "two iterations", 0.2)
+        procs.append(start_ray(
+            [f"--address={head_address}", f"--node-ip-address={addresses['b']}", "--num-cpus=2",
+             f"--temp-dir=/tmp/meps-mj-b-{port}"],
+            env, tmp_path / "worker.log", prefix=in_b,
+        ))
+        assert driver.wait(timeout=600) == 0, (tmp_path / "driver.log").read_text()[-4000:]
+    finally:
+        for proc in reversed(procs):
+            if "meps-dist" in " ".join(map(str, proc.args)):
+                if proc.poll() is None:
+                    os.killpg(proc.pid, 9)
+                    proc.wait(timeout=10)
+            else:
+                stop_ray(proc)
+
+    out = (tmp_path / "driver.log").read_text().splitlines()
+    assert any("more than the cluster's 2 CPUs; using 2 workers now, the other 2 when nodes" in line for line in out), out
+    joined = [n for n, line in enumerate(out) if f"{addresses['b']}, pid" in line and "started" in line]
+    done = next(n for n, line in enumerate(out) if line.startswith("done:"))
+    assert len(joined) == 2 and "4 workers now" in out[joined[-1]] and joined[-1] < done, out  # during the run
+    rows = read_metrics(logdir)
+    assert [r["iteration"] for r in rows] == list(range(1, JOIN_ITERATIONS + 1))
+    reference = make_learner("meps", "Swimmer-v5", OVERRIDES, iterations=JOIN_ITERATIONS)
+    train_rows(reference)
+    assert np.array_equal(np.load(logdir / "policy_final.npz")["mu"], reference.strategy.mean)

@@ -171,3 +171,48 @@ def test_resume_may_change_what_happens_on_errors(tmp_path):
     assert main(train_args("ars", logdir, 2, "--quiet")) == 0
     assert main(["train", "--resume", str(logdir), "--iterations", "3", "--quiet", "--set", "nan_policy=skip"]) == 0
     assert json.loads((logdir / "config.json").read_text())["run"]["nan_policy"] == "skip"
+
+
+def test_a_kill_after_a_checkpoint_resumes_from_it_whatever_rows_came_after(tmp_path):
+    """SIGKILL at iteration 7 of a run checkpointing every 5: rows 6 and (torn) 7 outlive the
+    checkpoint of iteration 5. The checkpoint is the one source: resume drops both and rewrites them."""
+    reference, killed = tmp_path / "reference", tmp_path / "killed"
+    for logdir in (reference, killed):
+        assert main(train_args("ars", logdir, 7, "--quiet", "--set", "checkpoint_every=5")) == 0
+    # what the kill leaves: no final checkpoint, policy or evaluation; a torn last line
+    (killed / "checkpoints" / "ckpt_00000007.pkl").unlink()
+    for name in ("policy_final.npz", "final_eval.json"):
+        (killed / name).unlink()
+    text = (killed / "metrics.jsonl").read_text()
+    (killed / "metrics.jsonl").write_text(text[: len(text) - len(text.splitlines()[-1]) // 2 - 1])
+    assert [r["iteration"] for r in read_metrics(killed)] == [1, 2, 3, 4, 5, 6]
+    assert main(["train", "--resume", str(killed), "--quiet"]) == 0
+    assert strip(read_metrics(killed)) == strip(read_metrics(reference))
+    assert np.array_equal(np.load(killed / "policy_final.npz")["mu"], np.load(reference / "policy_final.npz")["mu"])
+
+
+@pytest.mark.skipif(sys.platform != "linux" or not hasattr(__import__("os"), "geteuid") or __import__("os").geteuid() != 0,
+                    reason="mounting a small tmpfs needs root on Linux (CI runs as root)")
+def test_a_full_disk_stops_the_run_clearly_and_the_last_checkpoint_resumes_exactly(tmp_path, capsys):
+    disk = tmp_path / "disk"
+    disk.mkdir()
+    subprocess.run(["mount", "-t", "tmpfs", "-o", "size=256k", "tmpfs", str(disk)], check=True, timeout=30)
+    try:
+        (disk / "filler").write_bytes(b"\0" * 160 * 1024)  # room for about 55 of the 120 iterations
+        logdir = disk / "run"
+        args = train_args("ars", logdir, 120, "--quiet", "--set", "checkpoint_every=2", "--set", "max_episode_steps=50")
+        assert main(args) == 2
+        err = capsys.readouterr().err
+        assert "the disk is full" in err and f"meps-dist train --resume {logdir}" in err, err[-2000:]
+        assert not list(logdir.rglob("*.tmp")), "a half-written file was left behind"
+        stopped_at = read_metrics(logdir)[-1]["iteration"]
+        assert 2 <= stopped_at < 120, stopped_at
+        (disk / "filler").unlink()
+        assert main(["train", "--resume", str(logdir), "--quiet"]) == 0
+        reference = tmp_path / "reference"
+        assert main([*train_args("ars", reference, 120, "--quiet", "--set", "checkpoint_every=2",
+                                 "--set", "max_episode_steps=50")]) == 0
+        assert strip(read_metrics(logdir)) == strip(read_metrics(reference))
+        assert np.array_equal(np.load(logdir / "policy_final.npz")["mu"], np.load(reference / "policy_final.npz")["mu"])
+    finally:
+        subprocess.run(["umount", "-l", str(disk)], timeout=30)

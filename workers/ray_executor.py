@@ -109,16 +109,24 @@ class RayExecutor(Executor):
             self.close()
             raise MepsError("the Ray cluster has no CPUs for rollout workers; add a worker node (`ray start --address ...`)")
         if workers > cpus:
-            log(f"meps-dist: --workers {workers} is more than the cluster's {cpus} CPUs; using {cpus} workers")
-            workers = cpus
-        self.workers = workers
+            # NOTE: the others are Ray actors waiting for a CPU: a node that joins mid-run (or that
+            # an autoscaler adds for them) starts them, and the run uses them from then on
+            log(f"meps-dist: --workers {workers} is more than the cluster's {cpus} CPUs; using {cpus} workers now, "
+                f"the other {workers - cpus} when nodes with free CPUs join")
         self.bytes_sent = 0
         self.bytes_received = 0
         self.busy_s = 0.0
         self.workers_replaced = 0
         self._call = 0  # evaluate() calls so far: a chunk left over from a failed call is ignored
+        self._started = False
         self._slots = [self._spawn(i) for i in range(workers)]
-        self._wait_until_ready()
+        self._wait_until_ready(min(workers, cpus))
+        self._started = True
+
+    @property
+    def workers(self) -> int:
+        """Workers ready now (results never depend on it: they are reassembled by job id)."""
+        return sum(s.ready for s in self._slots)
 
     # --- workers --------------------------------------------------------------------------
     def _spawn(self, index: int) -> _Slot:
@@ -137,10 +145,11 @@ class RayExecutor(Executor):
         self._pending[fresh.info.remote()] = _Ping(slot, fresh)
         self.workers_replaced += 1
 
-    def _wait_until_ready(self) -> None:
+    def _wait_until_ready(self, wanted: int) -> None:
         limit = max(self.worker_timeout_s, STARTUP_TIMEOUT_S)
         deadline = time.monotonic() + limit
-        while not all(s.ready or s.retired for s in self._slots) and time.monotonic() < deadline:
+        while (self.workers < wanted and not all(s.ready or s.retired for s in self._slots)
+               and time.monotonic() < deadline):
             self._collect(timeout_s=1.0, on_chunk=None)
         if not any(s.ready for s in self._slots):
             self.close()
@@ -181,6 +190,9 @@ class RayExecutor(Executor):
             raise RolloutError(f"a Ray call to {name} failed: {detail}") from None
         if isinstance(entry, _Ping):
             entry.slot.ready, entry.slot.info, entry.slot.failed_starts = True, value, 0
+            if self._started:
+                self.log(f"meps-dist: {value.get('name', f'worker {entry.slot.index}')} started; "
+                         f"{self.workers} workers now")
         elif current:
             on_chunk(entry.jobs, value)
         return True

@@ -20,11 +20,11 @@ from meps_dist.config import RunConfig
 from meps_dist.core.envs import TaskInfo, task_info
 from meps_dist.core.machine import cpu_info, mixed_cpus
 from meps_dist.core.noise import NoiseTable
-from meps_dist.engine.checkpoint import load_latest_checkpoint, restore, save_checkpoint
+from meps_dist.engine.checkpoint import checkpoint_files, load_latest_checkpoint, restore, save_checkpoint
 from meps_dist.engine.configure import resolve, resolved_config, run_json
 from meps_dist.engine.executor import WorkerSpec, make_executor
 from meps_dist.engine.learner import Learner
-from meps_dist.engine.run_dir import POLICY_FINAL, POLICY_LAST, RunDir, default_logdir
+from meps_dist.engine.run_dir import METRICS, POLICY_FINAL, POLICY_LAST, RunDir, default_logdir
 from meps_dist.errors import LogdirError, MepsError
 from meps_dist.observe.tensorboard import TensorBoardWriter
 
@@ -147,7 +147,10 @@ class _Training:
         self.rows: list[dict] = []
         if session.state:
             restore(learner, session.state)
-            self.run_dir.truncate_metrics(learner.counters.iteration)
+            kept = self.run_dir.truncate_metrics(learner.counters.iteration)
+            if kept < learner.counters.iteration:  # rows are fsynced before each checkpoint: edited, or another disk
+                say(f"meps-dist: warning: {METRICS} in {self.run_dir.path} has {kept} rows for the checkpoint's "
+                    f"{learner.counters.iteration} iterations; the run goes on from the checkpoint, the missing rows stay missing")
             self.run_dir.unfinish()  # an extended run is not finished until it ends again
         else:
             self.run_dir.clear()  # --overwrite: the old run goes only now that the new one can start
@@ -165,6 +168,7 @@ class _Training:
             f"logdir {self.run_dir.path} (tensorboard --logdir {self.run_dir.path})")
 
     def checkpoint(self) -> None:
+        self.run_dir.sync_metrics()
         save_checkpoint(self.run_dir.path, self.learner, self.session.config, self.run.keep_checkpoints)
 
     def save_policy(self, name: str) -> None:
@@ -192,13 +196,13 @@ class _Training:
                         final = self.final_evaluation()
                 except BaseException:
                     # Learner.step undoes an iteration that raised: the learner holds the last whole one
-                    self.checkpoint()
-                    self.save_policy(POLICY_LAST)
-                    self.say(f"meps-dist: the run stopped after iteration {learner.counters.iteration}; metrics, "
-                             f"checkpoint and {POLICY_LAST} are in {self.run_dir.path}")
+                    self.save_stop_state()
                     raise
         finally:
-            self.tensorboard.close()
+            try:
+                self.tensorboard.close()
+            except OSError as exc:  # its writer thread's error (a full disk): the metrics and checkpoints matter
+                self.say(f"meps-dist: warning: the TensorBoard events in {self.run_dir.path} are incomplete ({exc})")
             self.run_dir.close()
         self.checkpoint()
         finished = learner.done()
@@ -211,6 +215,23 @@ class _Training:
         c = learner.counters
         return TrainResult(self.run_dir.path, finished, c.iteration, c.timesteps, c.episodes,
                            time.perf_counter() - t0, final, self.rows)
+
+    def save_stop_state(self) -> None:
+        """A checkpoint and policy_last.npz of the last whole iteration, when a run stops on an
+        error or a signal; where they cannot be written (a full disk), the run's newest earlier
+        checkpoint is named instead, and the stop's own error is the one raised."""
+        iteration = self.learner.counters.iteration
+        try:
+            self.checkpoint()
+            self.save_policy(POLICY_LAST)
+        except LogdirError as exc:
+            newest = checkpoint_files(self.run_dir.path)
+            fallback = f"the newest checkpoint is {newest[0].name}" if newest else "there is no checkpoint to resume from"
+            self.say(f"meps-dist: the run stopped after iteration {iteration}, and its stop checkpoint could not be "
+                     f"written ({exc.__cause__ or exc}); {fallback}")
+            return
+        self.say(f"meps-dist: the run stopped after iteration {iteration}; metrics, checkpoint and {POLICY_LAST} "
+                 f"are in {self.run_dir.path}")
 
     def final_evaluation(self) -> dict | None:
         """The final mean's evaluation; a failure of it is reported, and the run still ends finished."""

@@ -4,6 +4,8 @@ asked, and one process at a time writes to it (LOCK, an advisory lock held while
 
 from __future__ import annotations
 
+import contextlib
+import errno
 import json
 import math
 import os
@@ -72,13 +74,31 @@ def _json_safe(value: Any) -> Any:
     return value
 
 
+@contextlib.contextmanager
+def writing(run_path: Path, what: str):
+    """An OSError while writing a run's files (a full disk, lost permissions) becomes a
+    LogdirError that says what to do; whatever was renamed into place before stays intact."""
+    try:
+        yield
+    except OSError as exc:
+        cause = "the disk is full" if exc.errno in (errno.ENOSPC, errno.EDQUOT) else "the logdir is not writable"
+        raise LogdirError(
+            f"cannot write {what} in {str(run_path)!r} ({exc.strerror or exc}): {cause}. The checkpoints written "
+            f"before stay loadable: free space (or fix the permissions), then `meps-dist train --resume {run_path}`"
+        ) from exc
+
+
 def save_policy(path: Path, mu: np.ndarray, obs_mean: np.ndarray, obs_std: np.ndarray, env_id: str, algo: str) -> None:
     """An .npz a user can load without the trainer: a = mu^T ((obs - obs_mean) / obs_std).
     Written to a temporary file first and renamed, so a reader never sees half a file."""
     tmp = path.with_name(path.name + ".tmp")
-    with open(tmp, "wb") as fh:
-        np.savez(fh, mu=mu, obs_mean=obs_mean, obs_std=obs_std, env_id=np.array(env_id), algo=np.array(algo))
-    os.replace(tmp, path)
+    try:
+        with open(tmp, "wb") as fh:
+            np.savez(fh, mu=mu, obs_mean=obs_mean, obs_std=obs_std, env_id=np.array(env_id), algo=np.array(algo))
+        os.replace(tmp, path)
+    except OSError:
+        tmp.unlink(missing_ok=True)
+        raise
 
 
 class RunDir:
@@ -215,8 +235,9 @@ class RunDir:
 
     def write_config(self, config: dict[str, Any]) -> None:
         tmp = self.path / (CONFIG + ".tmp")
-        tmp.write_text(json.dumps(_json_safe(config), indent=2) + "\n")
-        os.replace(tmp, self.path / CONFIG)
+        with writing(self.path, CONFIG):
+            tmp.write_text(json.dumps(_json_safe(config), indent=2) + "\n")
+            os.replace(tmp, self.path / CONFIG)
 
     def write_final_eval(self, result: dict[str, Any] | None) -> None:
         """final_eval.json, the evaluation of the final mean (atomically); None removes it."""
@@ -225,23 +246,35 @@ class RunDir:
             target.unlink(missing_ok=True)
             return
         tmp = target.with_name(FINAL_EVAL + ".tmp")
-        tmp.write_text(json.dumps(_json_safe(result), indent=2) + "\n")
-        os.replace(tmp, target)
+        with writing(self.path, FINAL_EVAL):
+            tmp.write_text(json.dumps(_json_safe(result), indent=2) + "\n")
+            os.replace(tmp, target)
 
     def append_metrics(self, row: dict[str, Any]) -> None:
-        if self._metrics is None:
-            self._metrics = open(self.path / METRICS, "a", encoding="utf-8")
-        self._metrics.write(json.dumps(_json_safe(row)) + "\n")
-        self._metrics.flush()
+        with writing(self.path, METRICS):
+            if self._metrics is None:
+                self._metrics = open(self.path / METRICS, "a", encoding="utf-8")
+            self._metrics.write(json.dumps(_json_safe(row)) + "\n")
+            self._metrics.flush()
+
+    def sync_metrics(self) -> None:
+        """On disk before a checkpoint is: a checkpoint of iteration k never outlives rows <= k."""
+        if self._metrics is not None:
+            with writing(self.path, METRICS):
+                os.fsync(self._metrics.fileno())
 
     def save_policy(self, name: str, mu, obs_mean, obs_std, env_id: str, algo: str) -> Path:
         target = self.path / name
-        save_policy(target, mu, obs_mean, obs_std, env_id, algo)
+        with writing(self.path, name):
+            save_policy(target, mu, obs_mean, obs_std, env_id, algo)
         return target
 
     def close(self) -> None:
         if self._metrics is not None:
-            self._metrics.close()
+            try:
+                self._metrics.close()
+            except OSError:
+                pass  # NOTE: its flush failed already (reported there); a torn last line is dropped on resume
             self._metrics = None
 
 
