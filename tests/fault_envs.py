@@ -6,7 +6,8 @@ puts the root on the workers' PYTHONPATH).
 
 - NaNReward-v0 returns a NaN reward in some episodes (non-finite returns);
 - RaiseInStep-v0 raises inside `step` (a task with a bug in it);
-- CrashOnce-v0 ends its worker process once (a worker that dies).
+- CrashOnce-v0 ends its worker process once (a worker that dies);
+- CrashOnSeed-v0 ends its worker process on some seeds, every time (a job that kills workers).
 """
 
 from __future__ import annotations
@@ -82,6 +83,19 @@ class CrashOnceEnv(LinearTargetEnv):
         return super().reset(seed=seed, options=options)
 
 
-for _name, _cls in (("NaNReward", NaNRewardEnv), ("RaiseInStep", RaiseInStepEnv), ("CrashOnce", CrashOnceEnv)):
+class CrashOnSeedEnv(LinearTargetEnv):
+    """LinearTarget that ends its own process at every reset with a seed divisible by
+    `poison_every`: a job that kills any worker it runs on, beside jobs that are healthy."""
+
+    poison_every = 4
+
+    def reset(self, *, seed=None, options=None):
+        if seed is not None and seed % self.poison_every == 0:
+            os._exit(3)
+        return super().reset(seed=seed, options=options)
+
+
+for _name, _cls in (("NaNReward", NaNRewardEnv), ("RaiseInStep", RaiseInStepEnv), ("CrashOnce", CrashOnceEnv),
+                    ("CrashOnSeed", CrashOnSeedEnv)):
     if f"meps_dist_tests/{_name}-v0" not in gym.registry:
         gym.register(id=f"meps_dist_tests/{_name}-v0", entry_point=_cls, max_episode_steps=50)

@@ -109,6 +109,18 @@ def test_a_worker_whose_process_crashes_is_replaced(local_cluster):
     assert learner.executor.workers_replaced >= 1
 
 
+def test_a_job_that_kills_every_worker_is_named_and_not_the_jobs_beside_it():
+    learner = ray_learner("ars", 2, fault_task("CrashOnSeed"), ["N=4", "b=2"], iterations=1)
+    with pytest.raises(RolloutError) as info:
+        learner.step()
+    message = str(info.value)
+    assert "died 3 times" in message, message
+    seed = int(re.search(r"env seed (\d+)", message).group(1))
+    assert seed % 4 == 0, message  # the poisoned job; its chunk's healthy jobs ran alone and passed
+    assert learner.counters.iteration == 0
+    learner.executor.close()
+
+
 def test_all_workers_gone_stops_with_a_clear_error_and_nothing_half_applied():
     learner = ray_learner("ars", 2, overrides=["N=4", "b=2"], iterations=5, worker_timeout_s=4.0)
     learner.step()

@@ -12,8 +12,9 @@ worker only while the queue holds more than a full chunk for every worker (a cal
 W * MAX_CHUNK_JOBS jobs), so no worker waits on a round trip then. Results
 come back keyed by job id, so completion order, worker count and retries never change a number.
 
-A worker that dies (killed, crashed, its node gone) has its unfinished chunks put back in the
-queue for the live workers, and is replaced by a new actor that starts when a CPU is free. When
+A worker that dies (killed, crashed, its node gone) has its unfinished jobs run again on the
+live workers, each alone, and is replaced by a new actor that starts when a CPU is free; a job
+whose worker dies MAX_ATTEMPTS_PER_JOB times while it runs alone is taken to be the cause. When
 no worker has answered for `worker_timeout_s`, evaluate raises WorkersLostError, before the
 learner applies anything of that iteration.
 """
@@ -224,7 +225,7 @@ class RayExecutor(Executor):
         last_answer = time.monotonic()
         while len(call.results) < len(jobs):
             call.raise_failure()
-            self._dispatch(call.queue, context_ref)
+            self._dispatch(call, context_ref)
             if self._collect(timeout_s=1.0, on_chunk=call.on_chunk):
                 last_answer = time.monotonic()
             elif time.monotonic() - last_answer > self.worker_timeout_s:
@@ -238,19 +239,18 @@ class RayExecutor(Executor):
         call.raise_failure()
         return [call.results[job.job_id] for job in jobs]
 
-    def _dispatch(self, queue: deque, context_ref) -> None:
-        """Give each ready worker its chunk(s) of what is left in `queue` (see the module docstring)."""
+    def _dispatch(self, call: "_Call", context_ref) -> None:
+        """Give each ready worker its chunk(s) of the call's waiting jobs (see the module docstring)."""
         ready_slots = [s for s in self._slots if s.ready]
         idle = [s for s in ready_slots if self._in_flight(s) == 0]
         for slot in ready_slots:
-            while queue and self._in_flight(slot) < (
-                IN_FLIGHT_PER_WORKER if len(queue) > MAX_CHUNK_JOBS * len(ready_slots) else 1
+            while call.waiting() and self._in_flight(slot) < (
+                IN_FLIGHT_PER_WORKER if call.waiting() > MAX_CHUNK_JOBS * len(ready_slots) else 1
             ):
-                share = math.ceil(len(queue) / max(1, len(idle)))
+                share = math.ceil(call.waiting() / max(1, len(idle)))
                 if slot in idle:
                     idle.remove(slot)
-                size = min(MAX_CHUNK_JOBS, share)
-                chunk = [queue.popleft() for _ in range(min(size, len(queue)))]
+                chunk = call.next_chunk(min(MAX_CHUNK_JOBS, share))
                 self.bytes_sent += len(pickle.dumps(chunk, protocol=pickle.HIGHEST_PROTOCOL))
                 self._pending[slot.handle.run.remote(context_ref, chunk)] = _Chunk(slot, slot.handle, chunk, self._call)
 
@@ -272,6 +272,10 @@ class _Call:
         self.executor = executor
         self.context = context
         self.queue = deque(jobs)
+        # jobs whose worker died under them, each to run alone next, so that a death blames the
+        # job that caused it and not the chunk's other jobs (nor a job beside it when something
+        # outside kills workers: a chaos soak that kills one every few seconds failed that way)
+        self.suspects: deque = deque()
         self.attempts: dict[int, int] = {}
         self.results: dict[int, RolloutResult] = {}
         self.failure: list[JobFailure] = []
@@ -280,9 +284,17 @@ class _Call:
         if self.failure:
             raise RolloutError(self.failure[0].message(self.context.iteration))
 
+    def waiting(self) -> int:
+        return len(self.suspects) + len(self.queue)
+
+    def next_chunk(self, size: int) -> list[RolloutJob]:
+        if self.suspects:
+            return [self.suspects.popleft()]
+        return [self.queue.popleft() for _ in range(min(size, len(self.queue)))]
+
     def on_chunk(self, chunk: list[RolloutJob], value) -> None:
-        if value is None:  # the worker died: the chunk goes back to the front of the queue
-            for job in chunk:
+        if value is None:  # the worker died: its jobs run again, each alone
+            for job in chunk if len(chunk) == 1 else ():  # only a death alone counts against a job
                 self.attempts[job.job_id] = self.attempts.get(job.job_id, 0) + 1
                 if self.attempts[job.job_id] >= MAX_ATTEMPTS_PER_JOB:
                     raise RolloutError(
@@ -291,7 +303,7 @@ class _Call:
                         f"(env seed {job.seeds(self.context.run_seed, self.context.iteration)[0]}, "
                         f"noise offset {job.noise_offset}, sign {job.sign:+d})"
                     )
-            self.queue.extendleft(reversed(chunk))
+            self.suspects.extend(chunk)
             return
         out, busy_s = value
         self.executor.busy_s += busy_s
