@@ -9,7 +9,11 @@ The Python API is one call, the same path as `meps-dist train`:
 
 from __future__ import annotations
 
-import json
+from meps_dist._blas import pin_openblas_kernel
+
+pin_openblas_kernel()  # before anything loads numpy: one BLAS kernel on every x86-64 CPU (_blas.py)
+
+import json  # noqa: E402
 from typing import Any, Callable
 
 __version__ = "0.1.0"

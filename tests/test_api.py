@@ -3,6 +3,7 @@
 import ast
 import json
 import os
+import platform
 import subprocess
 import sys
 from pathlib import Path
@@ -115,3 +116,26 @@ def test_a_local_cluster_stays_on_loopback_and_a_joined_one_keeps_its_address(mo
         monkeypatch.setenv("RAY_ADDRESS", ray_address)
     use_loopback_unless_joining(address)
     assert (os.environ.get("RAY_ENABLE_WINDOWS_OR_OSX_CLUSTER") == "0") is loopback
+
+
+@pytest.mark.parametrize("env, imports_numpy_first, expected", [
+    ({}, False, "pinned"), ({"OPENBLAS_CORETYPE": "Prescott"}, False, "Prescott"), ({}, True, "unset"),
+])
+def test_meps_dist_pins_one_blas_kernel_before_numpy_loads(env, imports_numpy_first, expected):
+    from meps_dist._blas import KERNEL, _cpu_flags
+
+    code = ("import os, sys; " + ("import numpy; " if imports_numpy_first else "") +
+            "import meps_dist; from meps_dist.core.machine import cpu_info; "
+            "print(os.environ.get('OPENBLAS_CORETYPE', 'unset'), cpu_info()['blas'])")
+    clean = {k: v for k, v in os.environ.items() if k != "OPENBLAS_CORETYPE"}
+    out = subprocess.run([sys.executable, "-c", code], env={**clean, **env}, capture_output=True, text=True, timeout=60,
+                         cwd=Path(__file__).resolve().parent.parent)
+    assert out.returncode == 0, out.stderr
+    coretype, running = out.stdout.split()
+    if expected == "pinned":
+        can = platform.machine() == "x86_64" and {"avx2", "fma"} <= _cpu_flags()
+        assert coretype == (KERNEL if can else "unset")
+        if can:
+            assert running == KERNEL  # OpenBLAS runs the kernel asked for
+    else:
+        assert coretype == expected

@@ -165,5 +165,7 @@ def test_more_workers_than_cpus_uses_what_there_is():
     executor = RayExecutor(WorkerSpec(TOY, 0, SMALL_TABLE), workers=5, log=said.append)
     assert executor.workers == CLUSTER_CPUS and len(executor.worker_info()) == CLUSTER_CPUS
     assert all("127.0.0.1, pid" in w["name"] for w in executor.worker_info())  # a local cluster stays on loopback
+    from meps_dist.core.machine import cpu_info
+    assert {w["cpu"]["blas"] for w in executor.worker_info()} == {cpu_info()["blas"]}  # one BLAS kernel (_blas.py)
     assert said and "more than the cluster's 3 CPUs; using 3 workers now, the other 2 when nodes" in said[0]
     executor.close()

@@ -1,13 +1,19 @@
-"""Same seed, same numbers: short runs of every algorithm against metrics recorded before the
-architecture change of issue 14 (tests/fixtures/same_numbers.json, written at 287151f).
+"""Same seed, same numbers: short runs of every algorithm against recorded metrics
+(tests/fixtures/same_numbers.json): one record per (CPU signature, BLAS kernel) that wrote one.
 
 A refactor that changes what a seed gives (another draw order, a different reduction, a lost
-reward shift) fails here. On the CPU that wrote the fixture every value must be bit for bit the
-same. Another CPU type rounds MuJoCo and numpy's SIMD paths differently (issue 15), and a top-b
-choice can then flip after the first update, so there the first iteration (no update has
-amplified anything yet) must agree to 1e-6 and later ones are not compared.
+reward shift) fails here. On a machine that matches a record every value must be bit for bit the
+same. Against a record of another CPU type or BLAS kernel (issue 15: OpenBLAS's per-CPU kernels
+round differently; meps_dist/_blas.py pins one on x86-64), a top-b choice can flip after the
+first update, so there the first iteration (no update has amplified anything yet) must agree to
+1e-6 and later ones are not compared.
 
-Regenerate only for an intended change of numbers: python tests/test_same_numbers.py --write
+The Intel Xeon record was written at 287151f, before the architecture change of issue 14 and
+before the BLAS pin (its kernel then unknown, "blas": null); the AMD EPYC one at the BLAS pin,
+where the pinned kernel gives this machine's numbers unchanged (Zen's kernels are Haswell's).
+
+    python tests/test_same_numbers.py --write     # add or replace this machine's record
+    python tests/test_same_numbers.py --compare   # which records this machine reproduces exactly
 """
 
 from __future__ import annotations
@@ -51,6 +57,10 @@ def cpu_signature() -> str:
     return cpu_info()["signature"]
 
 
+def machine_key() -> dict:
+    return {"cpu": cpu_signature(), "blas": cpu_info()["blas"]}
+
+
 def run_case(name: str, logdir: Path) -> list[dict]:
     assert main(["train", *CASES[name], "--seed", "3", "--logdir", str(logdir), "--quiet"]) == 0
     return [{k: v for k, v in row.items() if k not in WALL_CLOCK_FIELDS} for row in read_metrics(logdir)]
@@ -62,26 +72,38 @@ def _close(a, b) -> bool:
     return a == b
 
 
+def records() -> list[dict]:
+    return json.loads(FIXTURE.read_text())["records"]
+
+
 @pytest.mark.parametrize("name", sorted(CASES))
 def test_a_seed_gives_the_recorded_metrics(name, tmp_path):
-    fixture = json.loads(FIXTURE.read_text())
-    expected = fixture["cases"][name]
     rows = run_case(name, tmp_path / name)
-    assert [r["iteration"] for r in rows] == [r["iteration"] for r in expected]
-    if fixture["cpu"] == cpu_signature():
-        assert rows == expected
-    else:  # another CPU type: the first iteration only, to rounding
-        first, recorded = rows[0], expected[0]
-        assert set(first) == set(recorded)
-        differ = {k: (first[k], recorded[k]) for k in recorded if not _close(first[k], recorded[k])}
-        assert not differ, differ
+    key = machine_key()
+    for record in records():
+        expected = record["cases"][name]
+        assert [r["iteration"] for r in rows] == [r["iteration"] for r in expected]
+        if {"cpu": record["cpu"], "blas": record["blas"]} == key:
+            assert rows == expected, f"not the numbers recorded on this machine type ({key})"
+        else:  # another CPU type or BLAS kernel: the first iteration only, to rounding
+            first, recorded = rows[0], expected[0]
+            assert set(first) == set(recorded)
+            differ = {k: (first[k], recorded[k]) for k in recorded if not _close(first[k], recorded[k])}
+            assert not differ, (record["cpu"], differ)
 
 
-if __name__ == "__main__" and sys.argv[1:] == ["--write"]:
+if __name__ == "__main__" and sys.argv[1:] in (["--write"], ["--compare"]):
     import tempfile
 
     with tempfile.TemporaryDirectory() as tmp:
         cases = {name: run_case(name, Path(tmp) / name) for name in sorted(CASES)}
-    FIXTURE.parent.mkdir(exist_ok=True)
-    FIXTURE.write_text(json.dumps({"cpu": cpu_signature(), "cases": cases}, indent=1) + "\n")
-    print(f"wrote {FIXTURE}")
+    key = machine_key()
+    if sys.argv[1] == "--compare":
+        for record in records():
+            exact = [name for name in sorted(CASES) if cases[name] == record["cases"][name]]
+            print(f"{record['cpu']}, BLAS {record['blas']}: {len(exact)} of {len(CASES)} cases bit-identical here "
+                  f"({key['cpu']}, BLAS {key['blas']}){': ' + ', '.join(exact) if exact else ''}")
+    else:
+        kept = [r for r in records() if {"cpu": r["cpu"], "blas": r["blas"]} != key] if FIXTURE.exists() else []
+        FIXTURE.write_text(json.dumps({"records": [*kept, {**key, "cases": cases}]}, indent=1) + "\n")
+        print(f"wrote {FIXTURE}: {len(kept) + 1} records")

@@ -8,6 +8,8 @@ the `meps_dist.executors` entry point (pyproject.toml), which names `make_ray_ex
 
 from __future__ import annotations
 
+import meps_dist  # noqa: F401 - first, so that it pins the BLAS kernel before numpy loads (meps_dist/_blas.py)
+
 
 def make_ray_executor(spec, run, say):
     """The executor of a run with executor = "ray": `run.workers` actors on the cluster at

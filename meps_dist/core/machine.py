@@ -1,13 +1,15 @@
 """What CPU a process runs on: recorded in config.json for the learner and every worker.
 
-A seed fixes a run on one CPU type, not across types (README, Reproducibility): MuJoCo and numpy
-take code paths of their own per instruction set, and round differently. A cluster whose workers
-differ in CPU type therefore gives numbers that depend on which worker ran which job; the trainer
-warns when it sees one.
+A seed fixes a run on one CPU type, and across types only as far as their code paths agree
+(README, Reproducibility): OpenBLAS picks its kernels per CPU (meps_dist/_blas.py pins one on
+x86-64, and "blas" says which kernel runs), and MuJoCo and libm may take paths of their own. A
+cluster whose workers differ in CPU type or BLAS kernel can therefore give numbers that depend on
+which worker ran which job; the trainer warns when it sees one.
 """
 
 from __future__ import annotations
 
+import ctypes
 import hashlib
 import platform
 from functools import lru_cache
@@ -34,12 +36,31 @@ def cpu_info() -> dict:
     model = model or platform.processor() or platform.machine()
     every = sorted(flags.split())
     digest = hashlib.sha256(" ".join(every).encode()).hexdigest()[:12]
-    return {"model": model, "flags": [f for f in NOTABLE_FLAGS if f in every], "signature": f"{model} / {digest}"}
+    return {"model": model, "flags": [f for f in NOTABLE_FLAGS if f in every], "signature": f"{model} / {digest}",
+            "blas": blas_kernel()}
+
+
+def blas_kernel() -> str | None:
+    """The kernel set numpy's OpenBLAS runs here ("Haswell", "SkylakeX", "Zen", ...), or None."""
+    try:
+        import numpy
+
+        libs = sorted((Path(numpy.__file__).parent.parent / "numpy.libs").glob("libscipy_openblas*.so*"))
+        for lib in libs:
+            dll = ctypes.CDLL(str(lib))  # the copy numpy loaded: dlopen hands back the same library
+            for name in ("scipy_openblas_get_corename64_", "scipy_openblas_get_corename", "openblas_get_corename"):
+                corename = getattr(dll, name, None)
+                if corename is not None:
+                    corename.restype = ctypes.c_char_p
+                    return corename().decode()
+    except (OSError, AttributeError, ImportError):
+        pass
+    return None
 
 
 def mixed_cpus(infos: list[dict]) -> str | None:
     """A warning when the workers' CPUs (cpu_info of each) are of more than one type, else None."""
-    kinds = sorted({info["signature"] for info in infos if info})
+    kinds = sorted({info["signature"] + (f", BLAS {info['blas']}" if info.get("blas") else "") for info in infos if info})
     if len(kinds) < 2:
         return None
     return (f"meps-dist: warning: the workers run on {len(kinds)} CPU types ({'; '.join(kinds)}). A seed gives the "
