@@ -54,68 +54,88 @@ def two_hosts():
             subprocess.run(["ip", "netns", "del", name], capture_output=True, timeout=30)
 
 
-def test_training_survives_losing_a_worker_host(two_hosts, tmp_path):
-    hosts, addresses = two_hosts
-    in_a, in_b = ["ip", "netns", "exec", hosts["a"]], ["ip", "netns", "exec", hosts["b"]]
-    env = token_env(token_file(tmp_path))
-    port = free_port()
-    head_address = f"{addresses['a']}:{port}"
-    procs = []
-    try:
-        head = start_ray(
-            ["--head", f"--node-ip-address={addresses['a']}", f"--port={port}", "--num-cpus=2",
-             "--include-dashboard=false", f"--temp-dir=/tmp/meps-mh-a-{port}"],
-            env, tmp_path / "head.log", prefix=in_a,
-        )
-        procs.append(head)
-        worker_node = start_ray(
-            [f"--address={head_address}", f"--node-ip-address={addresses['b']}", "--num-cpus=2",
-             f"--temp-dir=/tmp/meps-mh-b-{port}"],
-            env, tmp_path / "worker.log", prefix=in_b,
-        )
-        procs.append(worker_node)
+class Cluster:
+    """Ray nodes and a meps-dist driver in the two hosts, token authentication on; `close` ends
+    exactly what it started (the driver by its process group, the nodes by stop_ray)."""
 
-        def two_nodes():
-            status = subprocess.run([*in_a, str(BIN / "ray"), "status", f"--address={head_address}"],
-                                    env=env, capture_output=True, text=True, timeout=60)
-            return status.returncode == 0 and status.stdout.count("node_") >= 2 and "4.0 CPU" in status.stdout
+    def __init__(self, hosts, addresses, tmp_path):
+        self.addresses, self.tmp = addresses, tmp_path
+        self.ns = {side: ["ip", "netns", "exec", hosts[side]] for side in "ab"}
+        self.env = token_env(token_file(tmp_path))
+        self.port = free_port()
+        self.head_address = f"{addresses['a']}:{self.port}"
+        self.procs = []
+        self.logdir, self.driver_log = tmp_path / "run", tmp_path / "driver.log"
 
-        wait_for(two_nodes, 120, "a two-node cluster")
+    def node(self, side):
+        args = (["--head", f"--port={self.port}", "--include-dashboard=false"] if side == "a"
+                else [f"--address={self.head_address}"])
+        proc = start_ray([*args, f"--node-ip-address={self.addresses[side]}", "--num-cpus=2",
+                          f"--temp-dir=/tmp/meps-mh-{side}-{self.port}"],
+                         self.env, self.tmp / f"node-{side}.log", prefix=self.ns[side])
+        self.procs.append(proc)
+        return proc
 
-        logdir = tmp_path / "run"
-        with open(tmp_path / "driver.log", "w") as log:
-            driver = subprocess.Popen(
-                [*in_a, str(BIN / "meps-dist"), "train", "--algo", "meps", "--env", "Swimmer-v5",
-                 "--iterations", str(ITERATIONS), *sum((["--set", o] for o in OVERRIDES), []),
+    def train(self, iterations):
+        with open(self.driver_log, "w") as log:
+            self.driver = subprocess.Popen(
+                [*self.ns["a"], str(BIN / "meps-dist"), "train", "--algo", "meps", "--env", "Swimmer-v5",
+                 "--iterations", str(iterations), *sum((["--set", o] for o in OVERRIDES), []),
                  "--set", "noise_table_size=200000", "--executor", "ray", "--workers", "4",
-                 "--ray-address", head_address, "--logdir", str(logdir)],
-                env=env, stdout=log, stderr=subprocess.STDOUT, start_new_session=True,
+                 "--ray-address", self.head_address, "--logdir", str(self.logdir)],
+                env=self.env, stdout=log, stderr=subprocess.STDOUT, start_new_session=True,
             )
-        procs.append(driver)
-        wait_for(lambda: (logdir / "metrics.jsonl").exists() and len(read_metrics(logdir)) >= 2, 300, "two iterations", 0.2)
-        stop_ray(worker_node, grace_s=0)  # SIGKILL host B's whole Ray process group mid-run
-        assert len(read_metrics(logdir)) < ITERATIONS, "the run ended before host B was killed"
-        assert driver.wait(timeout=600) == 0, (tmp_path / "driver.log").read_text()[-4000:]
-    finally:
-        for proc in reversed(procs):
-            if proc.args[-1:] and "meps-dist" in " ".join(map(str, proc.args)):
+        self.procs.append(self.driver)
+
+    def wait_for_rows(self, rows):
+        wait_for(lambda: (self.logdir / "metrics.jsonl").exists() and len(read_metrics(self.logdir)) >= rows,
+                 300, f"{rows} iterations", 0.2)
+
+    def finish(self):
+        assert self.driver.wait(timeout=600) == 0, self.driver_log.read_text()[-4000:]
+        return self.driver_log.read_text()
+
+    def close(self):
+        for proc in reversed(self.procs):
+            if proc is getattr(self, "driver", None):
                 if proc.poll() is None:
                     os.killpg(proc.pid, 9)
                     proc.wait(timeout=10)
             else:
                 stop_ray(proc)
 
-    out = (tmp_path / "driver.log").read_text()
+    def same_mu_as_serial(self, iterations):
+        reference = make_learner("meps", "Swimmer-v5", OVERRIDES, iterations=iterations)
+        train_rows(reference)
+        return np.array_equal(np.load(self.logdir / "policy_final.npz")["mu"], reference.strategy.mean)
+
+
+def test_training_survives_losing_a_worker_host(two_hosts, tmp_path):
+    hosts, addresses = two_hosts
+    cluster = Cluster(hosts, addresses, tmp_path)
+    try:
+        cluster.node("a")
+        worker_node = cluster.node("b")
+
+        def two_nodes():
+            status = subprocess.run([*cluster.ns["a"], str(BIN / "ray"), "status", f"--address={cluster.head_address}"],
+                                    env=cluster.env, capture_output=True, text=True, timeout=60)
+            return status.returncode == 0 and status.stdout.count("node_") >= 2 and "4.0 CPU" in status.stdout
+
+        wait_for(two_nodes, 120, "a two-node cluster")
+        cluster.train(ITERATIONS)
+        cluster.wait_for_rows(2)
+        stop_ray(worker_node, grace_s=0)  # SIGKILL host B's whole Ray process group mid-run
+        assert len(read_metrics(cluster.logdir)) < ITERATIONS, "the run ended before host B was killed"
+        out = cluster.finish()
+    finally:
+        cluster.close()
+
     assert f"{addresses['a']}, pid" in out and f"{addresses['b']}, pid" in out, out[:2000]
     lost = [line for line in out.splitlines() if " lost (" in line]
     assert len(lost) >= 2 and all(addresses["b"] in line for line in lost), out[-3000:]
-    rows = read_metrics(logdir)
-    assert [r["iteration"] for r in rows] == list(range(1, ITERATIONS + 1))
-
-    reference = make_learner("meps", "Swimmer-v5", OVERRIDES, iterations=ITERATIONS)
-    train_rows(reference)
-    policy = np.load(logdir / "policy_final.npz")
-    assert np.array_equal(policy["mu"], reference.strategy.mean)
+    assert [r["iteration"] for r in read_metrics(cluster.logdir)] == list(range(1, ITERATIONS + 1))
+    assert cluster.same_mu_as_serial(ITERATIONS)
 
 
 JOIN_ITERATIONS = 40
@@ -125,50 +145,19 @@ def test_a_worker_host_that_joins_mid_run_is_used_and_the_numbers_stay(two_hosts
     """--workers 4 on a head of 2 CPUs: 2 workers start, 2 wait; host B joins after two
     iterations, its workers start and take jobs, and mu is the serial executor's."""
     hosts, addresses = two_hosts
-    in_a, in_b = ["ip", "netns", "exec", hosts["a"]], ["ip", "netns", "exec", hosts["b"]]
-    env = token_env(token_file(tmp_path))
-    port = free_port()
-    head_address = f"{addresses['a']}:{port}"
-    procs = []
+    cluster = Cluster(hosts, addresses, tmp_path)
     try:
-        procs.append(start_ray(
-            ["--head", f"--node-ip-address={addresses['a']}", f"--port={port}", "--num-cpus=2",
-             "--include-dashboard=false", f"--temp-dir=/tmp/meps-mj-a-{port}"],
-            env, tmp_path / "head.log", prefix=in_a,
-        ))
-        logdir = tmp_path / "run"
-        with open(tmp_path / "driver.log", "w") as log:
-            driver = subprocess.Popen(
-                [*in_a, str(BIN / "meps-dist"), "train", "--algo", "meps", "--env", "Swimmer-v5",
-                 "--iterations", str(JOIN_ITERATIONS), *sum((["--set", o] for o in OVERRIDES), []),
-                 "--set", "noise_table_size=200000", "--executor", "ray", "--workers", "4",
-                 "--ray-address", head_address, "--logdir", str(logdir)],
-                env=env, stdout=log, stderr=subprocess.STDOUT, start_new_session=True,
-            )
-        procs.append(driver)
-        wait_for(lambda: (logdir / "metrics.jsonl").exists() and len(read_metrics(logdir)) >= 2, 300, "two iterations", 0.2)
-        procs.append(start_ray(
-            [f"--address={head_address}", f"--node-ip-address={addresses['b']}", "--num-cpus=2",
-             f"--temp-dir=/tmp/meps-mj-b-{port}"],
-            env, tmp_path / "worker.log", prefix=in_b,
-        ))
-        assert driver.wait(timeout=600) == 0, (tmp_path / "driver.log").read_text()[-4000:]
+        cluster.node("a")
+        cluster.train(JOIN_ITERATIONS)
+        cluster.wait_for_rows(2)
+        cluster.node("b")
+        out = cluster.finish().splitlines()
     finally:
-        for proc in reversed(procs):
-            if "meps-dist" in " ".join(map(str, proc.args)):
-                if proc.poll() is None:
-                    os.killpg(proc.pid, 9)
-                    proc.wait(timeout=10)
-            else:
-                stop_ray(proc)
+        cluster.close()
 
-    out = (tmp_path / "driver.log").read_text().splitlines()
     assert any("more than the cluster's 2 CPUs; using 2 workers now, the other 2 when nodes" in line for line in out), out
     joined = [n for n, line in enumerate(out) if f"{addresses['b']}, pid" in line and "started" in line]
     done = next(n for n, line in enumerate(out) if line.startswith("done:"))
     assert len(joined) == 2 and "4 workers now" in out[joined[-1]] and joined[-1] < done, out  # during the run
-    rows = read_metrics(logdir)
-    assert [r["iteration"] for r in rows] == list(range(1, JOIN_ITERATIONS + 1))
-    reference = make_learner("meps", "Swimmer-v5", OVERRIDES, iterations=JOIN_ITERATIONS)
-    train_rows(reference)
-    assert np.array_equal(np.load(logdir / "policy_final.npz")["mu"], reference.strategy.mean)
+    assert [r["iteration"] for r in read_metrics(cluster.logdir)] == list(range(1, JOIN_ITERATIONS + 1))
+    assert cluster.same_mu_as_serial(JOIN_ITERATIONS)
