@@ -126,7 +126,7 @@ def main(argv=None) -> int:
 
     same_rows, same_mu = strip(calm["rows"]) == strip(chaos["rows"]), bool(np.array_equal(calm["mu"], chaos["mu"]))
     summary = {
-        "command": "python experiments/chaos_soak.py " + " ".join(sys.argv[1:] if argv is None else argv),
+        "command": ("python experiments/chaos_soak.py " + " ".join(sys.argv[1:] if argv is None else argv)).strip(),
         "machine": {"cpu": cpu_info().get("model"), "cores": os.cpu_count(), "python": platform.python_version()},
         "algo": args.algo, "env": args.env, "workers": args.workers, "N": args.n, "b": args.b,
         "iterations_planned": args.iterations, "kill_every_s": args.kill_every,

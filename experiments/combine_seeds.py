@@ -34,6 +34,13 @@ def load(paths: list[Path], machines: list[str]) -> dict[str, dict]:
     return runs
 
 
+def select(runs: dict[str, dict], task: str | None, labels: list[str]) -> dict[str, dict]:
+    """The runs of `task` (all where None) and `labels` (all where empty), in the labels' order."""
+    kept = {name: row for name, row in runs.items() if task in (None, row["task"]) and (not labels or row["label"] in labels)}
+    order = {label: i for i, label in enumerate(labels)}
+    return dict(sorted(kept.items(), key=lambda item: order.get(item[1]["label"], len(order))))
+
+
 def markdown(runs: dict[str, dict], command: str) -> str:
     lines = [f"# Combined seeds\n\nWritten by `{command}`.\n",
              "| task | run | seed | final | best | steps | ran on |", "|---|---|---:|---:|---:|---:|---|"]
@@ -69,9 +76,12 @@ def main(argv=None) -> int:
     parser.add_argument("per_seed", nargs="+", type=Path, help="per_seed.csv files, earliest first")
     parser.add_argument("-o", "--out", type=Path, required=True, help="the markdown file to write")
     parser.add_argument("--machine", action="append", default=[], help="where each file's runs ran, in order")
+    parser.add_argument("--task", help="only this task")
+    parser.add_argument("--label", action="append", default=[],
+                        help="only these runs (per_seed.csv's label), the first compared with each other")
     args = parser.parse_args(argv)
     command = "python experiments/combine_seeds.py " + " ".join(sys.argv[1:] if argv is None else argv)
-    args.out.write_text(markdown(load(args.per_seed, args.machine), command))
+    args.out.write_text(markdown(select(load(args.per_seed, args.machine), args.task, args.label), command))
     print(args.out.read_text())
     return 0
 
