@@ -26,9 +26,10 @@ import threading
 import time
 from pathlib import Path
 
-import numpy as np
-
 os.environ.setdefault("RAY_ENABLE_WINDOWS_OR_OSX_CLUSTER", "0")  # a local cluster on loopback (DESIGN.md)
+
+import meps_dist  # noqa: E402,F401 - before numpy: the BLAS kernel pin (meps_dist/_blas.py)
+import numpy as np  # noqa: E402
 
 from meps_dist.core.machine import cpu_info  # noqa: E402
 from meps_dist.engine import run as run_module  # noqa: E402

@@ -72,7 +72,7 @@ def submit(head, *entrypoint, env=None, retry_no_agent=True):
 def job_entrypoints(head) -> list[str]:
     listed = subprocess.run([str(BIN / "python"), "-c", (
         "import json, sys; from ray.job_submission import JobSubmissionClient; "
-        "print(json.dumps([j.entrypoint for j in JobSubmissionClient(sys.argv[1]).list_jobs()]))"),
+        "print(json.dumps(sorted(j.entrypoint for j in JobSubmissionClient(sys.argv[1]).list_jobs())))"),
         head["dashboard"]], env=head["env"], capture_output=True, text=True, timeout=120)
     assert listed.returncode == 0, listed.stderr[-2000:]
     return json.loads(listed.stdout.strip().splitlines()[-1])
@@ -150,7 +150,7 @@ def test_train_joining_without_the_right_token_fails_fast_with_rays_reason(head,
                              "--logdir", str(logdir)], env=env, capture_output=True, text=True, timeout=120)
     elapsed = time.monotonic() - started
     assert joined.returncode == 2, joined.stdout[-2000:] + joined.stderr[-2000:]
-    assert "refused this process's authentication token" in joined.stderr, joined.stderr[-2000:]
+    assert "could not authenticate to the Ray cluster" in joined.stderr, joined.stderr[-2000:]
     assert "RAY_AUTH_TOKEN_PATH" in joined.stderr  # Ray's own how-to-fix, passed on
     assert elapsed < 60, f"{elapsed:.0f} s to refuse"  # about 3 s here with imports; bounded, not tight
     assert not (logdir / "metrics.jsonl").exists()

@@ -5,6 +5,7 @@ and the run must finish on A's workers with the mu of an undisturbed run. Namesp
 processes are removed afterwards, also on failure."""
 
 import os
+import signal
 import subprocess
 import uuid
 
@@ -138,26 +139,37 @@ def test_training_survives_losing_a_worker_host(two_hosts, tmp_path):
     assert cluster.same_mu_as_serial(ITERATIONS)
 
 
-JOIN_ITERATIONS = 40
+JOIN_ITERATIONS = 1000  # a ceiling: the run is stopped (SIGTERM) a few iterations after host B's workers start
 
 
 def test_a_worker_host_that_joins_mid_run_is_used_and_the_numbers_stay(two_hosts, tmp_path):
     """--workers 4 on a head of 2 CPUs: 2 workers start, 2 wait; host B joins after two
-    iterations, its workers start and take jobs, and mu is the serial executor's."""
+    iterations, its workers start and take jobs; the run is stopped 3 iterations later, and its mu
+    is the serial executor's after as many iterations."""
     hosts, addresses = two_hosts
     cluster = Cluster(hosts, addresses, tmp_path)
+
+    def joined():
+        lines = cluster.driver_log.read_text().splitlines()
+        return [line for line in lines if f"{addresses['b']}, pid" in line and "started" in line][1:]
+
     try:
         cluster.node("a")
         cluster.train(JOIN_ITERATIONS)
         cluster.wait_for_rows(2)
         cluster.node("b")
-        out = cluster.finish().splitlines()
+        wait_for(joined, 300, "host B's two workers", 0.5)
+        cluster.wait_for_rows(len(read_metrics(cluster.logdir)) + 3)
+        os.killpg(cluster.driver.pid, signal.SIGTERM)  # stops after the current iteration, saving policy_last.npz
+        assert cluster.driver.wait(timeout=300) == 143, cluster.driver_log.read_text()[-4000:]
+        out = cluster.driver_log.read_text().splitlines()
     finally:
         cluster.close()
 
     assert any("more than the cluster's 2 CPUs; using 2 workers now, the other 2 when nodes" in line for line in out), out
-    joined = [n for n, line in enumerate(out) if f"{addresses['b']}, pid" in line and "started" in line]
-    done = next(n for n, line in enumerate(out) if line.startswith("done:"))
-    assert len(joined) == 2 and "4 workers now" in out[joined[-1]] and joined[-1] < done, out  # during the run
-    assert [r["iteration"] for r in read_metrics(cluster.logdir)] == list(range(1, JOIN_ITERATIONS + 1))
-    assert cluster.same_mu_as_serial(JOIN_ITERATIONS)
+    assert "4 workers now" in joined()[-1]
+    rows = read_metrics(cluster.logdir)
+    assert [r["iteration"] for r in rows] == list(range(1, len(rows) + 1)) and len(rows) < JOIN_ITERATIONS
+    reference = make_learner("meps", "Swimmer-v5", OVERRIDES, iterations=len(rows))
+    train_rows(reference)
+    assert np.array_equal(np.load(cluster.logdir / "policy_last.npz")["mu"], reference.strategy.mean)

@@ -70,7 +70,7 @@ def connect(address: str | None, cpus: int) -> bool:
             ray.init(address=address, log_to_driver=False, configure_logging=False)
         except ray.exceptions.AuthenticationError as exc:
             raise MepsError(
-                f"the Ray cluster at {address!r} refused this process's authentication token: "
+                f"could not authenticate to the Ray cluster at {address!r} (no token here, or not the cluster's): "
                 f"{str(exc).rstrip('.')}. meps-dist passes Ray's token settings on unchanged "
                 f"(RAY_AUTH_MODE, RAY_AUTH_TOKEN, RAY_AUTH_TOKEN_PATH, ~/.ray/auth_token; README, On a Ray cluster)"
             ) from None

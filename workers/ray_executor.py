@@ -244,8 +244,9 @@ class RayExecutor(Executor):
         ready_slots = [s for s in self._slots if s.ready]
         idle = [s for s in ready_slots if self._in_flight(s) == 0]
         for slot in ready_slots:
+            # NOTE: one chunk at a time while jobs run alone, so that a death blames the job it ran
             while call.waiting() and self._in_flight(slot) < (
-                IN_FLIGHT_PER_WORKER if call.waiting() > MAX_CHUNK_JOBS * len(ready_slots) else 1
+                IN_FLIGHT_PER_WORKER if call.waiting() > MAX_CHUNK_JOBS * len(ready_slots) and not call.suspects else 1
             ):
                 share = math.ceil(call.waiting() / max(1, len(idle)))
                 if slot in idle:

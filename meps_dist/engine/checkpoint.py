@@ -60,19 +60,15 @@ def save_checkpoint(run_path: Path, learner: Learner, config: dict[str, Any], ke
     }
     path = folder / f"ckpt_{learner.counters.iteration:08d}.pkl"
     tmp = path.with_name(path.name + ".tmp")
-    with writing(run_path, f"{CHECKPOINT_DIR}/{path.name}"):
-        try:
-            with open(tmp, "wb") as fh:
-                pickle.dump(state, fh, protocol=pickle.HIGHEST_PROTOCOL)
-                fh.flush()
-                os.fsync(fh.fileno())
-            os.replace(tmp, path)
-        except OSError:
-            tmp.unlink(missing_ok=True)  # the previous checkpoints are untouched
-            raise
-    _fsync_dir(folder)
-    for old in checkpoint_files(run_path)[keep:]:
-        old.unlink(missing_ok=True)
+    with writing(run_path, f"{CHECKPOINT_DIR}/{path.name}", tmp):  # the previous checkpoints are untouched
+        with open(tmp, "wb") as fh:
+            pickle.dump(state, fh, protocol=pickle.HIGHEST_PROTOCOL)
+            fh.flush()
+            os.fsync(fh.fileno())
+        os.replace(tmp, path)
+        _fsync_dir(folder)
+        for old in checkpoint_files(run_path)[keep:]:
+            old.unlink(missing_ok=True)
     return path
 
 

@@ -278,7 +278,8 @@ class Learner:
             "learner_s": (t_ask - t_start) + (t_end - t_rollouts),
             "steps_per_s": steps / iteration_s if iteration_s > 0 else None,
             # the share of worker time spent waiting while the rollouts of this iteration ran
-            "idle_fraction": 1.0 - (executor.busy_s - busy0) / (executor.workers * (t_rollouts - t_ask))
+            # (workers as the executor counts them at the end: clamped where workers came or went)
+            "idle_fraction": min(1.0, max(0.0, 1.0 - (executor.busy_s - busy0) / (max(executor.workers, 1) * (t_rollouts - t_ask))))
             if t_rollouts > t_ask
             else None,
             "bytes_sent": executor.bytes_sent - sent0,

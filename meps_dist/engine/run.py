@@ -24,7 +24,7 @@ from meps_dist.engine.checkpoint import checkpoint_files, load_latest_checkpoint
 from meps_dist.engine.configure import resolve, resolved_config, run_json
 from meps_dist.engine.executor import WorkerSpec, make_executor
 from meps_dist.engine.learner import Learner
-from meps_dist.engine.run_dir import METRICS, POLICY_FINAL, POLICY_LAST, RunDir, default_logdir
+from meps_dist.engine.run_dir import METRICS, POLICY_FINAL, POLICY_LAST, RunDir, default_logdir, writing
 from meps_dist.errors import LogdirError, MepsError
 from meps_dist.observe.tensorboard import TensorBoardWriter
 
@@ -177,7 +177,8 @@ class _Training:
 
     def on_metrics(self, row: dict) -> None:
         self.run_dir.append_metrics(row)
-        self.tensorboard.scalars(row, row["timesteps"])
+        with writing(self.run_dir.path, "the TensorBoard events"):  # its writer thread's error comes back here
+            self.tensorboard.scalars(row, row["timesteps"])
         self.rows.append(row)
         if self.on_row is not None:
             self.on_row(row)
@@ -227,8 +228,8 @@ class _Training:
         except LogdirError as exc:
             newest = checkpoint_files(self.run_dir.path)
             fallback = f"the newest checkpoint is {newest[0].name}" if newest else "there is no checkpoint to resume from"
-            self.say(f"meps-dist: the run stopped after iteration {iteration}, and its stop checkpoint could not be "
-                     f"written ({exc.__cause__ or exc}); {fallback}")
+            self.say(f"meps-dist: the run stopped after iteration {iteration}, and its stop checkpoint or {POLICY_LAST} "
+                     f"could not be written ({exc.__cause__ or exc}); {fallback}")
             return
         self.say(f"meps-dist: the run stopped after iteration {iteration}; metrics, checkpoint and {POLICY_LAST} "
                  f"are in {self.run_dir.path}")

@@ -75,16 +75,21 @@ def _json_safe(value: Any) -> Any:
 
 
 @contextlib.contextmanager
-def writing(run_path: Path, what: str):
-    """An OSError while writing a run's files (a full disk, lost permissions) becomes a
-    LogdirError that says what to do; whatever was renamed into place before stays intact."""
+def writing(run_path: Path, what: str, tmp: Path | None = None):
+    """An OSError while writing a run's files (a full disk, lost permissions, a failing disk)
+    becomes a LogdirError that says what to do, and `tmp`, a half-written file, goes; whatever was
+    renamed into place before stays intact."""
     try:
         yield
     except OSError as exc:
-        cause = "the disk is full" if exc.errno in (errno.ENOSPC, errno.EDQUOT) else "the logdir is not writable"
+        if tmp is not None:
+            with contextlib.suppress(OSError):
+                tmp.unlink(missing_ok=True)
+        full = exc.errno in (errno.ENOSPC, errno.EDQUOT)
         raise LogdirError(
-            f"cannot write {what} in {str(run_path)!r} ({exc.strerror or exc}): {cause}. The checkpoints written "
-            f"before stay loadable: free space (or fix the permissions), then `meps-dist train --resume {run_path}`"
+            f"cannot write {what} in {str(run_path)!r} ({exc.strerror or exc}){': the disk is full' if full else ''}. "
+            f"The checkpoints written before stay loadable: {'free space' if full else 'fix the disk or its permissions'}, "
+            f"then `meps-dist train --resume {run_path}`"
         ) from exc
 
 
@@ -229,13 +234,14 @@ class RunDir:
             if row.get("iteration", 0) <= last_iteration:
                 kept.append(line)
         tmp = path.with_name(path.name + ".tmp")
-        tmp.write_text("".join(line + "\n" for line in kept), encoding="utf-8")
-        os.replace(tmp, path)
+        with writing(self.path, METRICS, tmp):
+            tmp.write_text("".join(line + "\n" for line in kept), encoding="utf-8")
+            os.replace(tmp, path)
         return len(kept)
 
     def write_config(self, config: dict[str, Any]) -> None:
         tmp = self.path / (CONFIG + ".tmp")
-        with writing(self.path, CONFIG):
+        with writing(self.path, CONFIG, tmp):
             tmp.write_text(json.dumps(_json_safe(config), indent=2) + "\n")
             os.replace(tmp, self.path / CONFIG)
 
@@ -246,7 +252,7 @@ class RunDir:
             target.unlink(missing_ok=True)
             return
         tmp = target.with_name(FINAL_EVAL + ".tmp")
-        with writing(self.path, FINAL_EVAL):
+        with writing(self.path, FINAL_EVAL, tmp):
             tmp.write_text(json.dumps(_json_safe(result), indent=2) + "\n")
             os.replace(tmp, target)
 
@@ -258,9 +264,11 @@ class RunDir:
             self._metrics.flush()
 
     def sync_metrics(self) -> None:
-        """On disk before a checkpoint is: a checkpoint of iteration k never outlives rows <= k."""
+        """On disk before a checkpoint is: a checkpoint of iteration k never outlives rows <= k
+        (a row whose write failed is flushed again here, and fails again: no checkpoint then)."""
         if self._metrics is not None:
             with writing(self.path, METRICS):
+                self._metrics.flush()
                 os.fsync(self._metrics.fileno())
 
     def save_policy(self, name: str, mu, obs_mean, obs_std, env_id: str, algo: str) -> Path:
@@ -272,6 +280,8 @@ class RunDir:
     def close(self) -> None:
         if self._metrics is not None:
             try:
+                self._metrics.flush()
+                os.fsync(self._metrics.fileno())  # before the final checkpoint, as before every other
                 self._metrics.close()
             except OSError:
                 pass  # NOTE: its flush failed already (reported there); a torn last line is dropped on resume
