@@ -295,7 +295,8 @@ class _Call:
 
     def on_chunk(self, chunk: list[RolloutJob], value) -> None:
         if value is None:  # the worker died: its jobs run again, each alone
-            for job in chunk if len(chunk) == 1 else ():  # only a death alone counts against a job
+            if len(chunk) == 1:  # only a death alone counts against a job
+                job = chunk[0]
                 self.attempts[job.job_id] = self.attempts.get(job.job_id, 0) + 1
                 if self.attempts[job.job_id] >= MAX_ATTEMPTS_PER_JOB:
                     raise RolloutError(

@@ -279,13 +279,13 @@ class RunDir:
 
     def close(self) -> None:
         if self._metrics is not None:
-            try:
-                self._metrics.flush()
-                os.fsync(self._metrics.fileno())  # before the final checkpoint, as before every other
-                self._metrics.close()
-            except OSError:
-                pass  # NOTE: its flush failed already (reported there); a torn last line is dropped on resume
-            self._metrics = None
+            metrics, self._metrics = self._metrics, None
+            # NOTE: a flush that fails here failed already (reported there); a torn last line is dropped on resume
+            with contextlib.suppress(OSError):
+                metrics.flush()
+                os.fsync(metrics.fileno())  # before the final checkpoint, as before every other
+            with contextlib.suppress(OSError):
+                metrics.close()  # the handle goes whatever the disk says
 
 
 def read_metrics(path: str | Path) -> list[dict[str, Any]]:
