@@ -18,7 +18,7 @@ COPY pyproject.toml README.md ./
 COPY meps_dist ./meps_dist
 COPY workers ./workers
 COPY meps_dist_cli ./meps_dist_cli
-RUN pip install --no-cache-dir . "ray[default]==${RAY_VERSION}"
+RUN pip install --no-cache-dir . "ray[default,tune]==${RAY_VERSION}"
 
 ENV MUJOCO_GL=egl
 # Token authentication on every node (README, On a Ray cluster): `ray start` refuses to run

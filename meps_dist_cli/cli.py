@@ -1,5 +1,5 @@
 """The `meps-dist` command line: parses and dispatches. train (train.py), eval, plot, bench
-(bench.py), sweep (sweep/), report (report.py), presets."""
+(bench.py), sweep and tune (sweep/), report (report.py), presets."""
 
 from __future__ import annotations
 
@@ -48,6 +48,7 @@ def build_parser() -> argparse.ArgumentParser:
 
     bench.add_parser(sub)
     sweep.add_parser(sub)
+    sweep.add_tune_parser(sub)
     report.add_parser(sub)
     presets = sub.add_parser("presets", help="list hyperparameter presets", description="List the hyperparameter presets by algorithm and task.")
     presets.add_argument("--algo", choices=list(ALGORITHMS), default=None, help="only this algorithm")
@@ -112,6 +113,7 @@ COMMANDS = {
     "plot": cmd_plot,
     "bench": bench.cmd_bench,
     "sweep": sweep.cmd_sweep,
+    "tune": sweep.cmd_tune,
     "report": report.cmd_report,
     "presets": cmd_presets,
 }

@@ -27,7 +27,9 @@ def test_dockerfile_installs_this_package_with_a_ray_pin_inside_the_project_rang
     assert tuple(map(int, python.split("."))) >= (3, 11)
     for package in (p.rstrip("*") for p in PYPROJECT["tool"]["setuptools"]["packages"]["find"]["include"]):
         assert re.search(rf"^COPY {package} ", DOCKERFILE, re.M), f"the image lacks the package {package}"
-    assert re.search(r'^RUN pip install .* \. "ray\[default\]==\$\{RAY_VERSION\}"', DOCKERFILE, re.M)
+    # the extras pyproject asks of Ray (tune: sweeps and searches), pinned to the tested version
+    extras = ",".join(sorted(ray_req.extras))
+    assert re.search(rf'^RUN pip install .* \. "ray\[{extras}\]==\$\{{RAY_VERSION\}}"', DOCKERFILE, re.M), extras
 
 
 def test_compose_runs_a_head_and_two_workers_from_that_image():

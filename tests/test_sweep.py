@@ -170,6 +170,14 @@ def test_sweep_and_report_on_the_smoke_spec(tmp_path):
         assert rows[-1]["timesteps"] >= run.timesteps > rows[-2]["timesteps"]
         assert (run.logdir / "policy_final.npz").exists() and (run.logdir / "final_eval.json").exists()
     assert "resuming" in (short.logdir / "train.log").read_text()
+    # a Tune trial trains a run exactly as `meps-dist train` does: the same seed, the same numbers
+    plain = tmp_path / "plain"
+    alone = subprocess.run([*CLI, "train", *runs[1].train_args()[:-2], "--logdir", str(plain), "--quiet"],
+                           capture_output=True, text=True, timeout=300, cwd=REPO, env=ray_env())
+    assert alone.returncode == 0, alone.stderr
+    assert [r["train_return_mean"] for r in read_metrics(plain)] == [r["train_return_mean"] for r in read_metrics(runs[1].logdir)]
+    swept, trained = np.load(runs[1].logdir / "policy_final.npz"), np.load(plain / "policy_final.npz")
+    assert all(np.array_equal(swept[k], trained[k]) for k in ("mu", "obs_mean", "obs_std")), list(swept.keys())
 
     again = cli("sweep", str(SPECS / "smoke.toml"), "--root", str(root))
     assert again.returncode == 0 and "4 finished, 0 to run" in again.stdout
@@ -298,31 +306,37 @@ def test_time_left_is_measured_per_task_and_algorithm_and_names_the_tasks_not_ti
     assert time_left([("Ant-v5", "meps", 3_000_000)], ant, 2) == "about 25 min left at this sweep's pace"
 
 
-def test_a_run_another_process_finished_meanwhile_is_kept_not_retrained(tmp_path, monkeypatch):
-    """The sweep looks at every run's state when it starts; a run that another process (a sweep of
-    a spec that includes it, say) finishes before this sweep reaches it must not be retrained with
-    --overwrite, which would delete the finished run."""
-    import meps_dist_cli.sweep.runner as sweep_module
+def test_a_trial_looks_at_its_run_directory_again_when_it_starts(tmp_path, monkeypatch):
+    """The sweep looks at every run's state when it starts, but Tune starts a trial later: a run
+    that another process (a sweep of a spec that includes it, say) finished or holds meanwhile must
+    not be retrained with --overwrite, which would delete the finished run; after the sweep's stop
+    signal a trial starts nothing."""
+    from meps_dist_cli.sweep import trials
 
     spec_file = tmp_path / "two.toml"
-    spec_file.write_text('name = "two"\nseeds = [1, 2]\n[budget]\n"meps_dist/LinearTarget-v0" = 1000\n[[runs]]\nalgo = "ars"\n')
-    spec = load_spec(spec_file)
-    looked: list[str] = []
-
-    def status(run):  # not started when the sweep starts, finished by someone else when it gets there
-        looked.append(run.name)
-        return "new" if looked.count(run.name) == 1 else "finished"
+    spec_file.write_text('name = "two"\nseeds = [1]\n[budget]\n"meps_dist/LinearTarget-v0" = 1000\n[[runs]]\nalgo = "ars"\n')
+    (run,) = load_spec(spec_file).runs(tmp_path / "runs")
 
     def no_train(*args, **kwargs):
-        raise AssertionError(f"the sweep started a run it should have left alone: {args}")
+        raise AssertionError(f"the trial trained a run it should have left alone: {args}")
 
-    monkeypatch.setattr(sweep_module, "run_status", status)
-    monkeypatch.setattr(sweep_module, "_cluster", lambda address, say: ("127.0.0.1:1", 2, False))
-    monkeypatch.setattr(sweep_module.subprocess, "Popen", no_train)
-    said: list[str] = []
-    assert sweep_module.sweep(spec, tmp_path / "runs", say=said.append) == 0
-    kept = [line for line in said if line.startswith("finished  ") and "by another process" in line]
-    assert len(kept) == 2, said
+    import meps_dist.engine.run as engine
+
+    monkeypatch.setattr(engine, "train", no_train)
+    stop = tmp_path / "stop"
+    stop.touch()
+    assert trials.train_run(run, 1, str(stop)) == {"outcome": trials.NOT_STARTED}
+    stop.unlink()
+    monkeypatch.setattr(trials, "run_status", lambda r: "finished")
+    assert trials.train_run(run, 1, str(stop)) == {"outcome": trials.FINISHED_ELSEWHERE}
+    held = RunDir(run.logdir)
+    run.logdir.mkdir(parents=True)
+    held.lock()
+    try:
+        outcome = trials.train_run(run, 1, str(stop))
+    finally:
+        held.unlock()
+    assert outcome["outcome"] == trials.BUSY and outcome["holder"].startswith(f"pid {os.getpid()} on ")
 
 
 def test_a_runs_status_is_read_from_its_run_directory(tmp_path):
@@ -352,3 +366,72 @@ def test_a_runs_status_is_read_from_its_run_directory(tmp_path):
     with open(run.logdir / "metrics.jsonl", "a") as fh:
         fh.write(json.dumps({"iteration": 4, "timesteps": 1040}) + "\n")
     assert run_status(run) == "finished"
+
+
+TINY_SEARCH = '''name = "tiny"
+seeds = [1]
+[budget]
+"meps_dist/LinearTarget-v0" = 4000
+[[runs]]
+algo = "meps"
+set = { n_directions = 2, top_b = 2, n_draws = 1, noise_table_size = 100000, checkpoint_every = 2 }
+[search]
+alpha = { log_uniform = [0.001, 1.0] }
+lr = { choice = [0.01, 0.05] }
+[tune]
+samples = 4
+grace_timesteps = 1000
+reduction_factor = 2
+'''
+
+
+def test_tune_searches_with_asha_and_writes_the_best_as_a_command_and_a_spec(tmp_path):
+    spec = tmp_path / "tiny.toml"
+    spec.write_text(TINY_SEARCH)
+    root, out = tmp_path / "runs", tmp_path / "out"
+    done = cli("tune", str(spec), "--root", str(root), "-o", str(out))
+    assert done.returncode == 0, done.stdout[-3000:] + done.stderr[-3000:]
+    rows = list(csv.DictReader(open(out / "results.csv")))
+    assert len(rows) == 4 and {r["trial"] for r in rows} == {"0", "1", "2", "3"}
+    for row in rows:  # each trial a real run with its drawn values, which its config.json holds
+        config = json.loads((root / "tiny" / row["run"] / "config.json").read_text())
+        assert config["algo"]["alpha"] == float(row["alpha"]) and config["algo"]["lr"] == float(row["lr"])
+        assert 0.001 <= float(row["alpha"]) <= 1.0 and row["lr"] in ("0.01", "0.05")
+        evals = [r["eval_return"] for r in read_metrics(root / "tiny" / row["run"]) if r["eval_return"] is not None]
+        assert float(row["final"]) == pytest.approx(np.mean(evals[-10:]), rel=1e-12)
+        assert (row["finished"] == "True") == (int(row["timesteps"]) >= 4000)
+    finished = [r for r in rows if r["finished"] == "True"]
+    best = max(finished, key=lambda r: float(r["final"]))
+    assert f"tune: best: trial {best['trial']}, final eval return {float(best['final']):,.1f}:" in done.stdout
+    command = next(line.strip() for line in done.stdout.splitlines() if line.strip().startswith("meps-dist train "))
+    assert command.endswith(f"--set alpha={best['alpha']} --set lr={best['lr']}"), command
+    # best.toml is a spec that runs the best configuration on 5 seeds
+    again = load_spec(out / "best.toml")
+    (entry,) = again.entries
+    assert again.seeds == [1, 2, 3, 4, 5] and entry["set"]["alpha"] == float(best["alpha"]) and entry["set"]["n_draws"] == 1
+    # a rerun draws the same configurations and reads the finished trials back instead of training them
+    rerun = cli("tune", str(spec), "--root", str(root), "-o", str(out))
+    assert rerun.returncode == 0, rerun.stdout[-3000:] + rerun.stderr[-3000:]
+    assert sum(f"({'finished'})" in line for line in rerun.stdout.splitlines() if line.startswith("start ")) == len(finished)
+
+
+@pytest.mark.parametrize("change, message", [
+    ('seeds = [1, 2]', "one task and one seed"),
+    ('[search]\nalpha = { log_uniform = [0.0, 1.0] }', "0 < low < high"),
+    ('[search]\nnot_a_key = { uniform = [0.0, 1.0] }', "not_a_key"),
+    ('[search]\nalpha = { normal = [0.0, 1.0] }', "log_uniform"),
+    ('[tune]\nsamples = 0', "integer >= 1"),
+])
+def test_tune_refuses_a_bad_search_before_anything_runs(tmp_path, change, message):
+    text = TINY_SEARCH
+    key = change.split("\n")[-1].split(" = ")[0]
+    lines = [line for line in text.splitlines() if not line.startswith(key + " =") and not line.startswith("seeds")]
+    head = change if change.startswith("seeds") else "seeds = [1]"
+    body = "\n".join(lines).replace("[search]", change if change.startswith("[search]") else "[search]")
+    if change.startswith("[tune]"):
+        body = body.replace("[tune]", change)
+    spec = tmp_path / "bad.toml"
+    spec.write_text(head + "\n" + body + "\n")
+    done = cli("tune", str(spec), "--root", str(tmp_path / "runs"))
+    assert done.returncode == 2 and message in done.stderr, done.stdout[-2000:] + done.stderr[-2000:]
+    assert "Ray cluster" not in done.stdout and not (tmp_path / "runs").exists()

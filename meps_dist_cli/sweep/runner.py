@@ -1,179 +1,182 @@
-"""The sweep runner: every selected run of a spec as a `meps-dist train` child process on one Ray
-cluster, as many at once as its CPUs allow.
+"""The sweep runner: every selected run of a spec as a Ray Tune trial on one Ray cluster.
 
-Each run is a child process `meps-dist train --executor ray --workers W --ray-address ADDR`,
-logging to LOGDIR/train.log. A run whose logdir another process holds (its lock) is left alone; a
-signal stops the running runs (they checkpoint) and starts no more; a rerun resumes.
+Tune schedules the trials: each asks for a placement group of the run's rollout workers (one CPU
+each) and a CPU-less bundle on the driver's node for its learner (trials.py), so a cluster of any
+size is packed with as many runs as fit, and at most --max-concurrent run at once. What to run is
+still decided from the run directories (status.py): finished runs are skipped, interrupted ones
+resume from their checkpoint, so a rerun continues a sweep and Tune keeps no state of its own.
+
+A signal (Ctrl-C, SIGTERM) creates the sweep's stop file: each running trial stops after its
+current iteration and checkpoints, and no other starts; a second signal stops at once (the last
+checkpoint of each run stands).
 """
 
 from __future__ import annotations
 
+import dataclasses
 import fnmatch
 import os
+import shutil
 import signal
-import subprocess
-import sys
+import tempfile
 import time
-from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Callable, Sequence
 
+from meps_dist_cli.sweep import trials
 from meps_dist_cli.sweep.spec import RunSpec, Spec
 from meps_dist_cli.sweep.status import config_drift, format_row, run_status, run_summary, summary_table, time_left
 from meps_dist.errors import ConfigError, MepsError
 
-CLI = [sys.executable, "-m", "meps_dist_cli.cli"]
+# Tune's own console output and result files are not the sweep's: the run directories are.
+TUNE_ENV = {"TUNE_DISABLE_AUTO_CALLBACK_LOGGERS": "1", "TUNE_DISABLE_SIGINT_HANDLER": "1", "RAY_AIR_NEW_OUTPUT": "0",
+            "TUNE_DISABLE_STRICT_METRIC_CHECKING": "1",
+            "TUNE_WARN_EXCESSIVE_EXPERIMENT_CHECKPOINT_SYNC_THRESHOLD_S": "100000"}
 
 
-def _cluster(address: str | None, say: Callable[[str], None]) -> tuple[str, int, bool]:
+def _cluster(address: str | None, say: Callable[[str], None], what: str = "sweep") -> tuple[str, int, bool]:
     """(address, CPUs, started here): join `address`/RAY_ADDRESS, else start a local cluster."""
     from workers.cluster import connect
 
+    os.environ.update(TUNE_ENV)  # before a local cluster starts, so that its processes inherit them
     started = connect(address, os.cpu_count() or 1)
     import ray
 
     cpus = int(ray.cluster_resources().get("CPU", 0))
     gcs = ray.get_runtime_context().gcs_address
-    say(f"sweep: Ray cluster at {gcs} with {cpus} CPUs ({'started here' if started else 'joined'})")
+    say(f"{what}: Ray cluster at {gcs} with {cpus} CPUs ({'started here' if started else 'joined'})")
     return gcs, cpus, started
 
 
-@dataclass
-class _Running:
-    run: RunSpec
-    process: subprocess.Popen
-    log: Any
-    started: float
-    status: str
-    start_steps: int = 0
-    signalled: bool = False
+def trial_resources(workers: int):
+    """A trial's placement group: its learner on this (the driver's) node without a CPU of its own,
+    as `meps-dist train`'s learner takes none, and one CPU per rollout worker, anywhere."""
+    import ray
+    from ray import tune
+
+    node = f"node:{ray.util.get_node_ip_address()}"
+    return tune.PlacementGroupFactory([{node: 0.001}] + [{"CPU": 1}] * workers, strategy="PACK")
 
 
-@dataclass
-class _Sweep:
-    """The runs still to do, the child processes training them and what became of the others."""
+class StopFile:
+    """The file whose existence tells a sweep's trials to stop between iterations (they may run
+    in other processes; all on this node), and the signal handlers that create it."""
 
-    spec: Spec
-    todo: list[RunSpec]
-    statuses: dict[Path, str]  # each run's state when the sweep started
-    gcs: str
-    workers_per_run: int
-    concurrent: int
-    say: Callable[[str], None]
-    pending: list[RunSpec] = field(default_factory=list)
-    running: dict[int, _Running] = field(default_factory=dict)
-    done: list[str] = field(default_factory=list)
-    failed: list[str] = field(default_factory=list)
-    busy: list[str] = field(default_factory=list)
-    stop: list[int] = field(default_factory=list)  # the signals received
-    timed: dict[tuple[str, str], list[float]] = field(default_factory=dict)  # (task, algo) -> [wall s, steps] here
-    env: dict[str, str] = field(default_factory=dict)
+    def __init__(self, say: Callable[[str], None], what: str = "sweep"):
+        self.dir = tempfile.mkdtemp(prefix="meps-dist-sweep-")
+        self.path = os.path.join(self.dir, "stop")
+        self.signals: list[int] = []
+        self.say, self.what = say, what
+        self._previous: dict = {}
 
-    def __post_init__(self) -> None:
-        self.pending = list(self.todo)
-        self.env = dict(os.environ)
-        self.env.pop("RAY_ADDRESS", None)  # the children join through --ray-address
+    def __enter__(self) -> "StopFile":
+        self._previous = {sig: signal.signal(sig, self.on_signal) for sig in (signal.SIGINT, signal.SIGTERM)}
+        return self
 
-    def run(self) -> None:
-        """Start runs as slots free up until none is left, or after a signal until the running ones end."""
-        previous = {sig: signal.signal(sig, self.on_signal) for sig in (signal.SIGINT, signal.SIGTERM)}
-        try:
-            while (self.pending and not self.stop) or self.running:  # after a signal: wait for the running runs
-                while self.pending and len(self.running) < self.concurrent and not self.stop:
-                    self.start(self.pending.pop(0))
-                time.sleep(0.5)
-                self.reap()
-        finally:
-            for sig, handler in previous.items():
-                signal.signal(sig, handler)
-            for job in self.running.values():  # only on an exception here: end the children we started
-                if job.process.poll() is None:
-                    job.process.terminate()
-                    job.process.wait(timeout=60)
-
-    def start(self, run: RunSpec) -> None:
-        """Start `run`'s training, unless another process trains it or finished it meanwhile."""
-        from meps_dist.engine.run_dir import lock_holder
-
-        holder = lock_holder(run.logdir)
-        if holder:  # another sweep or train has it (an included run, say): leave it be
-            self.busy.append(run.display)
-            self.say(f"busy      {run.display} ({holder} is training it; left alone)")
-            return
-        status = run_status(run)
-        if status == "finished":  # another process finished it since the sweep looked: keep it
-            self.done.append(run.display)
-            self.say(f"finished  {run.display} (by another process since this sweep started; left alone)")
-            return
-        run.logdir.mkdir(parents=True, exist_ok=True)
-        start_steps = 0
-        if status in ("resume", "extend"):
-            args = ["train", "--resume", str(run.logdir), "--timesteps", str(run.timesteps)]
-            start_steps = run_summary(run)["timesteps"]
-        else:
-            args = ["train", *run.train_args(), "--overwrite"]
-        args += ["--executor", "ray", "--workers", str(self.workers_per_run), "--ray-address", self.gcs, "--quiet"]
-        log = open(run.logdir / "train.log", "a")
-        log.write(f"\n# {time.strftime('%Y-%m-%d %H:%M:%S')} sweep {self.spec.name}: meps-dist {' '.join(args)}\n")
-        log.flush()
-        process = subprocess.Popen(CLI + args, stdout=log, stderr=subprocess.STDOUT, env=self.env, start_new_session=True)
-        self.running[process.pid] = _Running(run, process, log, time.monotonic(), status, start_steps)
-        self.say(f"start     {run.display} ({status})")
-
-    def reap(self) -> None:
-        """Report the children that ended (and what is left after each); signal any started as a signal came."""
-        for pid, job in list(self.running.items()):
-            rc = job.process.poll()
-            if rc is None:
-                if self.stop and not job.signalled:  # started as the signal came
-                    job.process.send_signal(signal.SIGTERM)
-                    job.signalled = True
-                continue
-            job.log.close()
-            del self.running[pid]
-            self.ended(job, rc)
-            if not self.stop and (self.pending or self.running):
-                self.say(self.progress())
-
-    def ended(self, job: _Running, rc: int) -> None:
-        info = run_summary(job.run)
-        seconds = time.monotonic() - job.started
-        if rc == 0:
-            self.done.append(job.run.display)
-            self.say(format_row(job.run, "done", info, seconds))
-            if info["timesteps"] > job.start_steps:  # the pace: total seconds over total steps
-                total = self.timed.setdefault((job.run.env_id, job.run.algo), [0.0, 0])
-                total[0] += seconds
-                total[1] += info["timesteps"] - job.start_steps
-        elif self.stop:
-            self.say(format_row(job.run, "stopped", info, seconds))
-        else:
-            self.failed.append(job.run.display)
-            log = job.run.logdir / "train.log"
-            tail = log.read_text().strip().splitlines()[-3:]
-            self.say(format_row(job.run, "failed", info, seconds) + f"  (exit {rc}; {log}: " + " / ".join(tail) + ")")
+    def __exit__(self, *exc) -> None:
+        for sig, handler in self._previous.items():
+            signal.signal(sig, handler)
+        shutil.rmtree(self.dir, ignore_errors=True)
 
     def on_signal(self, signum, _frame) -> None:
-        if not self.stop:
-            self.say(f"sweep: {signal.Signals(signum).name}: stopping the running runs (they checkpoint); rerun the same "
-                     f"command to resume")
-        self.stop.append(signum)
-        for job in self.running.values():
-            if job.process.poll() is None and not job.signalled:
-                job.process.send_signal(signal.SIGTERM)
-                job.signalled = True
+        if self.signals:  # a second signal: stop now; each run's last checkpoint stands
+            raise KeyboardInterrupt
+        self.signals.append(signum)
+        self.say(f"{self.what}: {signal.Signals(signum).name}: stopping the running runs (they checkpoint); rerun the "
+                 f"same command to resume")
+        open(self.path, "w").close()
+
+    @property
+    def set(self) -> bool:
+        return bool(self.signals)
+
+
+def tune_storage() -> str:
+    """Where Tune keeps its experiment state: a scratch directory (the run directories are the record)."""
+    return tempfile.mkdtemp(prefix="meps-dist-tune-")
+
+
+class _Reporter:
+    """The sweep's lines as trials start and end, its pace, and its stop rule: once a signal came
+    and no trial trains any more, the pending trials are dropped, not started."""
+
+    def __init__(self, todo: list[RunSpec], statuses: dict[Path, str], concurrent: int, stop: StopFile,
+                 say: Callable[[str], None]):
+        self.todo, self.statuses, self.concurrent, self.stop, self.say = todo, statuses, concurrent, stop, say
+        self.started: dict[str, float] = {}
+        self.ended: set[int] = set()
+        self.done: list[str] = []
+        self.failed: list[str] = []
+        self.busy: list[str] = []
+        self.timed: dict[tuple[str, str], list[float]] = {}  # (task, algo) -> [wall s, steps] here
+
+    def run_of(self, trial) -> RunSpec:
+        return self.todo[trial.config["run"]]
+
+    def on_trial_start(self, trial) -> None:
+        self.started[trial.trial_id] = time.monotonic()
+        if not self.stop.set:
+            run = self.run_of(trial)
+            self.say(f"start     {run.display} ({run_status(run)})")
+
+    def on_trial_complete(self, trial) -> None:
+        run, result = self.run_of(trial), trial.last_result or {}
+        self.ended.add(trial.config["run"])
+        outcome = result.get("outcome")
+        seconds = time.monotonic() - self.started.pop(trial.trial_id, time.monotonic())
+        info = run_summary(run)
+        if outcome == trials.BUSY:
+            self.busy.append(run.display)
+            self.say(f"busy      {run.display} ({result.get('holder')} is training it; left alone)")
+        elif outcome == trials.FINISHED_ELSEWHERE:
+            self.done.append(run.display)
+            self.say(f"finished  {run.display} (by another process since this sweep started; left alone)")
+        elif outcome == trials.DONE:
+            self.done.append(run.display)
+            self.say(format_row(run, "done", info, seconds))
+            if result["timesteps"] > result["start_steps"]:  # the pace: total seconds over total steps
+                total = self.timed.setdefault((run.env_id, run.algo), [0.0, 0])
+                total[0] += result["wall_s"]
+                total[1] += result["timesteps"] - result["start_steps"]
+        elif outcome == trials.STOPPED:
+            self.say(format_row(run, "stopped", info, seconds))
+        if outcome in (trials.DONE, trials.BUSY, trials.FINISHED_ELSEWHERE) and not self.stop.set:
+            if self.left():
+                self.say(self.progress())
+
+    def on_trial_error(self, trial) -> None:
+        run = self.run_of(trial)
+        self.ended.add(trial.config["run"])
+        seconds = time.monotonic() - self.started.pop(trial.trial_id, time.monotonic())
+        if self.stop.set and len(self.stop.signals) > 1:
+            self.say(format_row(run, "stopped", run_summary(run), seconds))
+            return
+        self.failed.append(run.display)
+        log = run.logdir / "train.log"
+        try:
+            tail = " / ".join(log.read_text().strip().splitlines()[-3:])
+        except OSError:
+            tail = f"no train.log; Tune's error: {str(getattr(trial, 'error_msg', '') or '').strip()[-300:]}"
+        self.say(format_row(run, "failed", run_summary(run), seconds) + f"  ({log}: {tail})")
+        if self.left() and not self.stop.set:
+            self.say(self.progress())
+
+    def left(self) -> list[RunSpec]:
+        return [r for i, r in enumerate(self.todo) if i not in self.ended]
 
     def progress(self) -> str:
-        left = [(j.run.env_id, j.run.algo, j.run.timesteps - run_summary(j.run)["timesteps"]) for j in self.running.values()]
-        left += [(r.env_id, r.algo, r.timesteps - (run_summary(r)["timesteps"] if self.statuses[r.logdir] in ("resume", "extend")
-                                                   else 0)) for r in self.pending]
+        left = self.left()
+        running = len(self.started)
+        steps = [(r.env_id, r.algo, r.timesteps - (run_summary(r)["timesteps"]
+                                                   if run_status(r) in ("resume", "extend") else 0)) for r in left]
+        waiting = len(left) - running
         return (f"sweep: {len(self.done)} of {len(self.todo)} done{f', {len(self.failed)} failed' if self.failed else ''}"
-                f"{f', {len(self.busy)} busy' if self.busy else ''}, {len(self.running)} running, {len(self.pending)} waiting; "
-                f"{time_left(left, self.timed, self.concurrent)}")
+                f"{f', {len(self.busy)} busy' if self.busy else ''}, {running} running, {waiting} waiting; "
+                f"{time_left(steps, self.timed, self.concurrent)}")
 
     def result(self) -> int:
-        if self.stop:
-            return 128 + self.stop[0]
+        if self.stop.set:
+            return 128 + self.stop.signals[0]
         if self.failed:
             self.say(f"sweep: {len(self.failed)} run(s) failed: {', '.join(self.failed)}; their train.log says why; "
                      f"rerun to retry them")
@@ -181,6 +184,66 @@ class _Sweep:
             self.say(f"sweep: {len(self.busy)} run(s) were being trained by another process: {', '.join(self.busy)}; "
                      f"rerun once it ends")
         return 1 if self.failed or self.busy else 0
+
+
+def tune_callback(reporter):
+    """A Tune callback that hands the trials' starts and ends to `reporter` (Ray Tune is imported
+    only here: Ray reads its loopback setting when first imported, DESIGN.md)."""
+    from ray.tune import Callback
+
+    class Hand(Callback):
+        def on_trial_start(self, iteration, trials, trial, **info):
+            reporter.on_trial_start(trial)
+
+        def on_trial_complete(self, iteration, trials, trial, **info):
+            reporter.on_trial_complete(trial)
+
+        def on_trial_error(self, iteration, trials, trial, **info):
+            reporter.on_trial_error(trial)
+
+    return Hand()
+
+
+def _stopper(reporter: _Reporter):
+    from ray.tune import Stopper
+
+    class AfterSignal(Stopper):
+        """After a signal, once no trial trains: end the experiment, so no pending trial starts
+        (Tune's own stop ends running trials at once, without their checkpoint)."""
+
+        def __call__(self, trial_id, result) -> bool:
+            return False
+
+        def stop_all(self) -> bool:
+            return reporter.stop.set and not reporter.started
+
+    return AfterSignal()
+
+
+def run_trials(trainable, resources, param_space: dict, concurrent: int, callbacks: list, stopper, name: str,
+               **tune_config: Any):
+    """Tune's fit of `trainable` over `param_space` with these resources per trial; Tune's state
+    in a scratch directory, removed after."""
+    from ray import tune
+
+    from ray.tune.logger import JsonLoggerCallback
+
+    storage = tune_storage()
+    callbacks = [*callbacks, JsonLoggerCallback()]  # (Tune reads its results back from its result.json)
+    try:
+        tuner = tune.Tuner(
+            tune.with_resources(trainable, resources),
+            param_space=param_space,
+            # (a search algorithm limits its own concurrency: Tune ignores max_concurrent_trials then)
+            tune_config=tune.TuneConfig(max_concurrent_trials=None if "search_alg" in tune_config else concurrent,
+                                        reuse_actors=True, **tune_config),
+            run_config=tune.RunConfig(name=name, storage_path=storage, verbose=0, callbacks=callbacks, stop=stopper,
+                                      failure_config=tune.FailureConfig(max_failures=0),
+                                      checkpoint_config=tune.CheckpointConfig(checkpoint_at_end=False)),
+        )
+        return tuner.fit()
+    finally:
+        shutil.rmtree(storage, ignore_errors=True)
 
 
 def _announce(spec: Spec, root: Path, runs: list[RunSpec], statuses: dict[Path, str], say: Callable[[str], None]) -> None:
@@ -199,14 +262,15 @@ def _announce(spec: Spec, root: Path, runs: list[RunSpec], statuses: dict[Path, 
                     f"it {'stays' if statuses[r.logdir] == 'finished' else 'continues'} as configured (remove its logdir to run it anew)")
 
 
-def _concurrency(cpus: int, workers_per_run: int, max_concurrent: int | None, say: Callable[[str], None]) -> int:
+def _concurrency(cpus: int, workers_per_run: int, max_concurrent: int | None, say: Callable[[str], None],
+                 what: str = "sweep", unit: str = "run(s)") -> int:
     if cpus < workers_per_run:
         raise MepsError(f"the cluster has {cpus} CPUs, fewer than --workers-per-run {workers_per_run}")
     limit = max(1, cpus // workers_per_run)
     concurrent = min(max_concurrent or limit, limit)
     if max_concurrent and max_concurrent > limit:
-        say(f"sweep: --max-concurrent {max_concurrent} would oversubscribe {cpus} CPUs at {workers_per_run} worker(s) a run; using {limit}")
-    say(f"sweep: {concurrent} run(s) at a time, {workers_per_run} Ray worker(s) each")
+        say(f"{what}: --max-concurrent {max_concurrent} would oversubscribe {cpus} CPUs at {workers_per_run} worker(s) a run; using {limit}")
+    say(f"{what}: {concurrent} {unit} at a time, {workers_per_run} Ray worker(s) each")
     return concurrent
 
 
@@ -228,15 +292,24 @@ def sweep(spec: Spec, root: Path, only: Sequence[str] = (), max_concurrent: int 
         return 0
     if workers_per_run < 1:
         raise ConfigError(f"--workers-per-run must be >= 1, got {workers_per_run}")
-    gcs, cpus, started = _cluster(address, say)
+    _, cpus, started = _cluster(address, say)
     try:  # a cluster started here is shut down however the sweep ends
+        from ray import tune
+
         concurrent = _concurrency(cpus, workers_per_run, max_concurrent, say)
-        runner = _Sweep(spec, todo, statuses, gcs, workers_per_run, concurrent, say)
-        runner.run()
+        with StopFile(say) as stop:
+            reporter = _Reporter(todo, statuses, concurrent, stop, say)
+            absolute = [dataclasses.replace(r, logdir=r.logdir.resolve()) for r in todo]  # a trial's cwd is Tune's
+            trainable = tune.with_parameters(trials.sweep_trial, runs=absolute, workers=workers_per_run, stop_file=stop.path)
+            try:
+                run_trials(trainable, trial_resources(workers_per_run), {"run": tune.grid_search(list(range(len(todo))))},
+                           concurrent, [tune_callback(reporter)], _stopper(reporter), f"sweep-{spec.name}")
+            except KeyboardInterrupt:  # a second signal
+                say("sweep: stopped at once; each run's last checkpoint stands; rerun the same command to resume")
     finally:
         if started:
             from workers.cluster import shutdown
 
             shutdown()
     say(summary_table(spec, runs))
-    return runner.result()
+    return reporter.result()

@@ -18,6 +18,12 @@ A spec is a small TOML file (experiments/specs/*.toml):
     only = ["HalfCheetah-v5__meps__*"]  # preset, run once there; they keep their own logdirs
     [plot]                              # optional: how `meps-dist report` draws it
     smooth = 50                         # moving average over iterations; x = "episodes" or "timesteps"
+    [search]                            # optional, for `meps-dist tune`: a distribution per --set key
+    alpha = { log_uniform = [0.001, 1.0] }   # also uniform = [lo, hi], integer = [lo, hi], choice = [...]
+    [tune]                              # optional, for `meps-dist tune`: how many trials and ASHA's rungs
+    samples = 16                        # configurations drawn (default 8)
+    grace_timesteps = 50_000            # steps every trial gets before ASHA may stop it (default: budget / 9)
+    reduction_factor = 3                # ASHA keeps the best 1/reduction_factor at each rung (default 3)
 
 A spec's runs include its [[include]]d ones (the other spec's own runs, with that spec's budget):
 the sweep runs those not finished yet, into the other spec's logdirs, and the report tabulates and
@@ -38,7 +44,9 @@ from typing import Any
 
 from meps_dist.errors import ConfigError, MepsError
 
-SPEC_KEYS = {"name", "description", "seeds", "preset", "budget", "runs", "include", "plot", "root"}
+SPEC_KEYS = {"name", "description", "seeds", "preset", "budget", "runs", "include", "plot", "root", "search", "tune"}
+SEARCH_KINDS = {"log_uniform", "uniform", "integer", "choice"}
+TUNE_KEYS = {"samples", "grace_timesteps", "reduction_factor"}
 INCLUDE_KEYS = {"spec", "only"}
 PLOT_KEYS = {"x", "smooth", "title"}
 RUN_KEYS = {"algo", "set", "grid", "label", "preset", "tasks"}
@@ -106,6 +114,8 @@ class Spec:
     entries: list[dict[str, Any]]
     plot: dict[str, Any] = field(default_factory=dict)
     includes: list[tuple["Spec", list[str]]] = field(default_factory=list)  # (spec, name globs)
+    search: dict[str, dict[str, list]] = field(default_factory=dict)  # key -> {kind: values}, for `meps-dist tune`
+    tune: dict[str, int] = field(default_factory=dict)
 
     def runs(self, root: Path) -> list[RunSpec]:
         """Every run: its own (tasks in the budget's order, then entries, grid values and seeds),
@@ -204,6 +214,32 @@ def _check_top(path: Path, data: dict[str, Any]) -> None:
         raise _bad(path, f"[plot] takes {sorted(PLOT_KEYS)}; got {sorted(plot) if isinstance(plot, dict) else plot!r}")
     if plot.get("x", "episodes") not in ("episodes", "timesteps"):
         raise _bad(path, f"[plot] x is 'episodes' or 'timesteps', got {plot['x']!r}")
+    _check_search(path, data.get("search", {}), data.get("tune", {}))
+
+
+def _check_search(path: Path, search: Any, tune: Any) -> None:
+    """[search]: one distribution per --set key; [tune]: positive integers."""
+    if not isinstance(search, dict):
+        raise _bad(path, f"[search] maps --set keys to distributions, got {search!r}")
+    for key, dist in search.items():
+        if not (isinstance(dist, dict) and len(dist) == 1 and set(dist) <= SEARCH_KINDS):
+            raise _bad(path, f"[search] {key}: one of {sorted(SEARCH_KINDS)}, e.g. {key} = {{ log_uniform = [0.001, 1.0] }}; "
+                             f"got {dist!r}")
+        (kind, values), = dist.items()
+        if not isinstance(values, list) or not values:
+            raise _bad(path, f"[search] {key}: {kind} takes a non-empty list, got {values!r}")
+        if kind != "choice":
+            numbers = len(values) == 2 and all(isinstance(v, (int, float)) and not isinstance(v, bool) for v in values)
+            if not numbers or not values[0] < values[1] or (kind == "log_uniform" and values[0] <= 0) or (
+                    kind == "integer" and not all(isinstance(v, int) for v in values)):
+                what = {"log_uniform": "[low, high] with 0 < low < high", "uniform": "[low, high] with low < high",
+                        "integer": "[low, high], integers with low < high (both included)"}[kind]
+                raise _bad(path, f"[search] {key}: {kind} takes {what}, got {values!r}")
+    if not isinstance(tune, dict) or set(tune) - TUNE_KEYS or not all(
+            isinstance(v, int) and not isinstance(v, bool) and v >= 1 for v in tune.values()):
+        raise _bad(path, f"[tune] takes {sorted(TUNE_KEYS)}, each an integer >= 1; got {tune!r}")
+    if tune.get("reduction_factor", 3) < 2:
+        raise _bad(path, f"[tune] reduction_factor must be >= 2, got {tune['reduction_factor']}")
 
 
 def _load_include(path: Path, name: str, item: Any, including: bool) -> tuple[Spec, list[str]]:
@@ -249,7 +285,8 @@ def load_spec(path: str | Path, _including: bool = True) -> Spec:
     spec = Spec(
         name=name, path=path, description=str(data.get("description", "")),
         seeds=data["seeds"], preset=data.get("preset"), budget=dict(data["budget"]), entries=data["runs"],
-        plot=dict(data.get("plot", {})), includes=includes,
+        plot=dict(data.get("plot", {})), includes=includes, search=dict(data.get("search", {})),
+        tune=dict(data.get("tune", {})),
     )
     names = [r.name for r in spec.own_runs(Path("."))]
     twice = sorted({n for n in names if names.count(n) > 1})
