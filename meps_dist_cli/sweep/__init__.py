@@ -1,5 +1,5 @@
-"""`meps-dist sweep`: every (task, algorithm, override, seed) of an experiment spec as a
-`meps-dist train` run on one Ray cluster, as many at once as its CPUs allow.
+"""`meps-dist sweep`: every (task, algorithm, override, seed) of an experiment spec as a Ray
+Tune trial on one Ray cluster, as many at once as its CPUs allow; `meps-dist tune`: a search.
 
 spec.py: the spec format (experiments/specs/*.toml) and its loader; status.py: a run's state on
 disk (finished, to extend, to resume, new) and the lines that report it; runner.py: the runner, on
@@ -25,9 +25,10 @@ def add_parser(sub) -> None:
     sweep = sub.add_parser(
         "sweep", help="run every run of an experiment spec on a Ray cluster",
         description="Run every (task, algorithm, override, seed) of an experiment spec (experiments/specs/*.toml) as "
-        "`meps-dist train` runs on one Ray cluster (RAY_ADDRESS or --ray-address, else a local one), as many at once as "
-        "its CPUs allow, each into ROOT/SPEC/RUN. Rerunning resumes: finished runs are skipped, interrupted ones "
-        "continue from their checkpoint.",
+        "a Ray Tune trial on one Ray cluster (RAY_ADDRESS or --ray-address, else a local one), trained as `meps-dist "
+        "train` trains it, with a placement group of --workers-per-run CPUs each, as many at once as the cluster "
+        "holds, each into ROOT/SPEC/RUN. Rerunning resumes: finished runs are skipped, interrupted ones continue from "
+        "their checkpoint; Ctrl-C or SIGTERM checkpoints the running runs and starts no other.",
     )
     sweep.add_argument("spec", metavar="SPEC", help="an experiment spec, e.g. experiments/specs/fig2.toml")
     sweep.add_argument("--only", action="append", default=[], metavar="PATTERN", help="only runs whose name matches this glob, e.g. 'Swimmer-v5__*' (repeatable)")

@@ -5,7 +5,8 @@ one draw of the [search] values on top of the entry's fixed `set`, into ROOT/NAM
 sweep's runs (trials.py: same learner, same placement). Tune's own random search draws the
 configurations (seeded by the spec's seed, so a rerun draws the same ones and finds their run
 directories: finished trials are read back, interrupted ones resume), and ASHA stops the trials
-whose evaluation return trails at its rungs (in environment steps). The best configuration among
+whose evaluation return (the mean of their last 10 evaluations) trails at its rungs (in
+environment steps). The best configuration among
 the trials that spent the whole budget, by the mean of their last 10 evaluations (the report's
 `final`), is printed as a `meps-dist train` command and written as a spec (best.toml) that runs it
 on 5 seeds with `meps-dist sweep`.
@@ -21,6 +22,7 @@ import dataclasses
 import hashlib
 import json
 import math
+import time
 from pathlib import Path
 from typing import Any, Callable
 
@@ -31,6 +33,7 @@ from meps_dist_cli.sweep.status import run_status
 from meps_dist.errors import ConfigError, MepsError
 
 FINAL_EVALS = 10  # the report's `final`: the mean of the last 10 evaluations
+REPORT_EVERY_S = 30.0  # a trial's progress report between ASHA's rungs
 METRIC, TIME_ATTR = "eval_return", "env_steps"
 
 
@@ -81,28 +84,65 @@ def trial_run(base: RunSpec, root: Path, spec_name: str, index: int, drawn: dict
                                label=" ".join(f"{k}={v}" for k, v in values))
 
 
-def search_trial(config: dict, base: RunSpec, root: str, spec_name: str, workers: int, stop_file: str) -> dict:
-    """The search's Tune trainable: train one drawn configuration, reporting each evaluation."""
+def rung_levels(grace: int, factor: int, budget: int) -> list[int]:
+    """ASHA's rungs in environment steps: grace * factor**k below the budget (one bracket)."""
+    return [grace * factor ** k for k in range(64) if grace * factor ** k < budget]
+
+
+def search_trial(config: dict, base: RunSpec, root: str, spec_name: str, workers: int, stop_file: str,
+                 rungs: list[int]) -> dict:
+    """The search's Tune trainable: train one drawn configuration, reporting its evaluations.
+
+    A report is a round trip to Tune's driver that the training waits on (Tune's function API),
+    so a trial reports at ASHA's rungs, where a decision is taken, and otherwise at most every
+    REPORT_EVERY_S for the progress table: reporting every iteration made a trial on a cheap task
+    (InvertedDoublePendulum-v5, a few hundred iterations) take 3 times as long. The metric is the
+    mean of the last 10 evaluations, the report's `final`, less noisy than one evaluation."""
     from meps_dist.engine.run_dir import RunDir
     from ray import tune
 
     index = int(tune.get_context().get_trial_id().rsplit("_", 1)[-1])
     run = trial_run(base, Path(root), spec_name, index, config)
+    evals: list[float] = []
+    due = list(rungs)
+    last = [time.monotonic()]
 
-    def report(row: dict) -> None:
+    def report(row: dict, replay: bool = False) -> None:
+        if row.get("eval_return") is None:
+            return
+        evals.append(row["eval_return"])
         # NOTE: not the budget's last row: a STOP from ASHA there would end the trial before its
         # final checkpoint and evaluation; the trial's return value reports it instead
-        if row.get("eval_return") is not None and row["timesteps"] < run.timesteps:
-            tune.report({TIME_ATTR: row["timesteps"], METRIC: row["eval_return"], "run": run.name})
+        if row["timesteps"] >= run.timesteps:
+            return
+        at_rung = bool(due) and row["timesteps"] >= due[0]
+        while due and row["timesteps"] >= due[0]:
+            due.pop(0)
+        if at_rung or (not replay and time.monotonic() - last[0] >= REPORT_EVERY_S):
+            tune.report({TIME_ATTR: row["timesteps"], METRIC: _mean(evals[-FINAL_EVALS:]), "run": run.name})
+            last[0] = time.monotonic()
 
     if run_status(run) == "finished":  # a rerun: what the trial reported then, for ASHA to rank again
         for row in RunDir(run.logdir).metrics():
-            report(row)
+            report(row, replay=True)
         outcome = {"outcome": trials.DONE}
     else:
+        if run_status(run) in ("resume", "extend"):  # the rows so far count towards the metric and the rungs passed
+            for row in RunDir(run.logdir).metrics():
+                if row.get("eval_return") is not None:
+                    evals.append(row["eval_return"])
+                while due and row["timesteps"] >= due[0]:
+                    due.pop(0)
         outcome = trials.train_run(run, workers, stop_file, on_row=report, command_note=f"tune {spec_name}")
     info = final_of(run)
-    return {**outcome, "run": run.name, TIME_ATTR: info["timesteps"], METRIC: info["last_eval"]}
+    result = {**outcome, "run": run.name, TIME_ATTR: info["timesteps"]}
+    if info["final"] is not None:  # (ASHA takes a result without the metric as no news)
+        result[METRIC] = info["final"]
+    return result
+
+
+def _mean(values: list[float]) -> float:
+    return sum(values) / len(values)
 
 
 def final_of(run: RunSpec) -> dict[str, Any]:
@@ -115,7 +155,7 @@ def final_of(run: RunSpec) -> dict[str, Any]:
         rows = []
     evals = [r["eval_return"] for r in rows if r.get("eval_return") is not None]
     return {"timesteps": rows[-1]["timesteps"] if rows else 0, "last_eval": evals[-1] if evals else None,
-            "final": sum(evals[-FINAL_EVALS:]) / len(evals[-FINAL_EVALS:]) if evals else None,
+            "final": _mean(evals[-FINAL_EVALS:]) if evals else None,
             "finished": RunDir(run.logdir).finished()}
 
 
@@ -196,7 +236,8 @@ def search(spec: Spec, root: Path, out: Path | None, workers_per_run: int = 1, m
         with StopFile(say, "tune") as stop:
             reporter = _SearchReporter(base, root, spec.name, say, stop)
             trainable = tune.with_parameters(search_trial, base=base, root=str(root), spec_name=spec.name,
-                                             workers=workers_per_run, stop_file=stop.path)
+                                             workers=workers_per_run, stop_file=stop.path,
+                                             rungs=rung_levels(grace, factor, base.timesteps))
             scheduler = ASHAScheduler(time_attr=TIME_ATTR, metric=METRIC, mode="max", max_t=base.timesteps,
                                       grace_period=grace, reduction_factor=factor)
             try:
