@@ -30,11 +30,16 @@ def cli(*args, timeout=600):
     return subprocess.run([*CLI, *args], capture_output=True, text=True, timeout=timeout, cwd=REPO, env=ray_env())
 
 
-@pytest.mark.parametrize("name", ["fig2", "fig3-alpha", "fig3-v", "smoke", "entropy", "entropy-screen", "entropy-ant10m"])
+@pytest.mark.parametrize("name", ["fig2", "fig3-alpha", "fig3-v", "smoke", "entropy", "entropy-screen", "entropy-ant10m",
+                                  "tune-idp", "tune-idp-check"])
 def test_the_shipped_specs_load_and_name_their_runs(name):
     spec = load_spec(SPECS / f"{name}.toml")
     runs = spec.runs(Path("root"))
     assert len({r.name for r in runs}) == len(runs)  # every run has its own logdir
+    if name == "tune-idp":
+        from meps_dist_cli.sweep.search import check_search
+
+        assert check_search(spec).env_id == "InvertedDoublePendulum-v5" and spec.tune["samples"] == 16
     if name == "fig2":
         assert len(runs) == 4 * 4 * 5 and list(spec.budget) == ["Swimmer-v5", "HalfCheetah-v5", "Hopper-v5", "Ant-v5"]
         assert spec.budget["HalfCheetah-v5"] == 5_000_000 and spec.budget["Swimmer-v5"] == 1_000_000
