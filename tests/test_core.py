@@ -159,3 +159,22 @@ def test_run_job_result_is_scalars_and_a_picklable_stats_delta():
     plain = RolloutJob(3, 0, 100, +1, None, 0.01)
     assert plain.seeds(7, 2) == rollout_seeds(7, 2, 3)
     sims.close()
+
+
+def test_the_fixed_cost_task_sleeps_its_step_and_refuses_a_negative_one():
+    """meps_dist/FixedCost-v0 (experiments/bench_scale.py): a step costs step_s of wall time and no CPU."""
+    import time
+
+    import gymnasium as gym
+
+    import meps_dist.envs  # noqa: F401 - registers it
+
+    env = gym.make("meps_dist/FixedCost-v0", step_s=0.02)
+    env.reset(seed=0)
+    wall, cpu = time.perf_counter(), time.process_time()
+    for _ in range(5):
+        _, reward, terminated, truncated, _ = env.step(env.action_space.sample())
+    assert time.perf_counter() - wall >= 0.1 and time.process_time() - cpu < 0.05
+    assert reward <= 0 and not terminated
+    with pytest.raises(ValueError, match="step_s must be >= 0"):
+        gym.make("meps_dist/FixedCost-v0", step_s=-1.0)

@@ -8,6 +8,7 @@ only the seed crosses the network, and a worker never depends on the object stor
 from __future__ import annotations
 
 import os
+import pickle
 import socket
 import time
 
@@ -35,12 +36,14 @@ class RolloutWorker:
         return {"name": self.name, "pid": os.getpid(), "node_id": ray.get_runtime_context().get_node_id(), "cpu": cpu_info()}
 
     def run(self, context, jobs):
-        """(results or a JobFailure, seconds spent computing)."""
+        """(results or a JobFailure, seconds spent computing, the results' pickled size in bytes).
+        The size is counted here, on the worker, so that the driver does not serialise every
+        result a second time only to count it (experiments/bench_scale.py)."""
         start = time.perf_counter()
         out = run_jobs(self.sims, self.table, context, jobs, worker=self.name)
         busy = time.perf_counter() - start
         self.busy_s += busy
-        return out, busy
+        return out, busy, len(pickle.dumps(out, protocol=pickle.HIGHEST_PROTOCOL))
 
     def counters(self) -> dict:
         """Cumulative seconds computing and inside the simulator, the backend and the niceness."""

@@ -104,6 +104,7 @@ class RayExecutor(Executor):
         self.log = log
         self._slots: list[_Slot] = []
         self._pending: dict[Any, _Ping | _Chunk] = {}
+        self._flight: dict[int, int] = {}  # id(handle) -> its chunks pending
         self._cluster = contextlib.ExitStack()
         cpus = self._cluster.enter_context(cluster(address, workers))
         if cpus < 1:
@@ -165,20 +166,39 @@ class RayExecutor(Executor):
         return [dict(s.info) for s in self._slots if s.ready]
 
     def _in_flight(self, slot: _Slot) -> int:
-        return sum(1 for entry in self._pending.values() if isinstance(entry, _Chunk) and entry.handle is slot.handle)
+        return self._flight.get(id(slot.handle), 0)
+
+    def _took(self, ref) -> _Ping | _Chunk:
+        """The pending call of `ref`, no longer pending."""
+        entry = self._pending.pop(ref)
+        if isinstance(entry, _Chunk):
+            self._flight[id(entry.handle)] -= 1  # (its pending calls keep the handle, and so its id, alive)
+        return entry
 
     def _collect(self, timeout_s: float, on_chunk) -> bool:
-        """Handle one finished call, if any within `timeout_s`; True if a worker answered."""
+        """Handle the finished calls, waiting up to `timeout_s` for the first; True if a worker
+        answered. All those finished by then are handled in one go: one ray.wait over the pending
+        calls per answer made a call of W workers cost O(W^2) waits (experiments/bench_scale.py)."""
         if not self._pending:
             time.sleep(min(timeout_s, 0.05))
             return False
-        ready, _ = ray.wait(list(self._pending), num_returns=1, timeout=timeout_s)
+        pending = list(self._pending)
+        ready, rest = ray.wait(pending, num_returns=1, timeout=timeout_s)
         if not ready:
             return False
-        entry = self._pending.pop(ready[0])
+        if rest:
+            ready += ray.wait(rest, num_returns=len(rest), timeout=0)[0]
+        answered = False
+        for ref in ready:
+            answered |= self._handle(ref, on_chunk)
+        return answered
+
+    def _handle(self, ref, on_chunk) -> bool:
+        """One finished call; True if a worker answered (False: it was lost)."""
+        entry = self._took(ref)
         current = isinstance(entry, _Chunk) and on_chunk is not None and entry.call == self._call
         try:
-            value = ray.get(ready[0])
+            value = ray.get(ref)
         except WORKER_LOST as exc:
             if current:
                 on_chunk(entry.jobs, None)
@@ -241,19 +261,25 @@ class RayExecutor(Executor):
 
     def _dispatch(self, call: "_Call", context_ref) -> None:
         """Give each ready worker its chunk(s) of the call's waiting jobs (see the module docstring)."""
+        if not call.waiting():  # (the common case once a call's jobs are dealt: nothing to look at)
+            return
         ready_slots = [s for s in self._slots if s.ready]
-        idle = [s for s in ready_slots if self._in_flight(s) == 0]
+        idle = sum(self._in_flight(s) == 0 for s in ready_slots)  # workers with nothing to do, not yet dealt to
         for slot in ready_slots:
+            if not call.waiting():
+                break
+            was_idle = self._in_flight(slot) == 0
             # NOTE: one chunk at a time while jobs run alone, so that a death blames the job it ran
             while call.waiting() and self._in_flight(slot) < (
                 IN_FLIGHT_PER_WORKER if call.waiting() > MAX_CHUNK_JOBS * len(ready_slots) and not call.suspects else 1
             ):
-                share = math.ceil(call.waiting() / max(1, len(idle)))
-                if slot in idle:
-                    idle.remove(slot)
+                share = math.ceil(call.waiting() / max(1, idle))
+                if was_idle:
+                    idle, was_idle = idle - 1, False
                 chunk = call.next_chunk(min(MAX_CHUNK_JOBS, share))
                 self.bytes_sent += len(pickle.dumps(chunk, protocol=pickle.HIGHEST_PROTOCOL))
                 self._pending[slot.handle.run.remote(context_ref, chunk)] = _Chunk(slot, slot.handle, chunk, self._call)
+                self._flight[id(slot.handle)] = self._flight.get(id(slot.handle), 0) + 1
 
     def close(self) -> None:
         for slot in self._slots:
@@ -263,6 +289,7 @@ class RayExecutor(Executor):
                 pass
         self._slots = []
         self._pending = {}
+        self._flight = {}
         self._cluster.close()  # shuts down a cluster that this executor started
 
 
@@ -307,11 +334,11 @@ class _Call:
                     )
             self.suspects.extend(chunk)
             return
-        out, busy_s = value
+        out, busy_s, size = value
         self.executor.busy_s += busy_s
         if isinstance(out, JobFailure):
             self.failure.append(out)
             return
-        self.executor.bytes_received += len(pickle.dumps(out, protocol=pickle.HIGHEST_PROTOCOL))
+        self.executor.bytes_received += size
         for result in out:
             self.results[result.job_id] = result
