@@ -177,7 +177,9 @@ def test_sweep_and_report_on_the_smoke_spec(tmp_path):
     assert "resuming" in (short.logdir / "train.log").read_text()
     # a Tune trial trains a run exactly as `meps-dist train` does: the same seed, the same numbers
     plain = tmp_path / "plain"
-    alone = subprocess.run([*CLI, "train", *runs[1].train_args()[:-2], "--logdir", str(plain), "--quiet"],
+    args = runs[1].train_args()
+    args[args.index("--logdir") + 1] = str(plain)
+    alone = subprocess.run([*CLI, "train", *args, "--quiet"],
                            capture_output=True, text=True, timeout=300, cwd=REPO, env=ray_env())
     assert alone.returncode == 0, alone.stderr
     assert [r["train_return_mean"] for r in read_metrics(plain)] == [r["train_return_mean"] for r in read_metrics(runs[1].logdir)]
@@ -418,6 +420,12 @@ def test_tune_searches_with_asha_and_writes_the_best_as_a_command_and_a_spec(tmp
     rerun = cli("tune", str(spec), "--root", str(root), "-o", str(out))
     assert rerun.returncode == 0, rerun.stdout[-3000:] + rerun.stderr[-3000:]
     assert sum(f"({'finished'})" in line for line in rerun.stdout.splitlines() if line.startswith("start ")) == len(finished)
+    # ... and the trials ASHA cut stay cut (trained on, a later rung alone would judge them)
+    assert [json.loads(l)["timesteps"] for r in rows if r["finished"] != "True"
+            for l in (root / "tiny" / r["run"] / "metrics.jsonl").read_text().splitlines()[-1:]] == [
+        int(r["timesteps"]) for r in rows if r["finished"] != "True"]
+    assert all((root / "tiny" / r["run"] / "asha_cut.json").is_file() for r in rows if r["finished"] != "True")
+    assert (out / "best.toml").is_file() and "Incomplete" not in (out / "results.md").read_text()
 
 
 @pytest.mark.parametrize("change, message", [

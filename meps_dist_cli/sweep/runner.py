@@ -48,6 +48,14 @@ def _cluster(address: str | None, say: Callable[[str], None], what: str = "sweep
     return gcs, cpus, started
 
 
+def tune_error(trial) -> str:
+    """The end of the error Tune recorded for a trial, or a placeholder."""
+    try:
+        return str(trial.get_pickled_error() or trial.get_error() or "none recorded").strip()[-300:]
+    except Exception as exc:  # noqa: BLE001 - a message, not a reason to stop the sweep
+        return f"unreadable ({type(exc).__name__})"
+
+
 def trial_resources(workers: int):
     """A trial's placement group: its learner on this (the driver's) node without a CPU of its own,
     as `meps-dist train`'s learner takes none, and one CPU per rollout worker, anywhere."""
@@ -80,6 +88,7 @@ class StopFile:
 
     def on_signal(self, signum, _frame) -> None:
         if self.signals:  # a second signal: stop now; each run's last checkpoint stands
+            self.signals.append(signum)
             raise KeyboardInterrupt
         self.signals.append(signum)
         self.say(f"{self.what}: {signal.Signals(signum).name}: stopping the running runs (they checkpoint); rerun the "
@@ -156,7 +165,7 @@ class _Reporter:
         try:
             tail = " / ".join(log.read_text().strip().splitlines()[-3:])
         except OSError:
-            tail = f"no train.log; Tune's error: {str(getattr(trial, 'error_msg', '') or '').strip()[-300:]}"
+            tail = f"no train.log; Tune's error: {tune_error(trial)}"
         self.say(format_row(run, "failed", run_summary(run), seconds) + f"  ({log}: {tail})")
         if self.left() and not self.stop.set:
             self.say(self.progress())
@@ -221,7 +230,7 @@ def _stopper(reporter: _Reporter):
 
 
 def run_trials(trainable, resources, param_space: dict, concurrent: int, callbacks: list, stopper, name: str,
-               **tune_config: Any):
+               reuse_actors: bool = True, **tune_config: Any):
     """Tune's fit of `trainable` over `param_space` with these resources per trial; Tune's state
     in a scratch directory, removed after."""
     from ray import tune
@@ -236,7 +245,7 @@ def run_trials(trainable, resources, param_space: dict, concurrent: int, callbac
             param_space=param_space,
             # (a search algorithm limits its own concurrency: Tune ignores max_concurrent_trials then)
             tune_config=tune.TuneConfig(max_concurrent_trials=None if "search_alg" in tune_config else concurrent,
-                                        reuse_actors=True, **tune_config),
+                                        reuse_actors=reuse_actors, **tune_config),
             run_config=tune.RunConfig(name=name, storage_path=storage, verbose=0, callbacks=callbacks, stop=stopper,
                                       failure_config=tune.FailureConfig(max_failures=0),
                                       checkpoint_config=tune.CheckpointConfig(checkpoint_at_end=False)),

@@ -27,7 +27,8 @@ from pathlib import Path
 from typing import Any, Callable
 
 from meps_dist_cli.sweep import trials
-from meps_dist_cli.sweep.runner import StopFile, _cluster, _concurrency, _stopper, run_trials, trial_resources, tune_callback
+from meps_dist_cli.sweep.runner import (StopFile, _cluster, _concurrency, _stopper, run_trials, trial_resources,
+                                        tune_callback, tune_error)
 from meps_dist_cli.sweep.spec import RunSpec, Spec, _format_value
 from meps_dist_cli.sweep.status import run_status
 from meps_dist.errors import ConfigError, MepsError
@@ -35,6 +36,7 @@ from meps_dist.errors import ConfigError, MepsError
 FINAL_EVALS = 10  # the report's `final`: the mean of the last 10 evaluations
 REPORT_EVERY_S = 30.0  # a trial's progress report between ASHA's rungs
 METRIC, TIME_ATTR = "eval_return", "env_steps"
+CUT, CUT_OUTCOME = "asha_cut.json", "cut"  # the file in a run directory that says ASHA stopped it, and where
 
 
 def check_search(spec: Spec) -> RunSpec:
@@ -103,14 +105,15 @@ def search_trial(config: dict, base: RunSpec, root: str, spec_name: str, workers
 
     index = int(tune.get_context().get_trial_id().rsplit("_", 1)[-1])
     run = trial_run(base, Path(root), spec_name, index, config)
-    evals: list[float] = []
+    evals: dict[int, float] = {}  # by iteration: a resumed run trains again the rows after its checkpoint
     due = list(rungs)
     last = [time.monotonic()]
+    status = run_status(run)
 
     def report(row: dict, replay: bool = False) -> None:
         if row.get("eval_return") is None:
             return
-        evals.append(row["eval_return"])
+        evals[row["iteration"]] = row["eval_return"]
         # NOTE: not the budget's last row: a STOP from ASHA there would end the trial before its
         # final checkpoint and evaluation; the trial's return value reports it instead
         if row["timesteps"] >= run.timesteps:
@@ -119,20 +122,20 @@ def search_trial(config: dict, base: RunSpec, root: str, spec_name: str, workers
         while due and row["timesteps"] >= due[0]:
             due.pop(0)
         if at_rung or (not replay and time.monotonic() - last[0] >= REPORT_EVERY_S):
-            tune.report({TIME_ATTR: row["timesteps"], METRIC: _mean(evals[-FINAL_EVALS:]), "run": run.name})
+            recent = [evals[i] for i in sorted(evals)[-FINAL_EVALS:]]
+            tune.report({TIME_ATTR: row["timesteps"], METRIC: _mean(recent), "run": run.name})
             last[0] = time.monotonic()
 
-    if run_status(run) == "finished":  # a rerun: what the trial reported then, for ASHA to rank again
+    if status == "finished" or (run.logdir / CUT).is_file():
+        # a rerun: what the trial reported then, for ASHA to rank again; a trial ASHA cut stays cut
+        # (trained on, it would be judged only at a later rung, and might finish)
         for row in RunDir(run.logdir).metrics():
             report(row, replay=True)
-        outcome = {"outcome": trials.DONE}
+        outcome = {"outcome": trials.DONE if status == "finished" else CUT_OUTCOME}
     else:
-        if run_status(run) in ("resume", "extend"):  # the rows so far count towards the metric and the rungs passed
+        if status in ("resume", "extend"):  # the rows so far count towards the metric and the rungs passed
             for row in RunDir(run.logdir).metrics():
-                if row.get("eval_return") is not None:
-                    evals.append(row["eval_return"])
-                while due and row["timesteps"] >= due[0]:
-                    due.pop(0)
+                report(row, replay=True)
         outcome = trials.train_run(run, workers, stop_file, on_row=report, command_note=f"tune {spec_name}")
     info = final_of(run)
     result = {**outcome, "run": run.name, TIME_ATTR: info["timesteps"]}
@@ -159,17 +162,24 @@ def final_of(run: RunSpec) -> dict[str, Any]:
             "finished": RunDir(run.logdir).finished()}
 
 
-def write_results(spec: Spec, base: RunSpec, rows: list[dict[str, Any]], out: Path, command: str) -> tuple[dict | None, str]:
-    """results.csv, results.md and best.toml in `out`; returns the best row and its train command."""
+def _score(row: dict[str, Any]) -> float:
+    final = row["final"]
+    return final if final is not None and math.isfinite(final) else -math.inf
+
+
+def write_results(spec: Spec, base: RunSpec, rows: list[dict[str, Any]], out: Path, command: str,
+                  incomplete: str | None = None) -> tuple[dict | None, str]:
+    """results.csv, results.md and best.toml in `out`; returns the best row and its train command.
+    An incomplete search (`incomplete` says why) gets its table and no best."""
     out.mkdir(parents=True, exist_ok=True)
     keys = list(spec.search)
-    rows = sorted(rows, key=lambda r: (not r["finished"], -(r["final"] if r["final"] is not None else -math.inf)))
+    rows = sorted(rows, key=lambda r: (not r["finished"], -_score(r)))
     with open(out / "results.csv", "w", newline="") as fh:
         writer = csv.DictWriter(fh, ["trial", *keys, "timesteps", "finished", "last_eval", "final", "run"])
         writer.writeheader()
         for r in rows:
             writer.writerow({k: r[k] for k in writer.fieldnames})
-    best = next((r for r in rows if r["finished"] and r["final"] is not None), None)
+    best = None if incomplete else next((r for r in rows if r["finished"] and _score(r) > -math.inf), None)
     fmt = lambda v: "-" if v is None else f"{v:,.1f}"  # noqa: E731
     lines = [f"# {spec.name}: {base.algo} on {base.env_id}, {len(rows)} trials", "",
              f"Written by `{command}`. Each trial is a training run of {base.timesteps:,} steps (seed {base.seed}) "
@@ -200,6 +210,8 @@ def write_results(spec: Spec, base: RunSpec, rows: list[dict[str, Any]], out: Pa
                 "set = { " + ", ".join(f"{k} = {json.dumps(v) if not isinstance(v, str) else _toml_value(v)}"
                                        for k, v in entry_set.items()) + " }"]
         (out / "best.toml").write_text("\n".join(toml) + "\n")
+    elif incomplete:
+        lines += ["", f"**Incomplete** ({incomplete}): no best configuration yet; rerun the command to continue."]
     else:
         lines += ["", "No trial spent the whole budget: no best configuration."]
     (out / "results.md").write_text("\n".join(lines) + "\n")
@@ -242,7 +254,10 @@ def search(spec: Spec, root: Path, out: Path | None, workers_per_run: int = 1, m
                                       grace_period=grace, reduction_factor=factor)
             try:
                 run_trials(trainable, trial_resources(workers_per_run), param_space(spec.search), concurrent,
-                           [tune_callback(reporter)], _stopper(reporter), f"tune-{spec.name}", num_samples=samples,
+                           # NOTE: no actor reuse: a trial ASHA cuts unwinds (its stop checkpoint)
+                           # while Tune would already hand its actor to the next trial
+                           [tune_callback(reporter)], _stopper(reporter), f"tune-{spec.name}", reuse_actors=False,
+                           num_samples=samples,
                            scheduler=scheduler,
                            search_alg=BasicVariantGenerator(max_concurrent=concurrent, random_state=base.seed))
             except KeyboardInterrupt:
@@ -254,16 +269,23 @@ def search(spec: Spec, root: Path, out: Path | None, workers_per_run: int = 1, m
             shutdown()
     rows = [dict(trial=i, **{k: v for k, v in run.grid}, run=run.name, **final_of(run))
             for i, run in sorted(reporter.runs.items())]
-    best, train = write_results(spec, base, rows, out or root / spec.name, command)
+    where = out or root / spec.name
+    missing = [] if stop.set else [f"trial {i}: {why}" for i, why in sorted(reporter.failed.items())]
+    if len(rows) < samples and not stop.set:
+        missing.append(f"{samples - len(rows)} trial(s) never started")
+    if stop.set or missing:  # a partial search: its table, but no best that the rest could beat
+        write_results(spec, base, rows, where, command, incomplete="; ".join(missing) or "stopped by a signal")
+        say(f"tune {spec.name}: incomplete ({'; '.join(missing) or 'stopped by a signal'}); {len(rows)} trials in "
+            f"{where / 'results.md'}, no best.toml; rerun the same command to continue")
+        return 128 + stop.signals[0] if stop.set else 1
+    best, train = write_results(spec, base, rows, where, command)
     say(f"tune {spec.name}: {len(rows)} trials, {sum(r['finished'] for r in rows)} spent the whole budget; "
-        f"results in {(out or root / spec.name) / 'results.md'}")
-    if stop.set:
-        return 128 + stop.signals[0]
+        f"results in {where / 'results.md'}")
     if best is None:
         say("tune: no trial spent the whole budget, so there is no best configuration; rerun to continue the trials")
         return 1
     say(f"tune: best: trial {best['trial']}, final eval return {best['final']:,.1f}:\n  {train}\n"
-        f"  (and on 5 seeds: meps-dist sweep {(out or root / spec.name) / 'best.toml'})")
+        f"  (and on 5 seeds: meps-dist sweep {where / 'best.toml'})")
     return 0
 
 
@@ -274,6 +296,7 @@ class _SearchReporter:
         self.base, self.root, self.spec_name, self.say, self.stop = base, root, spec_name, say, stop
         self.runs: dict[int, RunSpec] = {}
         self.started: set[int] = set()  # the trials training now (the stop rule waits for them)
+        self.failed: dict[int, str] = {}  # trial -> why
 
     def run_of(self, trial) -> tuple[int, RunSpec]:
         index = int(trial.trial_id.rsplit("_", 1)[-1])
@@ -292,8 +315,16 @@ class _SearchReporter:
         if index not in self.started:  # a trial the stop rule dropped before it started
             return
         self.started.discard(index)
-        info = final_of(run)
+        info, outcome = final_of(run), (trial.last_result or {}).get("outcome")
+        if outcome == trials.BUSY:
+            self.failed[index] = f"{run.logdir} was held by {(trial.last_result or {}).get('holder')}"
+            self.say(f"busy      trial {index:3d} {run.label} ({self.failed[index]}; left alone)")
+            return
+        if outcome == trials.NOT_STARTED:
+            return
         state = "done" if info["finished"] else "stopped" if self.stop.set else "cut"  # cut: by ASHA at a rung
+        if state == "cut":  # (written here, on the driver's node, where the run directories are)
+            (run.logdir / CUT).write_text(json.dumps({"timesteps": info["timesteps"]}) + "\n")
         last = f"{info['last_eval']:10.1f}" if info["last_eval"] is not None else f"{'-':>10s}"
         self.say(f"{state:9s} trial {index:3d} {run.label:60s} {info['timesteps']:11,d} steps  eval {last}")
 
@@ -304,5 +335,6 @@ class _SearchReporter:
         try:
             tail = " / ".join(log.read_text().strip().splitlines()[-3:])
         except OSError:
-            tail = "no train.log"
+            tail = f"no train.log; Tune's error: {tune_error(trial)}"
+        self.failed[index] = f"failed ({log})"
         self.say(f"failed    trial {index:3d} {run.label}  ({log}: {tail})")

@@ -21,7 +21,7 @@ from typing import Any, Callable
 
 from meps_dist_cli.sweep.spec import RunSpec
 from meps_dist_cli.sweep.status import run_status, run_summary
-from meps_dist.errors import MepsError
+from meps_dist.errors import LogdirError, MepsError
 
 # The outcomes a trial reports (its last result's "outcome").
 DONE, STOPPED, BUSY, FINISHED_ELSEWHERE, NOT_STARTED = "done", "stopped", "busy", "finished elsewhere", "not started"
@@ -73,8 +73,17 @@ def train_run(run: RunSpec, workers: int, stop_file: str, on_row: Callable[[dict
         if session.resumed_from:
             say(session.resumed_from)
         result = engine.train(session, on_row=on_row, say=say, should_stop=lambda: os.path.exists(stop_file))
+    except LogdirError as exc:
+        holder = lock_holder(run.logdir)
+        if holder:  # another process took the run directory between the look above and the lock
+            return {"outcome": BUSY, "holder": holder}
+        say(f"meps-dist: error: {exc}")
+        raise
     except MepsError as exc:
         say(f"meps-dist: error: {exc}")
+        raise
+    except SystemExit:  # Tune ended the trial (a search's ASHA cut it); the run's stop checkpoint is written
+        say("meps-dist: stopped by the search's scheduler (ASHA); the run's last whole iteration is checkpointed")
         raise
     except BaseException:
         say(traceback.format_exc().rstrip())
