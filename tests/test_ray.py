@@ -169,3 +169,18 @@ def test_more_workers_than_cpus_uses_what_there_is():
     assert {w["cpu"]["blas"] for w in executor.worker_info()} == {cpu_info()["blas"]}  # one BLAS kernel (_blas.py)
     assert said and "more than the cluster's 3 CPUs; using 3 workers now, the other 2 when nodes" in said[0]
     executor.close()
+
+
+def test_a_slow_worker_is_waited_for_not_taken_for_lost():
+    """A chunk that takes longer than worker_timeout_s (a loaded machine, long episodes) on a
+    worker that is alive: the executor asks the worker, says so, and waits; the iteration
+    completes with the serial numbers (runs used to fail here with 'no Ray worker answered')."""
+    overrides = ["N=1", "b=1", "env.step_s=0.25", "max_episode_steps=10"]
+    said = []
+    learner = ray_learner("ars", 1, env_id="meps_dist/FixedCost-v0", overrides=overrides, iterations=1,
+                          worker_timeout_s=1.5, log=said.append)
+    row = learner.step()  # 3 episodes of 2.5 s on one worker: 7.5 s without an answer
+    learner.executor.close()
+    assert any("are alive; waiting on" in line for line in said), said
+    serial = make_learner("ars", env_id="meps_dist/FixedCost-v0", overrides=overrides, iterations=1)
+    assert row["train_return_mean"] == serial.step()["train_return_mean"]

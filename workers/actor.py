@@ -45,6 +45,12 @@ class RolloutWorker:
         self.busy_s += busy
         return out, busy, len(pickle.dumps(out, protocol=pickle.HIGHEST_PROTOCOL))
 
+    @ray.method(concurrency_group="alive")
+    def alive(self) -> bool:
+        """Answers while a chunk runs (its own thread): the executor asks before it takes a worker
+        that has been silent for worker_timeout_s to be lost, so that a slow one is waited for."""
+        return True
+
     def counters(self) -> dict:
         """Cumulative seconds computing and inside the simulator, the backend and the niceness."""
         return {"busy_s": self.busy_s, "physics_s": self.sims.physics_s, "backend": self.sims.backend, "niceness": os.nice(0)}
@@ -61,6 +67,8 @@ class RolloutWorker:
                            env_kwargs=self.spec.env_kwargs)
 
 
-RemoteRolloutWorker = ray.remote(num_cpus=1, max_restarts=0, max_task_retries=0)(RolloutWorker)
+# NOTE: the "alive" group is one thread beside the default one, which runs the chunks one at a time
+RemoteRolloutWorker = ray.remote(num_cpus=1, max_restarts=0, max_task_retries=0,
+                                 concurrency_groups={"alive": 1})(RolloutWorker)
 
 __all__ = ["RolloutWorker", "RemoteRolloutWorker", "JobFailure"]

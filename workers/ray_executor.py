@@ -15,7 +15,10 @@ come back keyed by job id, so completion order, worker count and retries never c
 A worker that dies (killed, crashed, its node gone) has its unfinished jobs run again on the
 live workers, each alone, and is replaced by a new actor that starts when a CPU is free; a job
 whose worker dies MAX_ATTEMPTS_PER_JOB times while it runs alone is taken to be the cause. When
-no worker has answered for `worker_timeout_s`, evaluate raises WorkersLostError, before the
+no worker has answered for `worker_timeout_s`, the workers running the call's chunks are asked
+whether they are alive (a method with a thread of its own, which answers while a chunk runs): if
+any answers, the executor says so and waits on (a loaded machine made healthy Ant chunks take
+over 120 s here, and runs failed); if none does, evaluate raises WorkersLostError, before the
 learner applies anything of that iteration.
 """
 
@@ -60,6 +63,8 @@ STARTUP_TIMEOUT_S = 120.0
 # A job whose worker died this many times is taken to be what kills it.
 MAX_ATTEMPTS_PER_JOB = 3
 IN_FLIGHT_PER_WORKER = 2
+# How long a silent worker gets to answer `alive` before it counts as lost.
+ALIVE_TIMEOUT_S = 10.0
 
 
 @dataclass
@@ -249,6 +254,13 @@ class RayExecutor(Executor):
             if self._collect(timeout_s=1.0, on_chunk=call.on_chunk):
                 last_answer = time.monotonic()
             elif time.monotonic() - last_answer > self.worker_timeout_s:
+                busy = self._busy_and_alive()
+                if busy:  # slow, not lost (a loaded machine, long episodes): wait on, and say so
+                    self.log(f"meps-dist: no Ray worker answered for {self.worker_timeout_s:.0f} s, but {busy} of those "
+                             f"running this iteration's chunks are alive; waiting on (Ctrl-C stops the run at its "
+                             f"last checkpoint)")
+                    last_answer = time.monotonic()
+                    continue
                 live = sum(s.ready for s in self._slots)
                 raise WorkersLostError(
                     f"iteration {context.iteration + 1}: no Ray worker answered for {self.worker_timeout_s:.0f} s "
@@ -258,6 +270,22 @@ class RayExecutor(Executor):
                 )
         call.raise_failure()
         return [call.results[job.job_id] for job in jobs]
+
+    def _busy_and_alive(self, timeout_s: float = ALIVE_TIMEOUT_S) -> int:
+        """How many of the workers running a chunk of this call answer `alive` (a method with a
+        thread of its own) within `timeout_s`."""
+        handles = {id(e.handle): e.handle for e in self._pending.values() if isinstance(e, _Chunk) and e.call == self._call}
+        if not handles:
+            return 0
+        refs = [h.alive.remote() for h in handles.values()]
+        ready, _ = ray.wait(refs, num_returns=len(refs), timeout=timeout_s)
+        answered = 0
+        for ref in ready:
+            try:
+                answered += bool(ray.get(ref))
+            except ray_errors.RayError:
+                pass
+        return answered
 
     def _dispatch(self, call: "_Call", context_ref) -> None:
         """Give each ready worker its chunk(s) of the call's waiting jobs (see the module docstring)."""
