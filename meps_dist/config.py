@@ -107,7 +107,8 @@ class RunConfig:
         None, "Ray cluster to join (host:port or 'auto'); default RAY_ADDRESS, else a local cluster"
     )
     worker_timeout_s: float = doc_field(
-        120.0, "stop the run when no Ray worker has answered for this many seconds"
+        120.0, "when no Ray worker has answered for this many seconds, ask the busy ones whether they are alive: "
+        "wait on if any is, else stop the run"
     )
 
     def __post_init__(self):
