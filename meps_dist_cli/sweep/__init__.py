@@ -21,6 +21,14 @@ __all__ = ["RunSpec", "Spec", "add_parser", "add_tune_parser", "cmd_tune", "chec
            "run_summary", "summary_table", "sweep", "time_left"]
 
 
+def _cluster_options(parser, runs: str, run: str) -> None:
+    """The options sweep and tune share: how many at once, workers each, where, which cluster."""
+    parser.add_argument("--max-concurrent", type=int, default=None, metavar="K", help=f"{runs} at a time (default: the cluster's CPUs / --workers-per-run)")
+    parser.add_argument("--workers-per-run", type=int, default=1, metavar="W", help=f"Ray workers of each {run} (default 1)")
+    parser.add_argument("--root", default="experiments/runs", metavar="DIR", help="where run directories go (default experiments/runs)")
+    parser.add_argument("--ray-address", default=None, metavar="HOST:PORT", help="the cluster to use (default RAY_ADDRESS, else a local cluster)")
+
+
 def add_parser(sub) -> None:
     sweep = sub.add_parser(
         "sweep", help="run every run of an experiment spec on a Ray cluster",
@@ -32,10 +40,7 @@ def add_parser(sub) -> None:
     )
     sweep.add_argument("spec", metavar="SPEC", help="an experiment spec, e.g. experiments/specs/fig2.toml")
     sweep.add_argument("--only", action="append", default=[], metavar="PATTERN", help="only runs whose name matches this glob, e.g. 'Swimmer-v5__*' (repeatable)")
-    sweep.add_argument("--max-concurrent", type=int, default=None, metavar="K", help="runs at a time (default: the cluster's CPUs / --workers-per-run)")
-    sweep.add_argument("--workers-per-run", type=int, default=1, metavar="W", help="Ray workers of each run (default 1)")
-    sweep.add_argument("--root", default="experiments/runs", metavar="DIR", help="where run directories go (default experiments/runs)")
-    sweep.add_argument("--ray-address", default=None, metavar="HOST:PORT", help="the cluster to use (default RAY_ADDRESS, else a local cluster)")
+    _cluster_options(sweep, "runs", "run")
     sweep.add_argument("--dry-run", action="store_true", help="list the runs, their state and their commands; run nothing")
 
 
@@ -50,10 +55,7 @@ def add_tune_parser(sub) -> None:
     )
     tune.add_argument("spec", metavar="SPEC", help="an experiment spec with a [search] table, e.g. experiments/specs/tune-idp.toml")
     tune.add_argument("-o", "--out", default=None, metavar="DIR", help="where results.md, results.csv and best.toml go (default ROOT/SPEC)")
-    tune.add_argument("--max-concurrent", type=int, default=None, metavar="K", help="trials at a time (default: the cluster's CPUs / --workers-per-run)")
-    tune.add_argument("--workers-per-run", type=int, default=1, metavar="W", help="Ray workers of each trial (default 1)")
-    tune.add_argument("--root", default="experiments/runs", metavar="DIR", help="where run directories go (default experiments/runs)")
-    tune.add_argument("--ray-address", default=None, metavar="HOST:PORT", help="the cluster to use (default RAY_ADDRESS, else a local cluster)")
+    _cluster_options(tune, "trials", "trial")
 
 
 def cmd_tune(args: argparse.Namespace) -> int:
