@@ -3,7 +3,7 @@ table with intervals, for a spec whose seeds ran in different sessions or on dif
 (the run directories of the earlier ones gone, their per_seed.csv committed).
 
     python experiments/combine_seeds.py -o experiments/results/entropy-ant10m/seeds.md \
-        experiments/results/entropy-ant10m/per_seed.csv experiments/results/entropy-ant10m/seed3/per_seed.csv \
+        experiments/results/entropy-ant10m/per_seed.csv experiments/results/entropy-ant10m/seeds3-4/per_seed.csv \
         --machine 'Intel Xeon (2 cores)' --machine 'AMD EPYC (2 cores)'
 
 A run named in more than one file is taken from the last file where it finished. Per task and
