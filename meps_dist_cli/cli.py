@@ -52,6 +52,7 @@ def build_parser() -> argparse.ArgumentParser:
     report.add_parser(sub)
     presets = sub.add_parser("presets", help="list hyperparameter presets", description="List the hyperparameter presets by algorithm and task.")
     presets.add_argument("--algo", choices=list(ALGORITHMS), default=None, help="only this algorithm")
+    presets.add_argument("--preset", default=None, metavar="NAME", help="only this preset, e.g. paper, paper-literal, authors")
     return parser
 
 
@@ -97,10 +98,12 @@ def cmd_plot(args: argparse.Namespace) -> int:
 
 
 def cmd_presets(args: argparse.Namespace) -> int:
-    from meps_dist.presets import list_presets
+    from meps_dist.presets import PRESETS, list_presets
 
+    if args.preset is not None and args.preset not in PRESETS:
+        raise MepsError(f"unknown preset {args.preset!r}; available: {', '.join(sorted(PRESETS))}")
     for preset, algo, family, values, source in list_presets():
-        if args.algo and algo != args.algo:
+        if (args.algo and algo != args.algo) or (args.preset and preset != args.preset):
             continue
         body = "  ".join(f"{k}={v}" for k, v in values.items())
         print(f"{preset:13s} {algo:6s} {family:12s} {body}" + (f"  [{source}]" if source else ""))

@@ -139,8 +139,12 @@ def test_an_infinite_task_kwarg_survives_config_json_resume_and_eval(tmp_path, c
 
 
 def test_authors_preset_replays_the_authors_scripts(capsys):
-    assert main(["presets", "--algo", "meps"]) == 0
+    assert main(["presets", "--preset", "authors"]) == 0
     out = capsys.readouterr().out
+    assert {line.split()[0] for line in out.splitlines()} == {"authors"}
+    assert {line.split()[1] for line in out.splitlines()} == {"meps", "ars"}
+    assert main(["presets", "--preset", "author"]) == 2
+    assert "unknown preset 'author'; available: " in capsys.readouterr().err
     hopper = next(line for line in out.splitlines() if line.split()[:3] == ["authors", "meps", "Hopper"])
     for value in ("policy_std=0.02", "entropy=eq19_scalar", "step_scale=fixed", "fixed_delta_R=100.0",
                   "obs_std_floor=0.1", "reward_shift=0.0", "hopper_meARS.py"):
