@@ -15,10 +15,11 @@ from meps_dist.core.sims import GymSims, MujocoSims, fast_path_for, make_sims
 
 # Every task the presets name, and HumanoidStandup. Tasks without a fast path fall back to gymnasium.
 FAST_TASKS = ["HalfCheetah-v5", "Hopper-v5", "Swimmer-v5", "Walker2d-v5", "Ant-v5", "Humanoid-v5", "HumanoidStandup-v5",
-              "InvertedPendulum-v5", "InvertedDoublePendulum-v5", "Reacher-v5"]
-FALLBACK_TASKS = ["Pusher-v5"]
+              "InvertedPendulum-v5", "InvertedDoublePendulum-v5", "Reacher-v5", "Pusher-v5"]
+# every MuJoCo v5 task has the fast path; a task outside its table steps through gymnasium
+FALLBACK_TASKS = ["Pendulum-v1"]
 # one MjData per slot, never mujoco.batch
-PER_DATA_TASKS = {"Ant-v5", "Humanoid-v5", "HumanoidStandup-v5", "InvertedDoublePendulum-v5", "Reacher-v5"}
+PER_DATA_TASKS = {"Ant-v5", "Humanoid-v5", "HumanoidStandup-v5", "InvertedDoublePendulum-v5", "Reacher-v5", "Pusher-v5"}
 
 
 # Non-default task keyword arguments the fast path honours (--set env.KEY=VALUE)
@@ -38,6 +39,7 @@ KWARGS_CASES = [
     ("InvertedPendulum-v5", {"reset_noise_scale": 0.1}),
     ("InvertedDoublePendulum-v5", {"healthy_reward": 5.0, "reset_noise_scale": 0.2}),
     ("Reacher-v5", {"reward_dist_weight": 2.0, "reward_control_weight": 0.5, "frame_skip": 3}),
+    ("Pusher-v5", {"reward_near_weight": 1.0, "reward_dist_weight": 0.5, "reward_control_weight": 0.3, "frame_skip": 4}),
 ]
 
 

@@ -16,7 +16,7 @@ Two kinds, one meaning:
   Swimmer, Walker2d) and InvertedPendulum step all slots in one `mujoco.batch.Batch.step` call
   (mujoco >= 4); Ant, Humanoid and HumanoidStandup read contact forces (and Humanoid's body-level
   cinert, cvel, qfrc_actuator), which only `mj_rnePostConstraint` on an `MjData` computes, and
-  InvertedDoublePendulum and Reacher read site and body positions, so these keep one `MjData`
+  InvertedDoublePendulum, Reacher and Pusher read site and body positions, so these keep one `MjData`
   per slot and call the same two MuJoCo functions gymnasium calls (as the planar tasks do on an
   older mujoco). Observations, rewards, terminations and truncations are
   bit-identical to gymnasium's for the same seeds and actions (tests/test_sims.py checks every

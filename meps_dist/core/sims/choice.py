@@ -20,11 +20,9 @@ FAST_PATH_KWARGS = {kind: set(task.kwargs) for kind, task in TASKS.items()}
 _RENDER_KWARGS = {"render_mode", "width", "height", "camera_name"}
 _NAMES = [task.env_class.split(":")[1].removesuffix("Env") for task in TASKS.values()]
 _WITH_FAST_PATH = ", ".join(_NAMES[:-1]) + " and " + _NAMES[-1]
-# gymnasium's other MuJoCo v5 tasks: what their fast path would need beyond the table's terms
-_NOT_YET = {
-    "PusherEnv": "its reset draws the cylinder by rejection sampling and its observation and reward read body "
-                 "positions (get_body_com), which the table has no terms for",
-}
+# tasks the table could take but does not yet: what their fast path would need (every MuJoCo v5
+# task of gymnasium has one now; a task outside the table gets "it is not in the fast path's table")
+_NOT_YET: dict[str, str] = {}
 
 
 def _wrappers_are_plain(env: gym.Env) -> bool:

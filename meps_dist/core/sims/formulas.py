@@ -1,5 +1,5 @@
 """Tasks whose reward, observation or reset have their own formulas: InvertedPendulum,
-InvertedDoublePendulum and Reacher (v5), as `MujocoSims` methods that its `__init__` binds.
+InvertedDoublePendulum, Reacher and Pusher (v5), as `MujocoSims` methods that its `__init__` binds.
 
 Each reproduces the gymnasium method it names, in the same operations and order; the slots'
 arrays are MujocoSims's (qpos, qvel, the gathered MjData `fields`, obs, reward, terminated).
@@ -76,3 +76,39 @@ class OwnFormulas:
         obs[rows, 4 : nq + 2] = qpos[:, 2:]
         obs[rows, nq + 2 : nq + 4] = self.qvel[rows, :2]
         obs[rows, nq + 4 :] = self._fingertip_to_target(rows)[:, :2]
+
+    def _draw_pusher(self, rng) -> tuple[np.ndarray, np.ndarray]:
+        """PusherEnv.reset_model: the cylinder drawn until farther than 0.17 from the goal at (0, 0),
+        small arm qvel noise, the cylinder and the goal at rest."""
+        # NOTE: gymnasium writes into init_qpos itself (`qpos = self.init_qpos`), only its last four
+        # entries, which every reset overwrites: a copy gives the same state
+        qpos = self.init_qpos.copy()
+        goal = np.asarray([0, 0])
+        while True:
+            cylinder = np.concatenate([rng.uniform(low=-0.3, high=0, size=1), rng.uniform(low=-0.2, high=0.2, size=1)])
+            if np.linalg.norm(cylinder - goal) > 0.17:
+                break
+        qpos[-4:-2] = cylinder
+        qpos[-2:] = goal
+        qvel = self.init_qvel + rng.uniform(low=-0.005, high=0.005, size=self.nv)
+        qvel[-4:] = 0
+        return qpos, qvel
+
+    def _reward_pusher(self, rows, x_velocity, a):
+        """PusherEnv._get_rew: -|object - tips_arm| * near weight - |object - goal| * dist weight
+        - sum(action^2) * control weight, summed as dist + ctrl + near."""
+        xpos = self.fields["xpos"][rows]
+        obj = xpos[:, self._object]
+        near = -np.array([np.linalg.norm(vec) for vec in obj - xpos[:, self._tips_arm]]) * self.wn
+        dist = -np.array([np.linalg.norm(vec) for vec in obj - xpos[:, self._goal]]) * self.wd
+        ctrl = -np.add.reduce(np.square(a), axis=1) * self.wc
+        self.reward[rows] = dist + ctrl + near
+
+    def _observe_pusher(self, rows) -> None:
+        """PusherEnv._get_obs: qpos[:7], qvel[:7], the positions of tips_arm, object and goal."""
+        obs, xpos = self.obs, self.fields["xpos"][rows]
+        obs[rows, 0:7] = self.qpos[rows, :7]
+        obs[rows, 7:14] = self.qvel[rows, :7]
+        obs[rows, 14:17] = xpos[:, self._tips_arm]
+        obs[rows, 17:20] = xpos[:, self._object]
+        obs[rows, 20:23] = xpos[:, self._goal]

@@ -45,7 +45,7 @@ class MujocoSims(OwnFormulas, Sims):
         self.init_qpos = np.array(u.init_qpos, dtype=np.float64)
         self.init_qvel = np.array(u.init_qvel, dtype=np.float64)
         self.noise_scale = float(s.get("reset_noise_scale", 0.0))  # Reacher draws its own noise
-        self._draw = self._draw_reacher if task.reset == "reacher" else self._draw_noise
+        self._draw = {"reacher": self._draw_reacher, "pusher": self._draw_pusher}.get(task.reset, self._draw_noise)
         self.fw = s.get("forward_reward_weight")  # HumanoidStandup has no forward reward
         self.cw = s.get("ctrl_cost_weight")  # InvertedPendulum has no control cost
         self.obs_dim = int(env.observation_space.shape[0])
@@ -129,6 +129,10 @@ class MujocoSims(OwnFormulas, Sims):
             self._reward = self._reward_reacher
             self.wd, self.wc = s["reward_dist_weight"], s["reward_control_weight"]
             self._fingertip, self._target = self.model.body("fingertip").id, self.model.body("target").id
+        elif task.reward == "pusher":
+            self._reward = self._reward_pusher
+            self.wn, self.wd, self.wc = s["reward_near_weight"], s["reward_dist_weight"], s["reward_control_weight"]
+            self._tips_arm, self._object, self._goal = (self.model.body(name).id for name in ("tips_arm", "object", "goal"))
         elif self._healthy is None:
             self._reward = self._reward_plain
         else:
@@ -139,6 +143,8 @@ class MujocoSims(OwnFormulas, Sims):
             self._observe = self._observe_double_pendulum
         elif task.observe == "reacher":
             self._observe = self._observe_reacher
+        elif task.observe == "pusher":
+            self._observe = self._observe_pusher
         else:
             self._init_obs_parts(task, s)
 

@@ -112,8 +112,8 @@ class Task:
     (with terminate_when_unhealthy) where `health` says unhealthy. Reward "standup":
     HumanoidStandupEnv's (qpos[2] / timestep - control cost - impact cost + 1), never terminating.
     Reward "alive": InvertedPendulumEnv's, 1 while `health` says healthy, else 0 and terminated.
-    Reward and observation "double_pendulum", "reacher": InvertedDoublePendulumEnv's and ReacherEnv's
-    own formulas (and reset "reacher": ReacherEnv.reset_model's)."""
+    Reward and observation "double_pendulum", "reacher", "pusher": InvertedDoublePendulumEnv's,
+    ReacherEnv's and PusherEnv's own formulas (and reset "reacher", "pusher": their reset_model's)."""
 
     env_class: str  # "module:Class" under gymnasium.envs.mujoco
     reads: frozenset[str]  # the keyword arguments whose values MujocoSims reads from `settings`
@@ -129,10 +129,10 @@ class Task:
     fields: tuple[tuple[str, str, int], ...] = ()
     x_body: int | None = None  # the body whose xpos x the forward reward follows; None: qpos[0]
     x_mass_center: bool = False  # the forward reward follows humanoid_v5.mass_center's x
-    reward: str = "forward"  # or "standup", "alive", "double_pendulum"
-    observe: str = "generic"  # qpos[skipped_qpos:], qvel, `fields`; or "double_pendulum"
+    reward: str = "forward"  # or "standup", "alive", "double_pendulum", "reacher", "pusher"
+    observe: str = "generic"  # qpos[skipped_qpos:], qvel, `fields`; or "double_pendulum", "reacher", "pusher"
     gathers: tuple[str, ...] = ()  # other MjData fields the reward or observation reads
-    reset: str = "noise"  # qpos, qvel noise of reset_noise_scale (normal_qvel says which); or "reacher"
+    reset: str = "noise"  # qpos, qvel noise of reset_noise_scale (normal_qvel says which); or "reacher", "pusher"
     # keyword arguments the fast path honours only at this value
     requires: tuple[tuple[str, Any], ...] = (("exclude_current_positions_from_observation", True),)
 
@@ -188,6 +188,9 @@ TASKS: dict[str, Task] = {
     "reacher": Task("reacher_v5:ReacherEnv", frozenset({"reward_dist_weight", "reward_control_weight"}), skipped_qpos=0,
                     clip_qvel=False, normal_qvel=False, reward="reacher", observe="reacher", gathers=("xpos",),
                     reset="reacher", requires=()),
+    "pusher": Task("pusher_v5:PusherEnv", frozenset({"reward_near_weight", "reward_dist_weight", "reward_control_weight"}),
+                   skipped_qpos=0, clip_qvel=False, normal_qvel=False, reward="pusher", observe="pusher",
+                   gathers=("xpos",), reset="pusher", requires=()),
 }
 
 
