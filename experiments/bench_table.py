@@ -1,6 +1,7 @@
 """The performance table of the README from `meps-dist bench`'s JSON files.
 
     .venv/bin/python experiments/bench_table.py    # reads experiments/results/bench/*.json, writes its table.md
+    .venv/bin/python experiments/bench_table.py experiments/results/bench/issue16   # another folder's
 """
 
 from __future__ import annotations
@@ -12,25 +13,30 @@ from pathlib import Path
 HERE = Path(__file__).resolve().parent / "results" / "bench"
 
 
-def main() -> int:
+def main(argv: list[str] | None = None) -> int:
+    args = sys.argv[1:] if argv is None else argv
+    here = Path(args[0]) if args else HERE
     lines = [
         "| task | run | workers | ceiling steps/s | trainer steps/s | ratio | speedup (2 vs 1) | idle | learner | physics share |",
         "|---|---|---:|---:|---:|---:|---:|---:|---:|---:|",
     ]
     sources = []
-    for path in sorted(HERE.glob("*.json")):
+    for path in sorted(here.glob("*.json")):
         result = json.loads(path.read_text())
+        if "rows" not in result or "command" not in result:  # not `meps-dist bench`'s (scale.json: bench_scale.py's)
+            continue
         sources.append(f"- `{path.name}`: `{result['command']}` ({result['date']}, {result['machine']['cpus']} CPUs, "
                        f"worker niceness {result['rows'][0]['worker_niceness'][0]})")
         for r in result["rows"]:
             run = r["algo"] + ("" if not r["overrides"] else " " + " ".join(r["overrides"]))
+            run += f" (from {Path(r['start']).name})" if r.get("start") else ""
             speedup = f"{r['speedup']:.2f}" if r["speedup"] is not None and r["workers"] > 1 else "-"
             lines.append(
                 f"| {r['task']} | {run} | {r['workers']} | {r['ceiling_steps_per_s']:,.0f} | {r['trainer_steps_per_s']:,.0f} | "
                 f"{r['ratio']:.2f} | {speedup} | {r['idle_fraction']:.1%} | {r['learner_share']:.1%} | {r['physics_share']:.2f} |"
             )
     text = "\n".join(lines) + "\n\nFrom:\n\n" + "\n".join(sources) + "\n"
-    (HERE / "table.md").write_text(text)
+    (here / "table.md").write_text(text)
     print(text)
     return 0
 

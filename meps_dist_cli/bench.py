@@ -57,46 +57,66 @@ class BenchRow:
     worker_niceness: list[int]
     speedup: float | None = None  # trainer rate against the first worker count's
     overrides: list[str] = field(default_factory=list)
+    start: str | None = None  # the run directory whose latest checkpoint the training run continued
 
 
 def _ceiling(executor, seconds: float, replay: bool = False) -> list[float]:
     return [r["steps_per_s"] for r in executor.call_workers("ceiling", seconds, replay)]
 
 
-def bench_one(task: str, algo: str, workers: int, iterations: int, seconds: float, overrides: Sequence[str] = (),
-              say=print) -> BenchRow:
+def _learner(task: str, algo: str, workers: int, iterations: int, overrides: Sequence[str], start: str | None, say):
+    """The learner of the benchmark's training run: the paper preset from scratch, or with
+    `start` (a run directory) that run continued from its latest checkpoint for `iterations` more."""
     from meps_dist.core.envs import task_info
+    from meps_dist.engine.checkpoint import restore
     from meps_dist.engine.configure import resolve
-    from meps_dist.engine.run import build_learner
+    from meps_dist.engine.run import build_learner, resume
     from meps_dist.presets import preset_values
 
+    if start is not None:
+        from meps_dist.engine.checkpoint import load_latest_checkpoint
+
+        state, _, _ = load_latest_checkpoint(Path(start))
+        done = state["counters"]["iteration"]
+        session = resume(start, algo, task, overrides, iterations=done + iterations, executor="ray", workers=workers)
+        learner = build_learner(session.run, session.algo_config, session.task, say)
+        restore(learner, session.state)
+        return learner
     try:
         preset_values("paper", algo, task)
         preset = "paper"
     except ConfigError:  # no paper values for this task: the documented defaults
         preset = None
     run, algo_config = resolve(algo, task, preset, overrides, iterations=iterations, executor="ray", workers=workers)
-    learner = build_learner(run, algo_config, task_info(task, run.max_episode_steps, run.env_kwargs), say)
+    return build_learner(run, algo_config, task_info(task, run.max_episode_steps, run.env_kwargs), say)
+
+
+def bench_one(task: str, algo: str, workers: int, iterations: int, seconds: float, overrides: Sequence[str] = (),
+              say=print, start: str | None = None) -> BenchRow:
+    learner = _learner(task, algo, workers, iterations, overrides, start, say)
     executor = learner.executor
     try:
         random_actions = _ceiling(executor, seconds)
         executor.call_workers("record")
         counters0 = executor.call_workers("counters")
         rows: list[dict] = []
-        start = time.perf_counter()
+        steps_before = learner.counters.timesteps  # (a run continued from a checkpoint has some)
+        t0 = time.perf_counter()
         learner.train(rows.append)
-        wall = time.perf_counter() - start
+        wall = time.perf_counter() - t0
+        steps = learner.counters.timesteps - steps_before
         counters1 = executor.call_workers("counters")
         per_worker = _ceiling(executor, seconds, replay=True)
+        workers = executor.workers  # (none once closed)
     finally:
         executor.close()
     ceiling = float(sum(per_worker))
-    trainer = learner.counters.timesteps / wall
+    trainer = steps / wall
     physics = sum(c1["physics_s"] - c0["physics_s"] for c0, c1 in zip(counters0, counters1))
     return BenchRow(
-        task=task,
-        algo=algo,
-        workers=executor.workers,
+        task=learner.run.env_id,
+        algo=learner.run.algo,
+        workers=workers,
         iterations=len(rows),
         ceiling_steps_per_s=ceiling,
         ceiling_per_worker=per_worker,
@@ -105,12 +125,13 @@ def bench_one(task: str, algo: str, workers: int, iterations: int, seconds: floa
         ratio=trainer / ceiling,
         idle_fraction=float(np.mean([r["idle_fraction"] for r in rows if r["idle_fraction"] is not None])),
         learner_share=float(sum(r["learner_s"] for r in rows) / wall),
-        physics_share=physics / (executor.workers * wall),
-        timesteps=learner.counters.timesteps,
+        physics_share=physics / (workers * wall),
+        timesteps=steps,
         wall_s=wall,
         backend=counters1[0]["backend"],
         worker_niceness=[c["niceness"] for c in counters1],
         overrides=list(overrides),
+        start=start,
     )
 
 
@@ -129,7 +150,7 @@ def format_table(rows: Sequence[BenchRow]) -> str:
 
 
 def run_bench(tasks: Sequence[str], algo: str, workers: Sequence[int], iterations: int, seconds: float,
-              overrides: Sequence[str], out: Path | None, say=print) -> list[BenchRow]:
+              overrides: Sequence[str], out: Path | None, say=print, start: str | None = None) -> list[BenchRow]:
     from workers.cluster import cluster
 
     rows = []
@@ -138,7 +159,7 @@ def run_bench(tasks: Sequence[str], algo: str, workers: Sequence[int], iteration
             first = None
             for w in workers:
                 say(f"bench: {task}, {algo}, {w} worker(s): ceiling {seconds:g} s, {iterations} iterations, ceiling {seconds:g} s")
-                row = bench_one(task, algo, w, iterations, seconds, overrides, say=say)
+                row = bench_one(task, algo, w, iterations, seconds, overrides, say=say, start=start)
                 first = first or row
                 row.speedup = row.trainer_steps_per_s / first.trainer_steps_per_s if len(workers) > 1 else None
                 rows.append(row)
@@ -154,6 +175,7 @@ def run_bench(tasks: Sequence[str], algo: str, workers: Sequence[int], iteration
         "command": "meps-dist bench " + " ".join(
             [f"--task {t}" for t in tasks] + [f"--algo {algo}", f"--workers {','.join(map(str, workers))}",
              f"--iterations {iterations}", f"--seconds {seconds:g}"] + [f"--set {o}" for o in overrides]
+            + ([f"--from {start}"] if start else [])
         ),
         "date": time.strftime("%Y-%m-%d %H:%M:%S"),
     }
@@ -172,16 +194,21 @@ def add_parser(sub) -> None:
         "the share of worker time inside mj_step, and writes them to a JSON file.",
     )
     bench.add_argument("--task", action="append", default=[], metavar="ENV_ID", help="MuJoCo task (repeatable; default HalfCheetah-v5)")
-    bench.add_argument("--algo", choices=list(ALGORITHMS), default="meps", help="algorithm (default meps)")
+    bench.add_argument("--algo", choices=list(ALGORITHMS), default=None, help="algorithm (default meps)")
     bench.add_argument("--workers", default="2", metavar="W[,W...]", help="worker counts, comma-separated; with several, "
                        "the speedup is against the first (default 2; e.g. 1,2)")
     bench.add_argument("--iterations", type=int, default=20, metavar="K", help="training iterations per row (default 20)")
     bench.add_argument("--seconds", type=float, default=5.0, help="seconds of each ceiling probe (default 5)")
     bench.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE", help="config override for the training run (repeatable)")
     bench.add_argument("--json", default="bench.json", metavar="OUT.json", help="where the results go (default bench.json)")
+    bench.add_argument("--from", dest="start", default=None, metavar="LOGDIR",
+                       help="continue this run (its task, algorithm and settings) from its latest checkpoint for K "
+                       "iterations, so that a trained policy is measured (a Hopper that hops: long, unequal episodes); "
+                       "only the --set keys a --resume takes apply; the run directory is not written")
 
 
 def cmd_bench(args: argparse.Namespace) -> int:
+    args.algo_given, args.algo = args.algo is not None, args.algo or "meps"
     try:
         workers = [int(w) for w in args.workers.split(",") if w.strip()]
     except ValueError:
@@ -190,13 +217,23 @@ def cmd_bench(args: argparse.Namespace) -> int:
         raise MepsError(f"--workers needs counts >= 1, got {args.workers!r}")
     if args.iterations < 1 or args.seconds <= 0:
         raise MepsError("--iterations must be >= 1 and --seconds > 0")
-    tasks = args.task or ["HalfCheetah-v5"]
     from meps_dist.core.envs import task_info
 
+    if args.start is not None:
+        from meps_dist.engine.run_dir import RunDir
+
+        saved = RunDir.open_existing(args.start).read_config()["run"]  # a missing run directory fails here
+        if args.task and args.task != [saved["env_id"]]:
+            raise MepsError(f"--from {args.start} is a run on {saved['env_id']}; drop --task or give that task")
+        tasks, algo = [saved["env_id"]], saved["algo"]
+        if args.algo_given and args.algo != algo:
+            raise MepsError(f"--from {args.start} is a {algo} run; drop --algo or give {algo}")
+    else:
+        tasks, algo = args.task or ["HalfCheetah-v5"], args.algo
     for task in tasks:
         task_info(task)  # an unknown task id fails here, before Ray starts
-    rows = run_bench(tasks, args.algo, workers, args.iterations, args.seconds, args.overrides, Path(args.json),
-                     say=lambda m: print(m, flush=True))
+    rows = run_bench(tasks, algo, workers, args.iterations, args.seconds, args.overrides, Path(args.json),
+                     say=lambda m: print(m, flush=True), start=args.start)
     print()
     print(format_table(rows))
     print(f"\nworker niceness {rows[0].worker_niceness} (RAY_worker_niceness={os.environ.get('RAY_worker_niceness', 'unset: 15')}); "
