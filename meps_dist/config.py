@@ -110,6 +110,11 @@ class RunConfig:
         120.0, "when no Ray worker has answered for this many seconds, ask the busy ones whether they are alive: "
         "wait on if any is, else stop the run"
     )
+    dealing: str = doc_field(
+        "static", "how the Ray executor deals an iteration's episodes: 'static' (one chunk per worker) or 'feed' "
+        "(a first chunk per worker, the last fifth taken by whichever worker has a slot free: for tasks whose "
+        "episodes end unequally); never changes a number"
+    )
 
     def __post_init__(self):
         require(isinstance(self.seed, int) and self.seed >= 0, "seed", self.seed, "an integer >= 0")
@@ -133,6 +138,7 @@ class RunConfig:
         require_choice("executor", self.executor, ("serial", "ray"))
         require(self.workers >= 1, "workers", self.workers, "an integer >= 1")
         require(0 < self.worker_timeout_s < float("inf"), "worker_timeout_s", self.worker_timeout_s, "a finite number of seconds > 0")
+        require_choice("dealing", self.dealing, ("static", "feed"))
 
     def budget_spent(self, iterations_done: int, timesteps_done: int) -> bool:
         """Whether a run with this many iterations and environment steps behind it is at its budget."""
@@ -153,6 +159,7 @@ RUN_SETTABLE = (
     "rollout_backend",
     "nan_policy",
     "worker_timeout_s",
+    "dealing",
     "checkpoint_every",
     "keep_checkpoints",
 )
@@ -160,7 +167,7 @@ RUN_SETTABLE = (
 
 # Run settings that --resume may change: they decide what happens on errors and how often state
 # is saved, or how fast rollouts run, never a number of the run.
-RESUME_SETTABLE = ("nan_policy", "worker_timeout_s", "checkpoint_every", "keep_checkpoints", "rollout_backend")
+RESUME_SETTABLE = ("nan_policy", "worker_timeout_s", "checkpoint_every", "keep_checkpoints", "rollout_backend", "dealing")
 
 
 # What a config.json written before a field existed means by leaving it out: the behaviour of

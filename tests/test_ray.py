@@ -184,3 +184,91 @@ def test_a_slow_worker_is_waited_for_not_taken_for_lost():
     assert any("are alive; waiting on" in line for line in said), said
     serial = make_learner("ars", env_id="meps_dist/FixedCost-v0", overrides=overrides, iterations=1)
     assert row["train_return_mean"] == serial.step()["train_return_mean"]
+
+
+# Hopper with unequal episodes: 8 directions x 2 signs x 2 draws + 1 evaluation = 33 jobs a call
+FEED_OVERRIDES = ["N=8", "b=4", "M=2", "entropy_baseline=iteration_mean", "dealing=feed", "max_episode_steps=200"]
+
+
+def test_the_job_feed_gives_the_serial_numbers_at_1_2_and_3_workers():
+    """dealing = "feed": first chunks, then the rest taken by whichever worker has slots free;
+    the rows and mu of the serial executor at every worker count."""
+    serial = make_learner("meps", "Hopper-v5", FEED_OVERRIDES, iterations=2)
+    reference = strip_wall_clock(train_rows(serial))
+    for count in (1, 2, 3):
+        said = []
+        learner = ray_learner("meps", count, "Hopper-v5", FEED_OVERRIDES, iterations=2, log=said.append)
+        assert learner.executor.dealing == "feed" and learner.executor._feed is not None
+        assert strip_wall_clock(train_rows(learner)) == reference, count
+        assert np.array_equal(learner.strategy.mean, serial.strategy.mean), count
+        assert learner.executor.jobs_fed >= 2 * 6 and not any("job feed" in line for line in said), (count, said)
+        learner.executor.close()
+
+
+@pytest.mark.parametrize("victim", ["worker", "feed"])
+def test_with_the_job_feed_a_lost_worker_or_feed_changes_nothing(victim):
+    """A worker killed while it runs jobs it took from the feed: those jobs run again. The feed
+    itself killed mid-call: the jobs it held are dealt directly, and the run goes on without it."""
+    overrides = [*FEED_OVERRIDES, "env.step_s=0.002", "max_episode_steps=30", "N=12", "M=1", "b=6"]
+    overrides = [o for o in overrides if not o.startswith("entropy_baseline")]
+    task = "meps_dist/FixedCost-v0"
+    serial = make_learner("meps", task, overrides, iterations=3)
+    reference = strip_wall_clock(train_rows(serial))
+    said = []
+    learner = ray_learner("meps", 2, task, overrides, iterations=3, log=said.append)
+    executor = learner.executor
+    killed = []
+
+    def kill():
+        if victim == "feed":
+            ray.kill(executor._feed, no_restart=True)
+            killed.append(victim)
+            return
+        # the worker of a chunk that has taken jobs from the feed, as soon as one has
+        for _ in range(2000):
+            tokens = ray.get(executor._feed.takers.remote(executor._call))
+            chunks = [e for e in list(executor._pending.values()) if getattr(e, "token", None) in tokens]
+            if chunks:
+                os.kill(chunks[0].slot.info["pid"], signal.SIGKILL)
+                killed.append(victim)
+                return
+            time.sleep(0.005)
+
+    rows = []
+
+    def on_metrics(row):
+        rows.append(row)
+        if row["iteration"] == 1:  # while iteration 2's rollouts run (25 episodes of 60 ms on 2 workers)
+            threading.Timer(0.0 if victim == "worker" else 0.25, kill).start()
+
+    learner.train(on_metrics)
+    assert killed == [victim]
+    if victim == "worker":
+        assert executor.workers_replaced >= 1 and any(") lost" in line for line in said), said
+        assert executor.jobs_reclaimed >= 1  # the jobs it took from the feed ran again
+    else:
+        assert any("job feed" in line for line in said), said
+    assert strip_wall_clock(rows) == reference
+    assert np.array_equal(learner.strategy.mean, serial.strategy.mean)
+    executor.close()
+
+
+def test_bench_continues_a_run_from_its_checkpoint(tmp_path, capsys):
+    """`meps-dist bench --from LOGDIR`: the run's task, algorithm and settings, its trained policy
+    (the iterations after the checkpoint's), the run directory untouched; bad input refused."""
+    from meps_dist_cli.bench import bench_one
+    from meps_dist_cli.cli import main
+
+    logdir = tmp_path / "run"
+    assert main(["train", "--algo", "ars", "--env", "Swimmer-v5", "--iterations", "2", "--logdir", str(logdir), "--quiet",
+                 "--set", "N=2", "--set", "b=1", "--set", "max_episode_steps=40", "--set", f"noise_table_size={SMALL_TABLE}"]) == 0
+    before = sorted((p.name, p.stat().st_mtime_ns) for p in logdir.rglob("*"))
+    row = bench_one("Swimmer-v5", "ars", 2, 2, 0.2, ["dealing=feed"], say=lambda *_: None, start=str(logdir))
+    assert (row.task, row.algo, row.iterations, row.start) == ("Swimmer-v5", "ars", 2, str(logdir))
+    assert row.timesteps == 2 * (2 * 2 * 40 + 40)  # 2 more iterations of 2 x 2 episodes and an evaluation, 40 steps each
+    assert sorted((p.name, p.stat().st_mtime_ns) for p in logdir.rglob("*")) == before
+    capsys.readouterr()
+    assert main(["bench", "--from", str(logdir), "--task", "Hopper-v5"]) == 2
+    assert "is a run on Swimmer-v5; drop --task" in capsys.readouterr().err
+    assert main(["bench", "--from", str(tmp_path / "nothing")]) == 2
+    assert "nothing" in capsys.readouterr().err

@@ -20,6 +20,10 @@ from meps_dist.core.rollout import JobFailure, run_jobs
 from workers.ceiling import RecordingSims, raw_ceiling
 
 
+# A take from the job feed that has not answered in this long counts as "the feed is empty".
+FEED_TIMEOUT_S = 60.0
+
+
 class RolloutWorker:
     """Evaluates chunks of jobs against the context the learner put in the object store."""
 
@@ -35,12 +39,23 @@ class RolloutWorker:
         """Who and where this worker is (its pid lets tests kill it), and its CPU."""
         return {"name": self.name, "pid": os.getpid(), "node_id": ray.get_runtime_context().get_node_id(), "cpu": cpu_info()}
 
-    def run(self, context, jobs):
+    def run(self, context, jobs, feed=None):
         """(results or a JobFailure, seconds spent computing, the results' pickled size in bytes).
         The size is counted here, on the worker, so that the driver does not serialise every
-        result a second time only to count it (experiments/bench_scale.py)."""
+        result a second time only to count it (experiments/bench_scale.py). `feed`: (the job
+        feed's handle, the executor call, this chunk's token, its lanes), to take more jobs from
+        whenever slots are free (workers/feed.py)."""
+        more, lanes = None, 0
+        if feed is not None:
+            handle, call, token, lanes = feed
+
+            def more(k: int) -> list:
+                try:
+                    return ray.get(handle.take.remote(call, token, k), timeout=FEED_TIMEOUT_S)
+                except ray.exceptions.RayError:  # the feed is gone (or hangs): the executor deals what it held
+                    return []
         start = time.perf_counter()
-        out = run_jobs(self.sims, self.table, context, jobs, worker=self.name)
+        out = run_jobs(self.sims, self.table, context, jobs, worker=self.name, more=more, lanes=lanes)
         busy = time.perf_counter() - start
         self.busy_s += busy
         return out, busy, len(pickle.dumps(out, protocol=pickle.HIGHEST_PROTOCOL))

@@ -12,6 +12,14 @@ worker only while the queue holds more than a full chunk for every worker (a cal
 W * MAX_CHUNK_JOBS jobs), so no worker waits on a round trip then. Results
 come back keyed by job id, so completion order, worker count and retries never change a number.
 
+With `dealing = "feed"` a call's first chunks hold (1 - FEED_SHARE) of its jobs, one per ready
+worker, and the rest go to a job feed (workers/feed.py, an actor on the driver's node) from which
+each worker takes more, inside its lockstep loop, whenever episodes of its own end and its own
+jobs are all started: the lockstep stays full and the workers run dry together however unequal
+the episodes are. A worker's jobs from the feed are known by its chunk's token, so that they run
+again when it dies; a feed that dies has the jobs it held dealt directly, and the run goes on
+with static dealing.
+
 A worker that dies (killed, crashed, its node gone) has its unfinished jobs run again on the
 live workers, each alone, and is replaced by a new actor that starts when a CPU is free; a job
 whose worker dies MAX_ATTEMPTS_PER_JOB times while it runs alone is taken to be the cause. When
@@ -41,6 +49,7 @@ from meps_dist.engine.executor import Executor, WorkerSpec
 from meps_dist.errors import MepsError, RolloutError, WorkersLostError
 from workers.actor import RemoteRolloutWorker
 from workers.cluster import cluster
+from workers.feed import RemoteJobFeed
 
 # Errors that mean "the worker is gone", after which its chunk runs again elsewhere.
 WORKER_LOST = (
@@ -65,6 +74,10 @@ MAX_ATTEMPTS_PER_JOB = 3
 IN_FLIGHT_PER_WORKER = 2
 # How long a silent worker gets to answer `alive` before it counts as lost.
 ALIVE_TIMEOUT_S = 10.0
+# dealing = "feed": the share of a call's jobs held back in the job feed, taken by the workers as
+# their slots free (the rest is dealt as one first chunk per worker)
+FEED_SHARE = 0.2
+DEALINGS = ("static", "feed")
 
 
 @dataclass
@@ -87,12 +100,14 @@ class _Ping:
 
 @dataclass(frozen=True)
 class _Chunk:
-    """A pending `run` call: `jobs` on a worker, in evaluate() call number `call`."""
+    """A pending `run` call: `jobs` on a worker, in evaluate() call number `call`; `token`: the
+    chunk's name in the job feed, where it may take more jobs (None: it takes none)."""
 
     slot: _Slot
     handle: Any
     jobs: list
     call: int
+    token: int | None = None
 
 
 class RayExecutor(Executor):
@@ -103,10 +118,18 @@ class RayExecutor(Executor):
         address: str | None = None,
         worker_timeout_s: float = 120.0,
         log: Callable[[str], None] = print,
+        dealing: str = "static",
     ):
+        if dealing not in DEALINGS:
+            raise MepsError(f"unknown dealing {dealing!r}; choose one of {', '.join(DEALINGS)}")
         self.spec = spec
         self.worker_timeout_s = worker_timeout_s
         self.log = log
+        self.dealing = dealing
+        self._feed = None
+        self._tokens = 0
+        self.jobs_fed = 0  # jobs put in the job feed so far
+        self.jobs_reclaimed = 0  # of those, taken by a worker that died
         self._slots: list[_Slot] = []
         self._pending: dict[Any, _Ping | _Chunk] = {}
         self._flight: dict[int, int] = {}  # id(handle) -> its chunks pending
@@ -129,6 +152,15 @@ class RayExecutor(Executor):
         self._slots = [self._spawn(i) for i in range(workers)]
         self._wait_until_ready(min(workers, cpus))
         self._started = True
+        if dealing == "feed":
+            self._feed = self._start_feed()
+
+    def _start_feed(self):
+        """The job feed, on this (the driver's) node: it dies only with the run."""
+        from ray.util.scheduling_strategies import NodeAffinitySchedulingStrategy
+
+        here = ray.get_runtime_context().get_node_id()
+        return RemoteJobFeed.options(scheduling_strategy=NodeAffinitySchedulingStrategy(here, soft=True)).remote()
 
     @property
     def workers(self) -> int:
@@ -206,7 +238,7 @@ class RayExecutor(Executor):
             value = ray.get(ref)
         except WORKER_LOST as exc:
             if current:
-                on_chunk(entry.jobs, None)
+                on_chunk(entry, None)
             if entry.handle is entry.slot.handle:
                 self._worker_lost(entry, exc)
             return False
@@ -220,7 +252,7 @@ class RayExecutor(Executor):
                 self.log(f"meps-dist: {value.get('name', f'worker {entry.slot.index}')} started; "
                          f"{self.workers} workers now")
         elif current:
-            on_chunk(entry.jobs, value)
+            on_chunk(entry, value)
         return True
 
     def _worker_lost(self, entry: _Ping | _Chunk, exc: Exception) -> None:
@@ -247,6 +279,8 @@ class RayExecutor(Executor):
         context_ref = ray.put(context)
         self.bytes_sent += len(pickle.dumps(context, protocol=pickle.HIGHEST_PROTOCOL))
         call = _Call(self, context, jobs)
+        if self._feed is not None:
+            self._fill_feed(call)
         last_answer = time.monotonic()
         while len(call.results) < len(jobs):
             call.raise_failure()
@@ -287,8 +321,55 @@ class RayExecutor(Executor):
                 pass
         return answered
 
+    def _fill_feed(self, call: "_Call") -> None:
+        """dealing = "feed": keep a first chunk per ready worker in the call's queue and put the
+        rest of its jobs (FEED_SHARE of them, more where the first chunks are full) in the feed."""
+        ready = sum(s.ready for s in self._slots)
+        if ready < 1 or len(call.queue) <= ready:
+            return
+        first = max(1, min(MAX_CHUNK_JOBS, int(len(call.queue) * (1 - FEED_SHARE) / ready)))
+        if first * ready >= len(call.queue):
+            return
+        jobs = list(call.queue)
+        rest = jobs[first * ready:]
+        try:
+            ray.get(self._feed.put.remote(self._call, rest, ready), timeout=self.worker_timeout_s)
+        except (ray_errors.RayError, ray_errors.GetTimeoutError) as exc:
+            self.log(f"meps-dist: the job feed failed ({type(exc).__name__}); dealing one chunk per worker from now on")
+            self._feed = None
+            return
+        self.bytes_sent += len(pickle.dumps(rest, protocol=pickle.HIGHEST_PROTOCOL))
+        call.queue = deque(jobs[: first * ready])
+        call.fed, call.lanes = len(rest), first
+        self.jobs_fed += len(rest)
+
+    def _feed_run(self, call: "_Call", slot: _Slot, chunk: list, context_ref) -> None:
+        """A chunk on `slot` that takes more jobs from the feed as its slots free."""
+        self._tokens += 1
+        feed = (self._feed, self._call, self._tokens, call.lanes)
+        self._pending[slot.handle.run.remote(context_ref, chunk, feed)] = _Chunk(slot, slot.handle, chunk, self._call, self._tokens)
+        self._flight[id(slot.handle)] = self._flight.get(id(slot.handle), 0) + 1
+
+    def _dispatch_feed(self, call: "_Call", context_ref) -> None:
+        """The call's queue is dealt; while the feed may hold jobs, an idle worker (a replacement,
+        one that started late) takes from it. Once a chunk came back having found the feed
+        empty, a job that is neither done nor running (its feed gone) is dealt directly."""
+        if call.feeding():
+            for slot in self._slots:
+                if slot.ready and self._in_flight(slot) == 0:
+                    self._feed_run(call, slot, [], context_ref)
+        elif len(call.results) < len(call.jobs) and not any(
+            isinstance(e, _Chunk) and e.call == self._call for e in self._pending.values()
+        ):
+            missing = [job for job in call.jobs if job.job_id not in call.results]
+            self.log(f"meps-dist: {len(missing)} jobs of the job feed were not run (the feed is gone?); dealing them directly")
+            call.queue.extend(missing)
+            call.fed = 0
+
     def _dispatch(self, call: "_Call", context_ref) -> None:
         """Give each ready worker its chunk(s) of the call's waiting jobs (see the module docstring)."""
+        if not call.waiting() and call.fed:
+            self._dispatch_feed(call, context_ref)
         if not call.waiting():  # (the common case once a call's jobs are dealt: nothing to look at)
             return
         ready_slots = [s for s in self._slots if s.ready]
@@ -304,10 +385,24 @@ class RayExecutor(Executor):
                 share = math.ceil(call.waiting() / max(1, idle))
                 if was_idle:
                     idle, was_idle = idle - 1, False
+                alone = bool(call.suspects)
                 chunk = call.next_chunk(min(MAX_CHUNK_JOBS, share))
                 self.bytes_sent += len(pickle.dumps(chunk, protocol=pickle.HIGHEST_PROTOCOL))
+                if call.feeding() and not alone:
+                    self._feed_run(call, slot, chunk, context_ref)
+                    continue
                 self._pending[slot.handle.run.remote(context_ref, chunk)] = _Chunk(slot, slot.handle, chunk, self._call)
                 self._flight[id(slot.handle)] = self._flight.get(id(slot.handle), 0) + 1
+
+    def _reclaim(self, token: int) -> list:
+        """The jobs chunk `token` took from the feed (its worker died); none if the feed is gone
+        too (then `_dispatch_feed` finds them missing)."""
+        try:
+            jobs = ray.get(self._feed.reclaim.remote(self._call, token), timeout=self.worker_timeout_s)
+        except (ray_errors.RayError, ray_errors.GetTimeoutError, AttributeError):
+            return []
+        self.jobs_reclaimed += len(jobs)
+        return jobs
 
     def close(self) -> None:
         for slot in self._slots:
@@ -315,6 +410,12 @@ class RayExecutor(Executor):
                 ray.kill(slot.handle, no_restart=True)
             except Exception:  # noqa: BLE001
                 pass
+        if self._feed is not None:
+            try:
+                ray.kill(self._feed, no_restart=True)
+            except Exception:  # noqa: BLE001
+                pass
+            self._feed = None
         self._slots = []
         self._pending = {}
         self._flight = {}
@@ -327,7 +428,11 @@ class _Call:
     def __init__(self, executor: RayExecutor, context: RolloutContext, jobs: Sequence[RolloutJob]):
         self.executor = executor
         self.context = context
+        self.jobs = jobs
         self.queue = deque(jobs)
+        self.fed = 0  # jobs put in the job feed (dealing = "feed")
+        self.lanes = 0  # the slots of a chunk that takes from the feed
+        self.drained = False  # a chunk came back having found the feed empty
         # jobs whose worker died under them, each to run alone next, so that a death blames the
         # job that caused it and not the chunk's other jobs (nor a job beside it when something
         # outside kills workers: a chaos soak that kills one every few seconds failed that way)
@@ -343,14 +448,21 @@ class _Call:
     def waiting(self) -> int:
         return len(self.suspects) + len(self.queue)
 
+    def feeding(self) -> bool:
+        """Whether the job feed may still hold jobs of this call."""
+        return bool(self.fed) and not self.drained
+
     def next_chunk(self, size: int) -> list[RolloutJob]:
         if self.suspects:
             return [self.suspects.popleft()]
         return [self.queue.popleft() for _ in range(min(size, len(self.queue)))]
 
-    def on_chunk(self, chunk: list[RolloutJob], value) -> None:
+    def on_chunk(self, entry: _Chunk, value) -> None:
+        chunk = entry.jobs
         if value is None:  # the worker died: its jobs run again, each alone
-            if len(chunk) == 1:  # only a death alone counts against a job
+            if entry.token is not None:  # with those it took from the feed
+                chunk = chunk + self.executor._reclaim(entry.token)
+            elif len(chunk) == 1:  # only a death alone counts against a job
                 job = chunk[0]
                 self.attempts[job.job_id] = self.attempts.get(job.job_id, 0) + 1
                 if self.attempts[job.job_id] >= MAX_ATTEMPTS_PER_JOB:
@@ -363,6 +475,8 @@ class _Call:
             self.suspects.extend(chunk)
             return
         out, busy_s, size = value
+        if entry.token is not None:
+            self.drained = True  # (a chunk that takes from the feed ends when it finds it empty)
         self.executor.busy_s += busy_s
         if isinstance(out, JobFailure):
             self.failure.append(out)
