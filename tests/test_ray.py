@@ -272,3 +272,17 @@ def test_bench_continues_a_run_from_its_checkpoint(tmp_path, capsys):
     assert "is a run on Swimmer-v5; drop --task" in capsys.readouterr().err
     assert main(["bench", "--from", str(tmp_path / "nothing")]) == 2
     assert "nothing" in capsys.readouterr().err
+
+
+def test_the_job_feed_hands_out_fair_shares_and_remembers_who_took_what():
+    from workers.feed import JobFeed
+
+    feed = JobFeed()
+    feed.put(1, list(range(9)), sharers=3)
+    assert [len(feed.take(1, token, 8)) for token in (1, 2, 3)] == [3, 3, 3]  # all slots free at once: 3 each
+    feed.put(2, list(range(10)), sharers=2)
+    assert feed.take(1, 1, 5) == []  # a former call's chunk gets nothing
+    # up to the larger of its share of 5 less what it has, and half of what is left
+    assert feed.take(2, 7, 2) == [0, 1] and feed.take(2, 7, 9) == [2, 3, 4, 5]
+    assert feed.take(2, 8, 9) == [6, 7, 8, 9] and feed.take(2, 8, 1) == []
+    assert feed.takers(2) == [7, 8] and feed.reclaim(2, 7) == [0, 1, 2, 3, 4, 5] and feed.reclaim(2, 7) == []

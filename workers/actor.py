@@ -43,11 +43,12 @@ class RolloutWorker:
         """(results or a JobFailure, seconds spent computing, the results' pickled size in bytes).
         The size is counted here, on the worker, so that the driver does not serialise every
         result a second time only to count it (experiments/bench_scale.py). `feed`: (the job
-        feed's handle, the executor call, this chunk's token, its lanes), to take more jobs from
-        whenever slots are free (workers/feed.py)."""
-        more, lanes = None, 0
+        feed's handle, the executor call, this chunk's token, its lanes, whether the feed's jobs
+        may collect observation statistics), to take more jobs from whenever slots are free
+        (workers/feed.py). The seconds computing include those waiting on the feed's answers."""
+        more, lanes, more_collect = None, 0, False
         if feed is not None:
-            handle, call, token, lanes = feed
+            handle, call, token, lanes, more_collect = feed
 
             def more(k: int) -> list:
                 try:
@@ -55,7 +56,8 @@ class RolloutWorker:
                 except ray.exceptions.RayError:  # the feed is gone (or hangs): the executor deals what it held
                     return []
         start = time.perf_counter()
-        out = run_jobs(self.sims, self.table, context, jobs, worker=self.name, more=more, lanes=lanes)
+        out = run_jobs(self.sims, self.table, context, jobs, worker=self.name, more=more, lanes=lanes,
+                       more_collect=more_collect)
         busy = time.perf_counter() - start
         self.busy_s += busy
         return out, busy, len(pickle.dumps(out, protocol=pickle.HIGHEST_PROTOCOL))

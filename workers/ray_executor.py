@@ -336,17 +336,20 @@ class RayExecutor(Executor):
             ray.get(self._feed.put.remote(self._call, rest, ready), timeout=self.worker_timeout_s)
         except (ray_errors.RayError, ray_errors.GetTimeoutError) as exc:
             self.log(f"meps-dist: the job feed failed ({type(exc).__name__}); dealing one chunk per worker from now on")
+            with contextlib.suppress(Exception):
+                ray.kill(self._feed, no_restart=True)
             self._feed = None
             return
         self.bytes_sent += len(pickle.dumps(rest, protocol=pickle.HIGHEST_PROTOCOL))
         call.queue = deque(jobs[: first * ready])
         call.fed, call.lanes = len(rest), first
+        call.feed_collects = any(job.collect_obs_stats for job in rest)
         self.jobs_fed += len(rest)
 
     def _feed_run(self, call: "_Call", slot: _Slot, chunk: list, context_ref) -> None:
         """A chunk on `slot` that takes more jobs from the feed as its slots free."""
         self._tokens += 1
-        feed = (self._feed, self._call, self._tokens, call.lanes)
+        feed = (self._feed, self._call, self._tokens, call.lanes, call.feed_collects)
         self._pending[slot.handle.run.remote(context_ref, chunk, feed)] = _Chunk(slot, slot.handle, chunk, self._call, self._tokens)
         self._flight[id(slot.handle)] = self._flight.get(id(slot.handle), 0) + 1
 
@@ -362,7 +365,8 @@ class RayExecutor(Executor):
             isinstance(e, _Chunk) and e.call == self._call for e in self._pending.values()
         ):
             missing = [job for job in call.jobs if job.job_id not in call.results]
-            self.log(f"meps-dist: {len(missing)} jobs of the job feed were not run (the feed is gone?); dealing them directly")
+            self.log(f"meps-dist: {len(missing)} jobs taken from the job feed were not run (the feed is gone, or a take "
+                     f"timed out or came after its worker died); dealing them directly")
             call.queue.extend(missing)
             call.fed = 0
 
@@ -398,7 +402,7 @@ class RayExecutor(Executor):
         """The jobs chunk `token` took from the feed (its worker died); none if the feed is gone
         too (then `_dispatch_feed` finds them missing)."""
         try:
-            jobs = ray.get(self._feed.reclaim.remote(self._call, token), timeout=self.worker_timeout_s)
+            jobs = ray.get(self._feed.reclaim.remote(self._call, token), timeout=ALIVE_TIMEOUT_S)
         except (ray_errors.RayError, ray_errors.GetTimeoutError, AttributeError):
             return []
         self.jobs_reclaimed += len(jobs)
@@ -432,6 +436,7 @@ class _Call:
         self.queue = deque(jobs)
         self.fed = 0  # jobs put in the job feed (dealing = "feed")
         self.lanes = 0  # the slots of a chunk that takes from the feed
+        self.feed_collects = False  # whether any job in the feed collects observation statistics
         self.drained = False  # a chunk came back having found the feed empty
         # jobs whose worker died under them, each to run alone next, so that a death blames the
         # job that caused it and not the chunk's other jobs (nor a job beside it when something

@@ -78,14 +78,15 @@ class _Slots:
 
 def run_jobs(
     sims: Sims, table: NoiseTable, context: RolloutContext, jobs: Sequence[RolloutJob], worker: str = "the serial executor",
-    more: Callable[[int], Sequence[RolloutJob]] | None = None, lanes: int = 0,
+    more: Callable[[int], Sequence[RolloutJob]] | None = None, lanes: int = 0, more_collect: bool = True,
 ) -> list[RolloutResult] | JobFailure:
     """Run `jobs` on `sims`, results in job order; an exception becomes a JobFailure naming the
     job and the worker, with the original traceback, instead of an opaque remote error.
 
     `more(k)`, where given, is asked for up to k further jobs whenever slots are free and `jobs`
     are all started (the Ray executor's job feed); its jobs run on the freed slots and their
-    results follow, in the order taken. `lanes`: the slots to use when `jobs` is empty.
+    results follow, in the order taken. `lanes`: the slots to use when `jobs` is empty;
+    `more_collect`: whether any job `more` may give collects observation statistics.
 
     NOTE: this is the one function longer than 60 lines, on purpose: the lockstep step loop is
     the trainer's hot path, and its state lives in locals and in-place numpy calls (no method
@@ -98,8 +99,8 @@ def run_jobs(
         return []
     obs_dim, act_dim = context.mu.shape
     n = min(len(jobs), sims.capacity)
-    # NOTE: allocated for all slots when any job may collect: the feed's jobs are not known yet
-    collect = any(job.collect_obs_stats for job in jobs) or more is not None
+    # NOTE: the buffer is for all slots, allocated when any job may collect (the feed's are not known yet)
+    collect = any(job.collect_obs_stats for job in jobs) or (more is not None and more_collect)
     b = _Slots(sims, n, obs_dim, act_dim, collect, horizon=min(sims.max_episode_steps or 1000, 1000))
     limit = sims.time_limit
     mean, std = context.obs_mean, context.obs_std
@@ -208,13 +209,16 @@ def run_jobs(
                     ended = np.flatnonzero(b.done)
                     for slot in ended:
                         finish(int(slot))
-                    if more is not None and len(ended) > len(jobs) - next_job:
-                        taken = more(len(ended) - (len(jobs) - next_job))
+                    # every free slot, not only those that ended now: one the feed could not fill
+                    # before is filled now (without a feed, they are the same slots)
+                    free = np.flatnonzero(b.job < 0)
+                    if more is not None and len(free) > len(jobs) - next_job:
+                        taken = more(len(free) - (len(jobs) - next_job))
                         if not taken:
                             more = None  # the feed is empty: it stays so for the rest of this call
                         jobs.extend(taken)
                         results.extend([None] * len(taken))
-                    refill = ended[: len(jobs) - next_job]
+                    refill = free[: len(jobs) - next_job]
                     if len(refill):
                         start(refill)
                         synced = False
