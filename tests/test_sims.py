@@ -223,3 +223,28 @@ def test_a_wrong_task_kwarg_is_refused_naming_the_accepted_keys(kwargs, message)
     assert message in str(info.value)
     if "render_mode" not in kwargs:
         assert "It accepts: xml_file, frame_skip" in str(info.value) and "healthy_state_range" in str(info.value)
+
+
+def test_hopper_and_walker_health_checks_match_gymnasiums_formulas_at_the_bounds():
+    """The vectorised health checks (tasks.upright_and_bounded, tasks.upright) against
+    HopperEnv's and Walker2dEnv's is_healthy, row by row, on states at, inside and outside every
+    bound, NaN included."""
+    from meps_dist.core.sims.tasks import upright, upright_and_bounded
+
+    rng = np.random.default_rng(0)
+    s = {"healthy_z_range": (0.7, float("inf")), "healthy_angle_range": (-0.2, 0.2), "healthy_state_range": (-0.15, 100.0)}
+    picks = np.array([-0.2, -0.15, -0.1, 0.0, 0.2, 0.7, 0.8, 100.0, 101.0, np.nan, np.inf])
+    qpos, qvel = rng.choice(picks, (4000, 6)), rng.choice(picks, (4000, 6))
+    qpos[::3, 2:], qvel[::3] = 0.0, 0.0  # many rows healthy but for z or angle
+    hopper = upright_and_bounded(s, qpos, qvel)(slice(0, len(qpos)))
+    walker = upright(s, qpos, qvel)(np.arange(len(qpos)))
+    min_z, max_z = s["healthy_z_range"]
+    min_a, max_a = s["healthy_angle_range"]
+    min_s, max_s = s["healthy_state_range"]
+    for i in range(len(qpos)):
+        z, angle = qpos[i, 1:3]
+        state = np.concatenate((qpos[i], qvel[i]))[2:]
+        upright_i = bool(min_z < z < max_z) and bool(min_a < angle < max_a)
+        assert walker[i] == upright_i, i
+        assert hopper[i] == (upright_i and bool(np.all(np.logical_and(min_s < state, state < max_s)))), i
+    assert 0 < hopper.sum() < walker.sum() < len(qpos)

@@ -57,7 +57,7 @@ class MujocoSims(OwnFormulas, Sims):
         self.normal_qvel = task.normal_qvel
         self.nq, self.nv = self.model.nq, self.model.nv
         self._init_buffers()
-        self._prefix = [np.arange(k) for k in range(capacity + 1)]
+        self._prefix = [np.arange(k, dtype=np.int32) for k in range(capacity + 1)]  # (mujoco.batch's own id type)
         self._x_before = np.zeros(capacity)
         self._init_state(task, s, use_batch)
         self._init_terms(task, s)

@@ -22,12 +22,25 @@ import numpy as np
 Health = Callable[[dict[str, Any], np.ndarray, np.ndarray], Callable[[Any], np.ndarray]]
 
 
+def _strictly_inside(lo: list[float], hi: list[float]):
+    """columns -> whether every column of each row is strictly inside its (lo, hi): one comparison
+    per bound over all columns at once, instead of one per range (Hopper's check: 24-28 us
+    against 54-68 us at 9 rows on the 2-core EPYC, 2026-12-17)."""
+    lo_arr, hi_arr = np.asarray(lo, dtype=np.float64), np.asarray(hi, dtype=np.float64)
+
+    def inside(columns: np.ndarray) -> np.ndarray:
+        return np.logical_and(lo_arr < columns, columns < hi_arr).all(axis=1)
+
+    return inside
+
+
 def upright(s: dict[str, Any], qpos_all: np.ndarray, qvel_all: np.ndarray):
     """Walker2dEnv.is_healthy: z and angle strictly inside their ranges."""
     min_z, max_z = s["healthy_z_range"]
     min_angle, max_angle = s["healthy_angle_range"]
 
     def healthy(rows):
+        # NOTE: four comparisons of two columns beat _strictly_inside here (17 against 19 us at 9 rows)
         qpos = qpos_all[rows]
         z, angle = qpos[:, 1], qpos[:, 2]
         return (min_z < z) & (z < max_z) & (min_angle < angle) & (angle < max_angle)
@@ -40,14 +53,16 @@ def upright_and_bounded(s: dict[str, Any], qpos_all: np.ndarray, qvel_all: np.nd
     min_z, max_z = s["healthy_z_range"]
     min_angle, max_angle = s["healthy_angle_range"]
     min_state, max_state = s["healthy_state_range"]
+    # the columns qpos[1:] and qvel: z has its range; the angle is inside both its own and the
+    # state range, i.e. inside their intersection (strict bounds: x > a and x > b is x > max(a, b))
+    n = qpos_all.shape[1] - 1 + qvel_all.shape[1]
+    lo, hi = [float(min_state)] * n, [float(max_state)] * n
+    lo[0], hi[0] = min_z, max_z
+    lo[1], hi[1] = max(min_angle, min_state), min(max_angle, max_state)
+    inside = _strictly_inside(lo, hi)
 
     def healthy(rows):
-        qpos = qpos_all[rows]
-        z, angle = qpos[:, 1], qpos[:, 2]
-        healthy = (min_z < z) & (z < max_z) & (min_angle < angle) & (angle < max_angle)
-        state = np.concatenate((qpos[:, 2:], qvel_all[rows]), axis=1)
-        healthy &= np.all((min_state < state) & (state < max_state), axis=1)
-        return healthy
+        return inside(np.concatenate((qpos_all[rows, 1:], qvel_all[rows]), axis=1))
 
     return healthy
 
