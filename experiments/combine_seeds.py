@@ -3,8 +3,8 @@ table with intervals, for a spec whose seeds ran in different sessions or on dif
 (the run directories of the earlier ones gone, their per_seed.csv committed).
 
     python experiments/combine_seeds.py -o experiments/results/entropy-ant10m/seeds.md \
-        experiments/results/entropy-ant10m/per_seed.csv experiments/results/entropy-ant10m/seeds3-4/per_seed.csv \
-        --machine 'Intel Xeon (2 cores)' --machine 'AMD EPYC (2 cores)'
+        experiments/results/entropy-ant10m/per_seed.csv experiments/results/entropy-ant10m/seeds3-5/per_seed.csv \
+        --machine 'Intel Xeon, 2 cores (seeds 1-2)' --machine 'AMD EPYC, 2 cores (seeds 3-5)'
 
 A run named in more than one file is taken from the last file where it finished. Per task and
 label: each seed's final return (mean eval return of its last 10 iterations) and where it ran,
