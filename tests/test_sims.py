@@ -248,3 +248,61 @@ def test_hopper_and_walker_health_checks_match_gymnasiums_formulas_at_the_bounds
         assert walker[i] == upright_i, i
         assert hopper[i] == (upright_i and bool(np.all(np.logical_and(min_s < state, state < max_s)))), i
     assert 0 < hopper.sum() < walker.sum() < len(qpos)
+
+
+def test_the_health_check_reads_a_batch_state_as_one_array_with_the_same_result():
+    """Where qvel follows qpos in one buffer (mujoco.batch's state rows), Hopper's check reads
+    the two as one view instead of concatenating them; the same rows are healthy either way,
+    for slices and for slot lists."""
+    from meps_dist.core.sims.tasks import _joined, upright_and_bounded
+
+    rng = np.random.default_rng(1)
+    s = {"healthy_z_range": (0.7, float("inf")), "healthy_angle_range": (-0.2, 0.2), "healthy_state_range": (-100.0, 100.0)}
+    state = np.zeros((500, 14))  # time, qpos (6), qvel (6), one more field
+    qpos, qvel = state[:, 1:7], state[:, 7:13]
+    qpos[:] = rng.choice([-0.3, 0.0, 0.1, 0.8, 1.2, 150.0, np.nan], (500, 6))
+    qvel[:] = rng.choice([-101.0, -1.0, 0.0, 5.0, np.nan], (500, 6))
+    assert _joined(qpos, qvel) is not None and _joined(qpos.copy(), qvel.copy()) is None
+    assert _joined(qvel, qpos) is None  # not in that order in memory
+    joined, separate = upright_and_bounded(s, qpos, qvel), upright_and_bounded(s, qpos.copy(), qvel.copy())
+    for rows in (slice(0, 500), slice(0, 37), np.array([0, 3, 4, 99, 499])):
+        np.testing.assert_array_equal(joined(rows), separate(rows))
+    assert 0 < joined(slice(0, 500)).sum() < 500
+
+
+def test_the_batch_step_without_id_checks_steps_as_the_public_one():
+    """mujoco_sims._unchecked_step (Batch.step less its per-call id validation) is what this
+    mujoco gets, and it leaves every slot's state as Batch.step does, on all slots, a prefix and
+    a slot list; a failure it is told of is reported through the batch's own check."""
+    from meps_dist.core.sims.mujoco_sims import _unchecked_step
+
+    env = make_env("Hopper-v5")
+    kind, _ = fast_path_for(env)
+    fast, public = MujocoSims(env, kind, capacity=5), MujocoSims(env, kind, capacity=5)
+    if not fast.use_batch:
+        pytest.skip("this mujoco has no mujoco.batch")
+    assert _unchecked_step(fast.batch) is not None
+    public._batch_step = public._checked_step
+    rng = np.random.default_rng(2)
+    for sims in (fast, public):
+        sims.reset(np.arange(5), [11, 12, 13, 14, 15])
+    for rows in [slice(0, 5), slice(0, 3), np.array([0, 2, 4]), np.array([1])] * 5:
+        actions = rng.uniform(-1, 1, (5, 3))
+        for sims in (fast, public):
+            sims.step(rows, actions)
+    np.testing.assert_array_equal(fast.qpos, public.qpos)
+    np.testing.assert_array_equal(fast.qvel, public.qvel)
+    np.testing.assert_array_equal(fast.obs, public.obs)
+
+    class Failing:  # a batch whose compiled step reports one failed simulation
+        class _b:
+            @staticmethod
+            def step(ids, nstep, stage):
+                return 1
+
+        @staticmethod
+        def _check(ids, failed):
+            raise RuntimeError(f"{failed} failed of {ids}")
+
+    with pytest.raises(RuntimeError, match="1 failed"):
+        _unchecked_step(Failing())(np.array([0], dtype=np.int32), 4)

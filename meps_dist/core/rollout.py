@@ -197,6 +197,10 @@ def run_jobs(
                 tick += 1
                 if sims.can_terminate or limit is None:
                     np.logical_or(sims.terminated[:n], sims.truncated[:n], out=b.done)
+                    if not all_active:
+                        # NOTE: a free slot keeps its last episode's flag; unmasked, it would send
+                        # every later step through the ending branch below (about 15 numpy calls)
+                        np.logical_and(b.done, active, out=b.done)
                     ending = np.count_nonzero(b.done)
                 else:
                     ending = 0

@@ -71,6 +71,7 @@ class MujocoSims(OwnFormulas, Sims):
             self.qpos = self.batch.bind("qpos")
             self.qvel = self.batch.bind("qvel")
             self.ctrl = self.batch.bind("ctrl")
+            self._batch_step = _unchecked_step(self.batch) or self._checked_step
         else:
             self.datas = [mujoco.MjData(self.model) for _ in range(self.capacity)]
             self.qpos = np.zeros((self.capacity, self.nq))
@@ -236,7 +237,7 @@ class MujocoSims(OwnFormulas, Sims):
         t0 = perf_counter()
         if self.use_batch:
             self.ctrl[rows] = a
-            self.batch.step(self._ids(rows), nstep=self.frame_skip)
+            self._batch_step(self._ids(rows), self.frame_skip)
             self.physics_s += perf_counter() - t0
         else:
             self._step_datas(rows, a)
@@ -260,11 +261,16 @@ class MujocoSims(OwnFormulas, Sims):
             self._gather(slot, data)
 
     def _ids(self, rows) -> np.ndarray | None:
+        """The batch's ids of `rows` (a prefix slice or sorted unique slot numbers), int32 as
+        mujoco.batch takes them; None for all."""
         if not isinstance(rows, slice):
-            return rows
+            return rows.astype(np.int32)
         if rows.stop == self.capacity:
             return None
         return self._prefix[rows.stop]
+
+    def _checked_step(self, ids: np.ndarray | None, nstep: int) -> None:
+        self.batch.step(ids, nstep=nstep)
 
     def _ctrl_cost(self, a: np.ndarray) -> np.ndarray:
         cost = np.add.reduce(np.square(a), axis=1)
@@ -317,7 +323,10 @@ class MujocoSims(OwnFormulas, Sims):
         obs, k, nv = self.obs, self._k, self.nv
         obs[rows, :k] = self.qpos[rows, self.skip :]
         if self.clip_qvel:
-            obs[rows, k : k + nv] = np.clip(self.qvel[rows], -10, 10)
+            # NOTE: np.clip(qvel, -10, 10) as two ufuncs, the same values (NaN included) without
+            # np.clip's Python wrapper (20 us a step at 9 rows)
+            velocity = np.maximum(self.qvel[rows], -10.0)
+            obs[rows, k : k + nv] = np.minimum(velocity, 10.0, out=velocity)
         else:
             obs[rows, k : k + nv] = self.qvel[rows]
         for start, stop, copies, first, transform in self._obs_parts:
@@ -327,3 +336,25 @@ class MujocoSims(OwnFormulas, Sims):
 
 def _same(x: np.ndarray) -> np.ndarray:
     return x
+
+
+def _unchecked_step(batch):
+    """`batch.step` without its per-call validation of the ids, or None where this mujoco's Batch
+    is not built as 4.1's is (then the public step is used).
+
+    NOTE: Batch.step checks on every call that its ids are integers, sorted, unique and in range
+    before it passes them to the compiled batch: 30 us of Hopper's 0.2 ms of lockstep overhead a
+    step (2-core EPYC, 2026-12-17). Ours are built by `_ids` from slot numbers that are all of
+    that by construction, so the step calls the compiled one directly; a failed simulation is
+    reported as Batch.step reports it (tests/test_sims.py checks both against the public step)."""
+    raw, check = getattr(batch, "_b", None), getattr(batch, "_check", None)
+    if raw is None or not callable(getattr(raw, "step", None)) or not callable(check):
+        return None
+    step, stage = raw.step, int(mujoco.mjtStage.mjSTAGE_NONE)
+
+    def unchecked(ids: np.ndarray | None, nstep: int) -> None:
+        failed = step(ids, nstep, stage)
+        if failed:
+            check(ids, failed)
+
+    return unchecked

@@ -60,11 +60,31 @@ def upright_and_bounded(s: dict[str, Any], qpos_all: np.ndarray, qvel_all: np.nd
     lo[0], hi[0] = min_z, max_z
     lo[1], hi[1] = max(min_angle, min_state), min(max_angle, max_state)
     inside = _strictly_inside(lo, hi)
+    state = _joined(qpos_all, qvel_all)
+    if state is not None:  # a mujoco.batch's qvel follows its qpos in memory: read both as one array
+
+        def healthy(rows, _keep=qvel_all):  # the view reads qvel's memory: keep it alive with it
+            return inside(state[rows, 1:])
+
+        return healthy
 
     def healthy(rows):
         return inside(np.concatenate((qpos_all[rows, 1:], qvel_all[rows]), axis=1))
 
     return healthy
+
+
+def _joined(qpos: np.ndarray, qvel: np.ndarray) -> np.ndarray | None:
+    """A read-only (slots, nq + nv) view of qpos and qvel side by side where qvel's columns follow
+    qpos's in each row of one buffer (mujoco.batch's state rows: time, qpos, qvel, ...), else None.
+    It saves the concatenation of Hopper's health check (about 20 us a step at 9 rows)."""
+    item = qpos.itemsize
+    if (qpos.dtype != qvel.dtype or qpos.shape[0] != qvel.shape[0] or qpos.strides != qvel.strides
+            or qpos.strides[1] != item or not np.may_share_memory(qpos, qvel)
+            or qvel.__array_interface__["data"][0] != qpos.__array_interface__["data"][0] + qpos.shape[1] * item):
+        return None
+    return np.lib.stride_tricks.as_strided(qpos, shape=(qpos.shape[0], qpos.shape[1] + qvel.shape[1]),
+                                           strides=qpos.strides, writeable=False)
 
 
 def finite_and_high(s: dict[str, Any], qpos_all: np.ndarray, qvel_all: np.ndarray):
