@@ -268,6 +268,24 @@ def test_the_health_check_reads_a_batch_state_as_one_array_with_the_same_result(
     for rows in (slice(0, 500), slice(0, 37), np.array([0, 3, 4, 99, 499])):
         np.testing.assert_array_equal(joined(rows), separate(rows))
     assert 0 < joined(slice(0, 500)).sum() < 500
+    env = make_env("Hopper-v5")
+    for capacity in (1, 9):  # what MujocoSims checks with, where mujoco.batch holds the state
+        sims = MujocoSims(env, fast_path_for(env)[0], capacity=capacity)
+        assert _joined(sims.qpos, sims.qvel) is not None or not sims.use_batch
+
+
+def test_clipped_velocities_are_np_clips_bit_for_bit_at_nan_inf_and_signed_zero():
+    """Hopper's observation clips qvel to [-10, 10] with two ufuncs: the bytes np.clip gives,
+    NaN, infinities, -0.0 and the bounds included, for slices and slot lists."""
+    env = make_env("Hopper-v5")
+    sims = MujocoSims(env, fast_path_for(env)[0], capacity=4)
+    special = np.array([np.nan, -np.nan, np.inf, -np.inf, -0.0, 0.0, 10.0, -10.0, 10.5, -1e308, 5e-324, 3.0])
+    for rows in (slice(0, 4), np.array([1, 3])):
+        sims.qvel[:] = special[(np.arange(4 * sims.nv) % special.size)].reshape(4, sims.nv)
+        sims._observe(rows)
+        k = sims.nq - 1
+        got, want = sims.obs[rows, k : k + sims.nv], np.clip(sims.qvel[rows], -10, 10)
+        assert got.tobytes() == want.tobytes()
 
 
 def test_the_batch_step_without_id_checks_steps_as_the_public_one():

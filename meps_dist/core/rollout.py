@@ -159,6 +159,9 @@ def run_jobs(
         any_stochastic = bool(entropy_rows.any())
         # the tick at which the next slot reaches the time limit; `synced`: every slot is at step `tick`
         tick, synced = 0, True
+        # a feed's take came back short of the free slots: ask again at every step until it fills
+        # them or runs dry (its fair-share cap frees jobs as other workers take theirs)
+        feed_short = False
         next_limit = limit if limit is not None else -1
         obs = sims.obs[:n]
         with np.errstate(invalid="ignore", divide="ignore", over="ignore"):
@@ -201,9 +204,9 @@ def run_jobs(
                         # NOTE: a free slot keeps its last episode's flag; unmasked, it would send
                         # every later step through the ending branch below (about 15 numpy calls)
                         np.logical_and(b.done, active, out=b.done)
-                    ending = np.count_nonzero(b.done)
+                    ending = np.count_nonzero(b.done) or feed_short
                 else:
-                    ending = 0
+                    ending = feed_short
                 if tick == next_limit:  # gymnasium's TimeLimit
                     np.logical_or(b.done, b.steps >= limit, out=b.done)
                     ending = True
@@ -216,10 +219,13 @@ def run_jobs(
                     # every free slot, not only those that ended now: one the feed could not fill
                     # before is filled now (without a feed, they are the same slots)
                     free = np.flatnonzero(b.job < 0)
+                    feed_short = False
                     if more is not None and len(free) > len(jobs) - next_job:
-                        taken = more(len(free) - (len(jobs) - next_job))
+                        wanted = len(free) - (len(jobs) - next_job)
+                        taken = more(wanted)
                         if not taken:
                             more = None  # the feed is empty: it stays so for the rest of this call
+                        feed_short = 0 < len(taken) < wanted
                         jobs.extend(taken)
                         results.extend([None] * len(taken))
                     refill = free[: len(jobs) - next_job]

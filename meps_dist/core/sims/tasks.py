@@ -63,7 +63,7 @@ def upright_and_bounded(s: dict[str, Any], qpos_all: np.ndarray, qvel_all: np.nd
     state = _joined(qpos_all, qvel_all)
     if state is not None:  # a mujoco.batch's qvel follows its qpos in memory: read both as one array
 
-        def healthy(rows, _keep=qvel_all):  # the view reads qvel's memory: keep it alive with it
+        def healthy(rows):
             return inside(state[rows, 1:])
 
         return healthy
@@ -80,11 +80,20 @@ def _joined(qpos: np.ndarray, qvel: np.ndarray) -> np.ndarray | None:
     It saves the concatenation of Hopper's health check (about 20 us a step at 9 rows)."""
     item = qpos.itemsize
     if (qpos.dtype != qvel.dtype or qpos.shape[0] != qvel.shape[0] or qpos.strides != qvel.strides
-            or qpos.strides[1] != item or not np.may_share_memory(qpos, qvel)
+            or qpos.strides[1] != item or _root(qpos) is not _root(qvel)
             or qvel.__array_interface__["data"][0] != qpos.__array_interface__["data"][0] + qpos.shape[1] * item):
         return None
+    # NOTE: every element the view reads is one of qpos's or qvel's, in the buffer both are views
+    # of, which the view keeps alive through qpos
     return np.lib.stride_tricks.as_strided(qpos, shape=(qpos.shape[0], qpos.shape[1] + qvel.shape[1]),
                                            strides=qpos.strides, writeable=False)
+
+
+def _root(a: np.ndarray) -> np.ndarray:
+    """The array that owns `a`'s memory (the end of its chain of views)."""
+    while isinstance(a.base, np.ndarray):
+        a = a.base
+    return a
 
 
 def finite_and_high(s: dict[str, Any], qpos_all: np.ndarray, qvel_all: np.ndarray):
