@@ -30,8 +30,7 @@ def cli(*args, timeout=600):
     return subprocess.run([*CLI, *args], capture_output=True, text=True, timeout=timeout, cwd=REPO, env=ray_env())
 
 
-@pytest.mark.parametrize("name", ["fig2", "fig3-alpha", "fig3-v", "smoke", "entropy", "entropy-screen", "entropy-ant10m",
-                                  "tune-idp", "tune-idp-check"])
+@pytest.mark.parametrize("name", sorted(path.stem for path in SPECS.glob("*.toml")))  # every shipped spec
 def test_the_shipped_specs_load_and_name_their_runs(name):
     spec = load_spec(SPECS / f"{name}.toml")
     runs = spec.runs(Path("root"))
