@@ -40,8 +40,8 @@ def main(argv: list[str] | None = None) -> int:
     config = json.loads((args.logdir / "config.json").read_text())
     state, path, _ = load_latest_checkpoint(args.logdir)
     run = config["run"]
-    mean, std = state["obs_stats"].normaliser(float(run.get("obs_std_floor", 1e-8)))
-    mu = np.asarray(state["strategy"]["mean"])
+    policy = state["policy"]  # the mean and normaliser the checkpoint's run rolls out with
+    mu, mean, std = np.asarray(policy["mu"]), policy["obs_mean"], policy["obs_std"]
     sims = make_sims(lambda: make_env(run["env_id"], env_kwargs=run.get("env_kwargs") or None))
     table = NoiseTable(int(run["noise_seed"]), int(run["noise_table_size"]))
     ctx = RolloutContext(state["counters"]["iteration"], mu, args.sigma, mean, std, 0.0, "eq19_scalar", True, int(run["seed"]))
