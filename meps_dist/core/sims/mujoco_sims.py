@@ -78,6 +78,7 @@ class MujocoSims(OwnFormulas, Sims):
             self.qvel = np.zeros((self.capacity, self.nv))
         self.fields: dict[str, np.ndarray] = {}
         self._x = self.qpos[:, 0]  # the x the forward reward follows: the planar tasks' root joint
+        self._set_x = _nothing_to_set  # (a view of qpos: nothing to copy after a step)
         if task.per_data:
             self._init_fields(task, s)
 
@@ -85,7 +86,9 @@ class MujocoSims(OwnFormulas, Sims):
         """Per-slot copies of the MjData fields the task reads (cfrc_ext, cinert, ...), the pairs
         (copy's row, MjData's array) that `_gather_fields` copies, and the forward reward's x."""
         names = [name for flag, name, _ in task.fields if s[flag]]
-        names = list(dict.fromkeys(names + (["cfrc_ext"] if task.contact is not None else []) + list(task.gathers)))
+        x_field = ["xipos"] if task.x_mass_center else ["xpos"] if task.x_body is not None else []
+        names = list(dict.fromkeys(names + (["cfrc_ext"] if task.contact is not None else []) + list(task.gathers)
+                                   + x_field))
         self.fields = {name: np.zeros((self.capacity, *getattr(self.datas[0], name).shape)) for name in names}
         self._copies = [[(self.fields[name][slot], getattr(data, name)) for name in names]
                         for slot, data in enumerate(self.datas)]
@@ -96,12 +99,12 @@ class MujocoSims(OwnFormulas, Sims):
         if task.x_mass_center:
             self._body_mass = self.model.body_mass
             self._mass_sum = self.model.body_mass.sum()
-            self._x_of = self._mass_center_x
+            self._set_x = self._mass_center_x
         elif task.x_body is not None:
             self._x_body = task.x_body
-            self._x_of = self._body_x
+            self._set_x = self._body_x
         else:
-            self._x_of = self._root_x
+            self._set_x = self._root_x
 
     def _init_terms(self, task, s) -> None:
         """The observation's layout and the reward's and termination's terms, from the table."""
@@ -190,6 +193,7 @@ class MujocoSims(OwnFormulas, Sims):
                 data.qvel[:] = qvel[i]
                 mujoco.mj_forward(self.model, data)
                 self._gather(slot, data)
+            self._set_x(slots)
         self.terminated[slots] = False
         self._observe(slots)
 
@@ -212,18 +216,20 @@ class MujocoSims(OwnFormulas, Sims):
         self.qvel[slot] = data.qvel
         for copy, field in self._copies[slot]:
             copy[...] = field
-        self.torso_x[slot] = self._x_of(data)
 
-    def _body_x(self, data: mujoco.MjData) -> float:
-        return data.xpos[self._x_body, 0]  # the main body's position, as AntEnv reads it
+    # the forward reward's x of the slots `rows` (a slice or slot numbers), from the gathered copies
+    def _body_x(self, rows) -> None:
+        self.torso_x[rows] = self.fields["xpos"][rows, self._x_body, 0]  # the main body's, as AntEnv reads it
 
-    def _mass_center_x(self, data: mujoco.MjData) -> float:
-        # humanoid_v5.mass_center, the same einsum over all of xipos (its x alone may sum differently)
-        num = np.einsum("b,bj->j", self._body_mass, data.xipos)
-        return (num / self._mass_sum)[0]
+    def _mass_center_x(self, rows) -> None:
+        # humanoid_v5.mass_center: the same einsum over all of xipos, for all rows in one call (each
+        # row's sum is taken in the same order, so bit-identical to one call a row; its x alone may
+        # sum differently: tests/test_sims.py)
+        num = np.einsum("b,rbj->rj", self._body_mass, self.fields["xipos"][rows])
+        self.torso_x[rows] = (num / self._mass_sum)[:, 0]
 
-    def _root_x(self, data: mujoco.MjData) -> float:
-        return data.qpos[0]
+    def _root_x(self, rows) -> None:
+        self.torso_x[rows] = self.qpos[rows, 0]
 
     # --- one step -----------------------------------------------------------------------------
     def step(self, rows, actions):
@@ -259,6 +265,7 @@ class MujocoSims(OwnFormulas, Sims):
             mujoco.mj_rnePostConstraint(model, data)
             self.physics_s += perf_counter() - t0
             self._gather(slot, data)
+        self._set_x(rows)
 
     def _ids(self, rows) -> np.ndarray | None:
         """The batch's ids of `rows` (a prefix slice or sorted unique slot numbers), int32 as
@@ -336,6 +343,10 @@ class MujocoSims(OwnFormulas, Sims):
 
 def _same(x: np.ndarray) -> np.ndarray:
     return x
+
+
+def _nothing_to_set(rows) -> None:
+    pass
 
 
 def _unchecked_step(batch):
