@@ -166,6 +166,25 @@ def test_jobs_taken_from_a_feed_as_slots_free_give_the_same_results(task):
     assert len({r.steps for r in at_once}) > 1  # episodes of unequal length: slots freed at different times
 
 
+def test_a_call_reads_nothing_a_former_call_left_in_the_kept_buffers():
+    """run_jobs keeps its parameter and observation buffers on the sims from call to call
+    (rollout._kept): filled with NaN between calls, and grown past 1,000 steps (the observation
+    buffer's first length), the results are those of fresh simulations."""
+    table = NoiseTable(0, 100_000)
+    rng = np.random.default_rng(4)
+    ctx = RolloutContext(2, rng.normal(0, 0.1, (8, 2)), 0.03, rng.normal(0, 0.1, 8), np.exp(rng.normal(0, 0.3, 8)), run_seed=5)
+    jobs = [RolloutJob(i, i, 10 * i, 1 if i % 2 else -1, None, 0.01 if i % 2 else 0.0) for i in range(3)]
+    used = make_sims(lambda: make_env("Swimmer-v5", 1100))
+    run_jobs(used, table, ctx, jobs[:2])
+    for buf in used._kept_buffers.values():
+        buf.fill(np.nan)
+    again = run_jobs(used, table, ctx, jobs)
+    fresh = run_jobs(make_sims(lambda: make_env("Swimmer-v5", 1100)), table, ctx, jobs)
+    assert [r.steps for r in fresh] == [1100] * 3
+    assert [_key(r) for r in again] == [_key(r) for r in fresh]
+    assert used._kept_buffers["obs"].shape[1] == 2000  # grown once, and kept
+
+
 def test_full_length_episodes_end_at_the_task_time_limit():
     table = NoiseTable(0, 10_000)
     ctx = RolloutContext(0, np.zeros((8, 2)), 0.03, np.zeros(8), np.ones(8))

@@ -47,13 +47,32 @@ def job_theta(table: NoiseTable, context: RolloutContext, job: RolloutJob, draw_
     return policy_theta(mu, noise, job.sign, context.sigma, job.params, job.param_std, draw_seed)
 
 
+def _kept(sims: Sims, name: str, shape: tuple[int, int, int], longer_ok: bool = False) -> np.ndarray:
+    """The first shape[0] rows of an array of `shape` kept on `sims` from call to call (with
+    `longer_ok`, its axis 1 may be longer): its memory is written once, not at every call. A
+    fresh np.zeros is mapped lazily, page by page, on first write: Humanoid's observation buffer
+    (64 x 1000 x 348 floats, 178 MB) cost 420-450 us a lockstep step in page faults, against
+    25-33 us reused (2-core EPYC, 2026-12-17). Every row a call reads is written by that call
+    first (a slot's parameters when its job starts, its observations step by step), so what a
+    former call left in it is never read."""
+    kept = sims.__dict__.setdefault("_kept_buffers", {})
+    buf = kept.get(name)
+    fits = (buf is not None and buf.shape[0] >= shape[0] and buf.shape[2] == shape[2]
+            and (buf.shape[1] >= shape[1] if longer_ok else buf.shape[1] == shape[1]))
+    if not fits:
+        buf = kept[name] = np.zeros((max(shape[0], sims.capacity), *shape[1:]))
+    return buf[: shape[0]]
+
+
 class _Slots:
-    """Per-slot state of the jobs in flight, in arrays allocated once per call."""
+    """Per-slot state of the jobs in flight; the large arrays (parameters, observations) are
+    kept from call to call (`_kept`), the others allocated once per call."""
 
     def __init__(self, sims: Sims, n: int, obs_dim: int, act_dim: int, collect: bool, horizon: int):
+        self.sims = sims
         self.n = n
         self.job = np.full(n, -1, dtype=np.int64)  # index into the call's jobs, -1: free
-        self.theta = np.zeros((n, obs_dim, act_dim))
+        self.theta = _kept(sims, "theta", (n, obs_dim, act_dim))
         self.stochastic = np.zeros(n, dtype=bool)
         self.total = np.zeros(n)
         self.steps = np.zeros(n, dtype=np.int64)
@@ -68,11 +87,11 @@ class _Slots:
         self.action_rows = self.actions.reshape(n, 1, act_dim)
         self.done = np.zeros(n, dtype=bool)
         self.ids = np.arange(n)
-        self.obs_buf = np.zeros((n, horizon, obs_dim)) if collect else None
+        self.obs_buf = _kept(sims, "obs", (n, horizon, obs_dim), longer_ok=True) if collect else None
 
     def grow(self) -> None:
         old = self.obs_buf
-        self.obs_buf = np.zeros((old.shape[0], 2 * old.shape[1], old.shape[2]))
+        self.obs_buf = _kept(self.sims, "obs", (old.shape[0], 2 * old.shape[1], old.shape[2]), longer_ok=True)
         self.obs_buf[:, : old.shape[1]] = old
 
 
