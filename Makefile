@@ -46,6 +46,7 @@ reproduce: install
 	$(BIN)/meps-dist sweep experiments/specs/entropy.toml
 	$(BIN)/meps-dist sweep experiments/specs/entropy-screen.toml
 	$(BIN)/meps-dist sweep experiments/specs/entropy-ant10m.toml
+	$(BIN)/meps-dist sweep experiments/specs/entropy-ant10m-noshift.toml
 	$(MAKE) report
 
 ## Figures and tables of whatever runs exist (experiments/results/fig2, fig3, entropy, entropy-screen).
@@ -56,6 +57,7 @@ report: install
 	-$(BIN)/meps-dist report experiments/specs/entropy.toml -o experiments/results/entropy
 	-$(BIN)/meps-dist report experiments/specs/entropy-screen.toml -o experiments/results/entropy-screen
 	-$(BIN)/meps-dist report experiments/specs/entropy-ant10m.toml -o experiments/results/entropy-ant10m
+	-$(BIN)/meps-dist report experiments/specs/entropy-ant10m-noshift.toml -o experiments/results/entropy-ant10m-noshift
 	-$(BIN)/python experiments/fig2_default.py
 
 clean:
