@@ -1,16 +1,19 @@
 """The Ray executor: rollout jobs on Ray actors, one CPU each, anywhere in a cluster.
 
-Per iteration the context (mu and the frozen normaliser) goes into the object store once; jobs
-go out in chunks: a worker with nothing to do gets its share of what is left (the queue over the
-workers with nothing to do, at most MAX_CHUNK_JOBS), so a call of J jobs on W workers is dealt
-as one chunk of J/W per worker. A worker steps a chunk's episodes in lockstep (core/rollout.py),
-where the Python cost of a step is shared by all the chunk's episodes, so one large chunk per
-worker beats many small ones even where episode lengths vary (Hopper): holding back a tail of
-small chunks for balance cut the idle time from 13% to 5% there but lowered the throughput by
-10%, the extra lockstep steps costing more than the idling. A second chunk is queued on a
-worker only while the queue holds more than a full chunk for every worker (a call of more than
-W * MAX_CHUNK_JOBS jobs), so no worker waits on a round trip then. Results
-come back keyed by job id, so completion order, worker count and retries never change a number.
+Per iteration the context (mu and the frozen normaliser) goes into the object store once; jobs go
+out in chunks whose sizes are planned per call (`chunk_sizes`: the fewest whole rounds of one chunk
+per worker with chunks of at most MAX_CHUNK_JOBS, split evenly), each to a worker with nothing to
+do, so a call of J jobs on W workers is dealt as J/W jobs per worker (to within a chunk where the
+workers differ in speed). Before, a worker with nothing to do took min(MAX_CHUNK_JOBS, its share of
+what was left), which left the last round short: ARS's 461 Humanoid jobs went 256 to one worker and
+205 to the other, a tenth of each iteration idle. A worker steps a chunk's episodes in lockstep
+(core/rollout.py), where the Python cost of a step is shared by all the chunk's episodes, so one
+large chunk per worker beats many small ones even where episode lengths vary (Hopper): holding back
+a tail of small chunks for balance cut the idle time from 13% to 5% there but lowered the
+throughput by 10%, the extra lockstep steps costing more than the idling. A second chunk is queued
+on a worker only while the queue holds more than a chunk for every worker, so no worker waits on a
+round trip then. Results come back keyed by job id, so completion order, worker count and retries
+never change a number.
 
 With `dealing = "feed"` a call's first chunks hold (1 - FEED_SHARE) of its jobs, one per ready
 worker, and the rest go to a job feed (workers/feed.py, an actor on the driver's node) from which
@@ -78,6 +81,18 @@ ALIVE_TIMEOUT_S = 10.0
 # their slots free (the rest is dealt as one first chunk per worker)
 FEED_SHARE = 0.2
 DEALINGS = ("static", "feed")
+
+
+def chunk_sizes(jobs: int, workers: int) -> list[int]:
+    """The sizes of a call's chunks, in dealing order: `jobs` in the fewest whole rounds of one
+    chunk per worker with chunks of at most MAX_CHUNK_JOBS, split as evenly as whole jobs allow
+    (the smaller first: the larger come in the last rounds, at most one a worker a round), so
+    that equal workers get equal shares to within one job."""
+    workers = max(1, workers)
+    chunks = workers * max(1, math.ceil(jobs / (workers * MAX_CHUNK_JOBS)))
+    chunks = max(1, min(chunks, jobs))
+    small, extra = divmod(jobs, chunks)
+    return [small] * (chunks - extra) + [small + 1] * extra
 
 
 @dataclass
@@ -377,20 +392,18 @@ class RayExecutor(Executor):
         if not call.waiting():  # (the common case once a call's jobs are dealt: nothing to look at)
             return
         ready_slots = [s for s in self._slots if s.ready]
-        idle = sum(self._in_flight(s) == 0 for s in ready_slots)  # workers with nothing to do, not yet dealt to
+        if call.sizes is None:  # (planned for the workers ready when the call's first chunk goes out)
+            call.sizes = deque(chunk_sizes(call.waiting(), len(ready_slots)))
+            call.chunk = call.sizes[0] if call.sizes else 1
         for slot in ready_slots:
             if not call.waiting():
                 break
-            was_idle = self._in_flight(slot) == 0
             # NOTE: one chunk at a time while jobs run alone, so that a death blames the job it ran
             while call.waiting() and self._in_flight(slot) < (
-                IN_FLIGHT_PER_WORKER if call.waiting() > MAX_CHUNK_JOBS * len(ready_slots) and not call.suspects else 1
+                IN_FLIGHT_PER_WORKER if call.waiting() > call.chunk * len(ready_slots) and not call.suspects else 1
             ):
-                share = math.ceil(call.waiting() / max(1, idle))
-                if was_idle:
-                    idle, was_idle = idle - 1, False
                 alone = bool(call.suspects)
-                chunk = call.next_chunk(min(MAX_CHUNK_JOBS, share))
+                chunk = call.next_chunk()
                 self.bytes_sent += len(pickle.dumps(chunk, protocol=pickle.HIGHEST_PROTOCOL))
                 if call.feeding() and not alone:
                     self._feed_run(call, slot, chunk, context_ref)
@@ -434,6 +447,10 @@ class _Call:
         self.context = context
         self.jobs = jobs
         self.queue = deque(jobs)
+        # the sizes of its chunks still to deal (chunk_sizes), planned at its first dispatch, and
+        # the largest; jobs dealt again (a worker lost, a feed gone) go in chunks of at most that
+        self.sizes: deque | None = None
+        self.chunk = MAX_CHUNK_JOBS
         self.fed = 0  # jobs put in the job feed (dealing = "feed")
         self.lanes = 0  # the slots of a chunk that takes from the feed
         self.feed_collects = False  # whether any job in the feed collects observation statistics
@@ -457,9 +474,10 @@ class _Call:
         """Whether the job feed may still hold jobs of this call."""
         return bool(self.fed) and not self.drained
 
-    def next_chunk(self, size: int) -> list[RolloutJob]:
+    def next_chunk(self) -> list[RolloutJob]:
         if self.suspects:
             return [self.suspects.popleft()]
+        size = self.sizes.popleft() if self.sizes else self.chunk
         return [self.queue.popleft() for _ in range(min(size, len(self.queue)))]
 
     def on_chunk(self, entry: _Chunk, value) -> None:

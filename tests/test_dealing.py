@@ -1,0 +1,89 @@
+"""How the Ray executor deals a call's jobs to its workers, without Ray: its `_dispatch` run on
+fake worker handles in a simulated clock, where a job costs one time unit and a worker runs its
+chunks one after another. Dealing never changes a number (results are keyed by job id); what it
+decides is how long the workers idle at the end of a call."""
+
+import heapq
+import itertools
+
+import pytest
+
+from workers.ray_executor import MAX_CHUNK_JOBS, RayExecutor, _Call, _Slot, chunk_sizes
+
+
+class _Method:
+    def __init__(self, worker: int, calls: list):
+        self.worker, self.calls = worker, calls
+
+    def remote(self, context_ref, chunk, *feed):
+        ref = ("ref", self.worker, len(self.calls))
+        self.calls.append((self.worker, list(chunk)))
+        return ref
+
+
+class _Handle:
+    def __init__(self, worker: int, calls: list):
+        self.run = _Method(worker, calls)
+
+
+def simulate(jobs: int, workers: int, speeds=None) -> tuple[list[int], list[int], float]:
+    """(jobs run by each worker, the sizes of the chunks dealt, the makespan), with the worker i
+    taking 1 / speeds[i] time units a job."""
+    speeds = speeds or [1.0] * workers
+    calls: list = []
+    executor = RayExecutor.__new__(RayExecutor)
+    executor._slots = [_Slot(i, _Handle(i, calls), ready=True) for i in range(workers)]
+    executor._pending, executor._flight, executor._feed = {}, {}, None
+    executor._call, executor.bytes_sent = 1, 0
+    call = _Call(executor, context=None, jobs=list(range(jobs)))
+    free_at = [0.0] * workers  # when each worker is through the chunks it holds
+    done: list = []  # (finish time, seq, ref)
+    seq = itertools.count()
+    clock = 0.0
+
+    def deal():
+        before = len(calls)
+        executor._dispatch(call, context_ref=None)
+        for ref, entry in list(executor._pending.items()):
+            if ref[2] >= before:  # a chunk dealt just now: it runs after those its worker holds
+                worker = entry.slot.index
+                free_at[worker] = max(free_at[worker], clock) + len(entry.jobs) / speeds[worker]
+                heapq.heappush(done, (free_at[worker], next(seq), ref))
+
+    deal()
+    while done:
+        clock, _, ref = heapq.heappop(done)
+        executor._took(ref)
+        deal()
+    per_worker = [sum(len(chunk) for w, chunk in calls if w == i) for i in range(workers)]
+    assert sorted(job for _, chunk in calls for job in chunk) == list(range(jobs))  # each job dealt once
+    return per_worker, [len(chunk) for _, chunk in calls], clock
+
+
+@pytest.mark.parametrize("jobs,workers", [(461, 2), (17, 2), (65, 2), (129, 2), (2000, 2), (1000, 3), (20_001, 128), (7, 8)])
+def test_equal_workers_get_equal_shares_of_a_call_to_within_one_job(jobs, workers):
+    per_worker, sizes, makespan = simulate(jobs, workers)
+    assert max(per_worker) - min(per_worker) <= 1
+    assert makespan == -(-jobs // workers)  # the least whole jobs a worker can run
+    assert max(sizes) <= MAX_CHUNK_JOBS
+
+
+def test_461_humanoid_jobs_split_231_and_230_where_the_greedy_dealing_gave_256_and_205():
+    per_worker, sizes, _ = simulate(461, 2)
+    assert sorted(per_worker) == [230, 231]
+    assert sizes == chunk_sizes(461, 2) == [57] * 3 + [58] * 5
+
+
+def test_a_faster_worker_takes_more_chunks():
+    per_worker, _, makespan = simulate(2000, 2, speeds=[1.0, 2.0])
+    assert per_worker[1] > 1.6 * per_worker[0]
+    assert makespan < 0.75 * 1000  # the slow worker alone would take 1000 units for its half
+
+
+@pytest.mark.parametrize("jobs,workers", [(1, 1), (1, 4), (64, 1), (65, 1), (128, 2), (129, 2), (10_000, 7)])
+def test_chunk_sizes_are_whole_rounds_of_even_chunks(jobs, workers):
+    sizes = chunk_sizes(jobs, workers)
+    assert sum(sizes) == jobs and max(sizes) <= MAX_CHUNK_JOBS and max(sizes) - min(sizes) <= 1
+    assert sizes == sorted(sizes)
+    rounds = -(-jobs // (workers * MAX_CHUNK_JOBS))
+    assert len(sizes) == min(jobs, rounds * workers)
