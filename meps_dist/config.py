@@ -115,6 +115,12 @@ class RunConfig:
         "(a first chunk per worker, the last fifth taken by whichever worker has a slot free: for tasks whose "
         "episodes end unequally); never changes a number"
     )
+    score_on: str = doc_field(
+        "workers", "where the Ray executor runs an iteration's evaluation episodes: 'workers', or 'scorer' (a Ray "
+        "actor of their own on the driver's node, taking no CPU from the cluster's count, while the workers run the "
+        "training episodes, when they are at most a worker's share of the call): for a driver's node with a core "
+        "that no worker uses, such as a head started with --num-cpus=0; never changes a number"
+    )
 
     def __post_init__(self):
         require(isinstance(self.seed, int) and self.seed >= 0, "seed", self.seed, "an integer >= 0")
@@ -139,6 +145,7 @@ class RunConfig:
         require(self.workers >= 1, "workers", self.workers, "an integer >= 1")
         require(0 < self.worker_timeout_s < float("inf"), "worker_timeout_s", self.worker_timeout_s, "a finite number of seconds > 0")
         require_choice("dealing", self.dealing, ("static", "feed"))
+        require_choice("score_on", self.score_on, ("scorer", "workers"))
 
     def budget_spent(self, iterations_done: int, timesteps_done: int) -> bool:
         """Whether a run with this many iterations and environment steps behind it is at its budget."""
@@ -160,6 +167,7 @@ RUN_SETTABLE = (
     "nan_policy",
     "worker_timeout_s",
     "dealing",
+    "score_on",
     "checkpoint_every",
     "keep_checkpoints",
 )
@@ -167,7 +175,8 @@ RUN_SETTABLE = (
 
 # Run settings that --resume may change: they decide what happens on errors and how often state
 # is saved, or how fast rollouts run, never a number of the run.
-RESUME_SETTABLE = ("nan_policy", "worker_timeout_s", "checkpoint_every", "keep_checkpoints", "rollout_backend", "dealing")
+RESUME_SETTABLE = ("nan_policy", "worker_timeout_s", "checkpoint_every", "keep_checkpoints", "rollout_backend", "dealing",
+                   "score_on")
 
 
 # What a config.json written before a field existed means by leaving it out: the behaviour of

@@ -77,11 +77,11 @@ class Cluster:
         self.procs.append(proc)
         return proc
 
-    def train(self, iterations):
+    def train(self, iterations, extra=()):
         with open(self.driver_log, "w") as log:
             self.driver = subprocess.Popen(
                 [*self.ns["a"], str(BIN / "meps-dist"), "train", "--algo", "meps", "--env", "Swimmer-v5",
-                 "--iterations", str(iterations), *sum((["--set", o] for o in OVERRIDES), []),
+                 "--iterations", str(iterations), *sum((["--set", o] for o in [*OVERRIDES, *extra]), []),
                  "--set", "noise_table_size=200000", "--executor", "ray", "--workers", "4",
                  "--ray-address", self.head_address, "--logdir", str(self.logdir)],
                 env=self.env, stdout=log, stderr=subprocess.STDOUT, start_new_session=True,
@@ -124,7 +124,7 @@ def test_training_survives_losing_a_worker_host(two_hosts, tmp_path):
             return status.returncode == 0 and status.stdout.count("node_") >= 2 and "4.0 CPU" in status.stdout
 
         wait_for(two_nodes, 120, "a two-node cluster")
-        cluster.train(ITERATIONS)
+        cluster.train(ITERATIONS, extra=["score_on=scorer"])  # (which must stay beside the driver, on host A)
         cluster.wait_for_rows(2)
         stop_ray(worker_node, grace_s=0)  # SIGKILL host B's whole Ray process group mid-run
         assert len(read_metrics(cluster.logdir)) < ITERATIONS, "the run ended before host B was killed"
@@ -135,6 +135,7 @@ def test_training_survives_losing_a_worker_host(two_hosts, tmp_path):
     assert f"{addresses['a']}, pid" in out and f"{addresses['b']}, pid" in out, out[:2000]
     lost = [line for line in out.splitlines() if " lost (" in line]
     assert len(lost) >= 2 and all(addresses["b"] in line for line in lost), out[-3000:]
+    assert not any(line.startswith("meps-dist: scorer (") for line in lost), out[-3000:]  # it lives beside the driver
     assert [r["iteration"] for r in read_metrics(cluster.logdir)] == list(range(1, ITERATIONS + 1))
     assert cluster.same_mu_as_serial(ITERATIONS)
 

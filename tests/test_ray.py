@@ -75,6 +75,25 @@ def test_ray_gives_the_serial_numbers_on_mujoco(baseline, draws, workers):
         assert np.array_equal(learner.strategy.mean, serial.strategy.mean), count
 
 
+def test_the_evaluation_episodes_run_on_the_scorer_and_give_the_numbers_of_the_workers():
+    overrides = ["N=4", "b=2"]
+    on_workers = ray_learner("ars", 2, "Hopper-v5", [*overrides, "score_on=workers"], iterations=3)
+    reference = strip_wall_clock(train_rows(on_workers))
+    assert on_workers.executor.jobs_scored == 0
+    learner = ray_learner("ars", 2, "Hopper-v5", [*overrides, "score_on=scorer"], iterations=3, log=(said := []).append)
+    rows = [learner.step()]
+    assert learner.executor.jobs_scored == 1  # one evaluation episode an iteration, 8 training ones on the workers
+    ray.kill(learner.executor._scorer, no_restart=True)  # as a task that crashes its process would
+    rows += train_rows(learner)
+    assert any(line.startswith("meps-dist: scorer (") and " lost (" in line for line in said), said
+    assert learner.executor.jobs_scored == 2  # the lost one's episode ran on the workers; a new scorer took the third
+    assert strip_wall_clock(rows) == reference
+    # more evaluation episodes than a worker's share of the call (ceil(14 / 3) = 5) go to the workers
+    many = ray_learner("ars", 2, "Hopper-v5", ["N=2", "b=2", "eval_episodes=10", "score_on=scorer"], iterations=1)
+    many_rows = train_rows(many)
+    assert many.executor.jobs_scored == 0 and many_rows[0]["eval_return"] is not None
+
+
 def test_a_worker_killed_mid_iteration_changes_nothing():
     overrides = ["N=6", "b=3", "M=1"]
     serial = make_learner("meps", "Swimmer-v5", overrides, iterations=3)

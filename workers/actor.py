@@ -27,11 +27,14 @@ FEED_TIMEOUT_S = 60.0
 class RolloutWorker:
     """Evaluates chunks of jobs against the context the learner put in the object store."""
 
-    def __init__(self, spec, worker_index: int):
+    def __init__(self, spec, worker_index: int, scorer: bool = False):
         self.spec = spec
         node_ip = ray.util.get_node_ip_address()
-        self.name = f"worker {worker_index} ({socket.gethostname()} {node_ip}, pid {os.getpid()})"
-        self.table = NoiseTable(spec.noise_seed, spec.noise_table_size)
+        role = "scorer" if scorer else f"worker {worker_index}"
+        self.name = f"{role} ({socket.gethostname()} {node_ip}, pid {os.getpid()})"
+        # (the scorer runs only the mean policy's episodes, which read no noise: a one-number
+        # table stands in for the workers' 100 MB one)
+        self.table = NoiseTable(spec.noise_seed, 1 if scorer else spec.noise_table_size)
         self.sims = spec.make_sims()
         self.busy_s = 0.0
 

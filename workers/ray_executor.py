@@ -23,6 +23,19 @@ the episodes are. A worker's jobs from the feed are known by its chunk's token, 
 again when it dies; a feed that dies has the jobs it held dealt directly, and the run goes on
 with static dealing.
 
+With `score_on = "scorer"` a call's evaluation episodes (the mean policy, no noise) run on the
+scorer, a Ray actor of their own on the driver's node that takes no CPU from the cluster's
+count, while the workers run the training episodes, when they are at most a worker's share of
+the call: ARS's 17 Hopper episodes (N = 8 and one evaluation) go 9 to one worker and 8 to the
+other, so that one worker idles an episode's time every iteration (about 1/18). It pays where
+the driver's node has a core that no worker uses (1 worker on 2 cores: +5% steps/s); with as
+many workers as cores it costs (-15% on Hopper with 2 workers on 2 cores: its lone episode
+steps with no lockstep companions and takes a worker's core), so "workers" is the default.
+The scorer is a process apart so that a task that crashes its process takes the scorer with it,
+not the learner: its episodes then run again on the workers, and a new scorer starts at the next
+call (after MAX_FAILED_STARTS losses in a row the workers keep them). The numbers are those of
+the workers' (core/rollout.py, the same function).
+
 A worker that dies (killed, crashed, its node gone) has its unfinished jobs run again on the
 live workers, each alone, and is replaced by a new actor that starts when a CPU is free; a job
 whose worker dies MAX_ATTEMPTS_PER_JOB times while it runs alone is taken to be the cause. When
@@ -46,7 +59,7 @@ from typing import Any, Callable, Sequence
 import ray
 from ray import exceptions as ray_errors
 
-from meps_dist.core.messages import RolloutContext, RolloutJob, RolloutResult
+from meps_dist.core.messages import NO_OFFSET, RolloutContext, RolloutJob, RolloutResult
 from meps_dist.core.rollout import JobFailure
 from meps_dist.engine.executor import Executor, WorkerSpec
 from meps_dist.errors import MepsError, RolloutError, WorkersLostError
@@ -81,6 +94,7 @@ ALIVE_TIMEOUT_S = 10.0
 # their slots free (the rest is dealt as one first chunk per worker)
 FEED_SHARE = 0.2
 DEALINGS = ("static", "feed")
+SCORE_ON = ("scorer", "workers")
 
 
 def chunk_sizes(jobs: int, workers: int) -> list[int]:
@@ -134,10 +148,17 @@ class RayExecutor(Executor):
         worker_timeout_s: float = 120.0,
         log: Callable[[str], None] = print,
         dealing: str = "static",
+        score_on: str = "workers",
     ):
         if dealing not in DEALINGS:
             raise MepsError(f"unknown dealing {dealing!r}; choose one of {', '.join(DEALINGS)}")
+        if score_on not in SCORE_ON:
+            raise MepsError(f"unknown score_on {score_on!r}; choose one of {', '.join(SCORE_ON)}")
         self.spec = spec
+        self.score_on = score_on
+        self._scorer = None  # the scorer's actor handle, started at the first call that has work for it
+        self._scorer_losses = 0  # scorers lost in a row
+        self.jobs_scored = 0  # evaluation jobs the scorer ran so far
         self.worker_timeout_s = worker_timeout_s
         self.log = log
         self.dealing = dealing
@@ -290,9 +311,82 @@ class RayExecutor(Executor):
 
     # --- the executor interface ---------------------------------------------------------------
     def evaluate(self, context: RolloutContext, jobs: Sequence[RolloutJob]) -> list[RolloutResult]:
-        self._call += 1
+        scoring = self._scoring_jobs(jobs)
         context_ref = ray.put(context)
         self.bytes_sent += len(pickle.dumps(context, protocol=pickle.HIGHEST_PROTOCOL))
+        scorer = self._scorer_handle() if scoring else None
+        if scorer is None:
+            return self._evaluate_on_workers(context, jobs, context_ref)
+        scored = scorer.run.remote(context_ref, scoring)
+        ids = {job.job_id for job in scoring}
+        by_id = {r.job_id: r for r in self._evaluate_on_workers(context, [j for j in jobs if j.job_id not in ids], context_ref)}
+        by_id.update((r.job_id, r) for r in self._scorer_results(scorer, scored, context, scoring, context_ref))
+        return [by_id[job.job_id] for job in jobs]
+
+    # --- the scorer -----------------------------------------------------------------------
+    def _scoring_jobs(self, jobs: Sequence[RolloutJob]) -> list[RolloutJob]:
+        """The jobs of a call for the scorer (score_on = "scorer"): its evaluation episodes (mu
+        itself, no noise), when the call has others for the workers and they are at most a
+        worker's share of it (ceil(jobs / (workers + 1)))."""
+        if self.score_on != "scorer" or self._scorer_losses >= MAX_FAILED_STARTS:
+            return []
+        scoring = [job for job in jobs if job.noise_offset == NO_OFFSET and job.params is None and job.param_std == 0.0]
+        if not scoring or len(scoring) == len(jobs) or len(scoring) > math.ceil(len(jobs) / (max(self.workers, 1) + 1)):
+            return []
+        return scoring
+
+    def _scorer_handle(self):
+        """The scorer, started on the driver's node if there is none (its first call waits for it)."""
+        if self._scorer is None:
+            from ray.util.scheduling_strategies import NodeAffinitySchedulingStrategy
+
+            here = ray.get_runtime_context().get_node_id()
+            # NOTE: hard affinity: with soft=True Ray put it on another node in 2 of 3 runs of
+            # tests/test_multihost.py, where it died with that node
+            self._scorer = RemoteRolloutWorker.options(
+                num_cpus=0, scheduling_strategy=NodeAffinitySchedulingStrategy(here, soft=False)
+            ).remote(self.spec, -1, scorer=True)
+            self._scorer_info = self._scorer.info.remote()  # (its name, for messages)
+        return self._scorer
+
+    def _scorer_results(self, scorer, scored, context: RolloutContext, jobs: list, context_ref) -> list[RolloutResult]:
+        """The scorer's results for `jobs`; if it is lost, the jobs run on the workers instead."""
+        while True:
+            try:
+                out, _, size = ray.get(scored, timeout=self.worker_timeout_s)
+                break
+            except ray_errors.GetTimeoutError:
+                try:  # slow (a loaded machine, a long episode) or gone?
+                    if ray.get(scorer.alive.remote(), timeout=ALIVE_TIMEOUT_S):
+                        continue
+                except (ray_errors.RayError, ray_errors.GetTimeoutError):
+                    pass
+                reason = f"no answer for {self.worker_timeout_s:.0f} s"
+            except WORKER_LOST as exc:
+                reason = type(exc).__name__
+            except ray_errors.RayError as exc:  # not a lost process: a message that could not be (de)serialised, say
+                raise RolloutError(f"a Ray call to the scorer failed: {type(exc).__name__}: {str(exc)[-3000:]}") from None
+            self._scorer_losses += 1
+            name = "the scorer"
+            with contextlib.suppress(Exception):
+                name = ray.get(self._scorer_info, timeout=0)["name"]
+            with contextlib.suppress(Exception):
+                ray.kill(scorer, no_restart=True)
+            self._scorer = None
+            later = ("a new scorer starts at the next call" if self._scorer_losses < MAX_FAILED_STARTS else
+                     f"after {MAX_FAILED_STARTS} scorers lost in a row, the workers run them from now on")
+            self.log(f"meps-dist: {name} lost ({reason}); its {len(jobs)} evaluation episode(s) run again on "
+                     f"the workers, and {later}")
+            return self._evaluate_on_workers(context, jobs, context_ref)
+        self._scorer_losses = 0
+        self.bytes_received += size
+        if isinstance(out, JobFailure):
+            raise RolloutError(out.message(context.iteration))
+        self.jobs_scored += len(jobs)
+        return out
+
+    def _evaluate_on_workers(self, context: RolloutContext, jobs: Sequence[RolloutJob], context_ref) -> list[RolloutResult]:
+        self._call += 1
         call = _Call(self, context, jobs)
         if self._feed is not None:
             self._fill_feed(call)
@@ -436,6 +530,10 @@ class RayExecutor(Executor):
         self._slots = []
         self._pending = {}
         self._flight = {}
+        if self._scorer is not None:
+            with contextlib.suppress(Exception):
+                ray.kill(self._scorer, no_restart=True)
+            self._scorer = None
         self._cluster.close()  # shuts down a cluster that this executor started
 
 
