@@ -358,6 +358,8 @@ class RayExecutor(Executor):
             except ray_errors.GetTimeoutError:
                 try:  # slow (a loaded machine, a long episode) or gone?
                     if ray.get(scorer.alive.remote(), timeout=ALIVE_TIMEOUT_S):
+                        self.log(f"meps-dist: the scorer has not answered for {self.worker_timeout_s:.0f} s, but is "
+                                 f"alive; waiting on")
                         continue
                 except (ray_errors.RayError, ray_errors.GetTimeoutError):
                     pass
