@@ -58,7 +58,8 @@ def main(argv: list[str] | None = None) -> int:
         f"# {config['run']['env_id']}, {config['run']['algo']}, seed {config['run']['seed']}",
         "",
         f"Run: `{args.run}`{'; ' + args.machine if args.machine else ''}. Written by "
-        f"`python experiments/humanoid_summary.py {args.run} --cpus {args.cpus} -o {args.out}`.",
+        f"`python experiments/humanoid_summary.py {args.run} --cpus {args.cpus}"
+        f"{f' --machine {chr(34)}{args.machine}{chr(34)}' if args.machine else ''} -o {args.out}`.",
         "",
         f"- where it stands: iteration {last['iteration']:,}, {last['timesteps']:,} environment steps, "
         f"{last['episodes']:,} episodes ({last['train_episodes']:,} of them training), "
