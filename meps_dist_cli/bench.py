@@ -19,12 +19,11 @@ learner's share of the wall time and the share of worker time spent inside the s
 (`physics share`: mj_step itself, however costly the visited states are), and writes all of it,
 with the machine and the workers' niceness, to a JSON file.
 
-The trainer's steps include its evaluation episodes, which the Ray executor runs on the scorer
-(a zero-CPU actor on the driver's node) when they are at most a worker's share of a call
-(`score_on`, workers/ray_executor.py); the physics share counts the workers' mj_step only. With
-as many workers as cores (the 2-core default) the scorer's episodes take time from the same
-cores, so the ratio compares like with like; on a machine with a core to spare for it,
-`--set score_on=workers` keeps every episode on the workers the ceiling measures.
+The trainer's steps include its evaluation episodes. With `--set score_on=scorer` those run on
+the scorer (a zero-CPU actor on the driver's node, workers/ray_executor.py), outside the workers
+the ceiling and the physics share measure: with as many workers as cores its episodes take time
+from the same cores, so the ratio still compares like with like; with a core to spare for it,
+the ratio counts that core's episodes too.
 """
 
 from __future__ import annotations
