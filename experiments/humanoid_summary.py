@@ -17,6 +17,7 @@ from __future__ import annotations
 import argparse
 import csv
 import json
+import shlex
 import sys
 from pathlib import Path
 
@@ -59,7 +60,7 @@ def main(argv: list[str] | None = None) -> int:
         "",
         f"Run: `{args.run}`{'; ' + args.machine if args.machine else ''}. Written by "
         f"`python experiments/humanoid_summary.py {args.run} --cpus {args.cpus}"
-        f"{f' --machine {chr(34)}{args.machine}{chr(34)}' if args.machine else ''} -o {args.out}`.",
+        f"{' --machine ' + shlex.quote(args.machine) if args.machine else ''} -o {args.out}`.",
         "",
         f"- where it stands: iteration {last['iteration']:,}, {last['timesteps']:,} environment steps, "
         f"{last['episodes']:,} episodes ({last['train_episodes']:,} of them training), "
