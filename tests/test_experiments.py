@@ -33,3 +33,21 @@ def test_humanoid_v1_observation_entries_map_onto_v5s():
     assert v1.shape == (376,) and script.V5_FROM_V1.shape == obs.shape == (348,)
     np.testing.assert_array_equal(v1[script.V5_FROM_V1], obs)
     env.close()
+
+
+def test_compare_at_steps_weights_rows_by_their_evaluation_episodes(tmp_path):
+    """compare_at_steps.at: the last rows up to a step count that hold 10 evaluation episodes: 10
+    one-episode rows of a run's curve, or one row of 100 (experiments/ars_authors_code.py's CSV);
+    a run short of the step count has no cell."""
+    script = _script("compare_at_steps")
+    curve = tmp_path / "curve.csv"
+    curve.write_text("iteration,timesteps,eval_return,train_episode_length\n"
+                     + "".join(f"{i},{1000 * i},{float(i)},{10.0 * i}\n" for i in range(1, 21)))
+    rows = script.rows_of(curve)
+    assert script.at(rows, 15_000) == (sum(range(6, 16)) / 10, 10.0 * sum(range(6, 16)) / 10, 15_000)
+    assert script.at(rows, 30_000) is None
+    theirs = [{"timesteps": 1000.0 * i, "eval_return": float(i), "train_episode_length": 5.0, "eval_episodes": 100.0}
+              for i in (10, 20)]
+    assert script.at(theirs, 19_999) == (10.0, 5.0, 10_000)
+    assert script.at(theirs + [{"timesteps": 25_000.0, "eval_return": 1.0, "train_episode_length": 5.0}], 25_000) \
+        == ((1.0 + 100 * 20.0) / 101, 5.0, 25_000)
