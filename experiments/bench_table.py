@@ -16,25 +16,34 @@ HERE = Path(__file__).resolve().parent / "results" / "bench"
 def main(argv: list[str] | None = None) -> int:
     args = sys.argv[1:] if argv is None else argv
     here = Path(args[0]) if args else HERE
-    lines = [
-        "| task | run | workers | ceiling steps/s | trainer steps/s | ratio | speedup (2 vs 1) | idle | learner | physics share |",
-        "|---|---|---:|---:|---:|---:|---:|---:|---:|---:|",
-    ]
-    sources = []
+    results = {}
     for path in sorted(here.glob("*.json")):
         result = json.loads(path.read_text())
-        if "rows" not in result or "command" not in result:  # not `meps-dist bench`'s (scale.json: bench_scale.py's)
-            continue
+        if "rows" in result and "command" in result:  # (not scale.json: bench_scale.py's)
+            results[path] = result
+    # bench files from 2026-12-20 on probe the ceiling around every stretch: their probes' range
+    # and the idle floor they imply get columns of their own
+    probed = any("ceiling_probes" in r for result in results.values() for r in result["rows"])
+    lines = [
+        "| task | run | workers | ceiling steps/s | trainer steps/s | ratio | speedup (2 vs 1) | idle | learner | physics share |"
+        + (" ceiling probes | idle floor |" if probed else ""),
+        "|---|---|---:|---:|---:|---:|---:|---:|---:|---:|" + ("---:|---:|" if probed else ""),
+    ]
+    sources = []
+    for path, result in results.items():
         sources.append(f"- `{path.name}`: `{result['command']}` ({result['date']}, {result['machine']['cpus']} CPUs, "
                        f"worker niceness {result['rows'][0]['worker_niceness'][0]})")
         for r in result["rows"]:
             run = r["algo"] + ("" if not r["overrides"] else " " + " ".join(r["overrides"]))
             run += f" (from {Path(r['start']).name})" if r.get("start") else ""
             speedup = f"{r['speedup']:.2f}" if r["speedup"] is not None and r["workers"] > 1 else "-"
-            lines.append(
-                f"| {r['task']} | {run} | {r['workers']} | {r['ceiling_steps_per_s']:,.0f} | {r['trainer_steps_per_s']:,.0f} | "
-                f"{r['ratio']:.2f} | {speedup} | {r['idle_fraction']:.1%} | {r['learner_share']:.1%} | {r['physics_share']:.2f} |"
-            )
+            line = (f"| {r['task']} | {run} | {r['workers']} | {r['ceiling_steps_per_s']:,.0f} | {r['trainer_steps_per_s']:,.0f} | "
+                    f"{r['ratio']:.2f} | {speedup} | {r['idle_fraction']:.1%} | {r['learner_share']:.1%} | {r['physics_share']:.2f} |")
+            if probed:
+                probes = r.get("ceiling_probes") or []
+                floor = r.get("idle_floor")
+                line += (f" {min(probes):,.0f}-{max(probes):,.0f} |" if probes else " - |") + (f" {floor:.1%} |" if floor is not None else " - |")
+            lines.append(line)
     text = "\n".join(lines) + "\n\nFrom:\n\n" + "\n".join(sources) + "\n"
     (here / "table.md").write_text(text)
     print(text)

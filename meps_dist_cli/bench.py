@@ -4,17 +4,24 @@ For each task and worker count, on one set of Ray worker processes:
 
 1. the trainer: a real training run of `iterations` iterations (the algorithm's paper preset
    where it has one), evaluation included, every environment step counted, timed from the first
-   `ask` to the last evaluation.
+   `ask` to the last evaluation, in `--stretches` stretches of whole iterations after one untimed
+   warm-up iteration.
 2. the ceiling: every worker at once steps the task's MuJoCo model with raw
    `mujoco.mj_step(model, data, nstep=frame_skip)` for `seconds`, replaying open loop, in a random
-   order, the episodes it ran during the training run (each from its first state, with its
-   actions), so the simulator visits exactly states that training visited. A MuJoCo step's
+   order, the episodes it ran during the training run so far (each from its first state, with
+   its actions), so the simulator visits exactly states that training visited. A MuJoCo step's
    cost depends on the state (contacts, the gait): random actions run 10% faster than a
    policy's gait on HalfCheetah and 10-20% slower on Swimmer. The ceiling is the sum over the
-   workers. The rate with uniformly random actions is measured too (before training), for
-   reference.
+   workers, probed after the warm-up and after every stretch, so that each stretch is compared
+   with the mean of the probes on either side of it: on a shared machine the rate moves by a
+   fifth within minutes (Hopper, 2026-12-20: 19k to 25k steps/s between runs of one command), and
+   a single probe after the run made the ratio of one command range 0.69-1.02. The ratio is the
+   trainer's steps over the steps the bracketing ceilings would have made in the same times. The
+   rate with uniformly random actions is measured too (before training), for reference.
 
-It prints, per row, env-steps/s of each and their ratio, plus the workers' idle fraction, the
+It prints, per row, env-steps/s of each and their ratio, plus the workers' idle fraction and its
+floor on this machine (the idle an equal split of work would leave at the probes' per-worker
+rates: on a shared host one core runs slower than the other for seconds at a time), the
 learner's share of the wall time and the share of worker time spent inside the simulator
 (`physics share`: mj_step itself, however costly the visited states are), and writes all of it,
 with the machine and the workers' niceness, to a JSON file.
@@ -53,8 +60,8 @@ class BenchRow:
     algo: str
     workers: int
     iterations: int
-    ceiling_steps_per_s: float  # all workers together, replaying the trained policy's episode
-    ceiling_per_worker: list[float]
+    ceiling_steps_per_s: float  # all workers together, replaying the trained policy's episodes (time-weighted over the stretches)
+    ceiling_per_worker: list[float]  # each worker's mean over the probes
     ceiling_random_steps_per_s: float  # the same with random actions, for reference
     trainer_steps_per_s: float
     ratio: float
@@ -71,6 +78,37 @@ class BenchRow:
     # the executor settings the training run had: with --from, the run's own unless --set changes them
     score_on: str = _RUN_DEFAULTS["score_on"]
     dealing: str = _RUN_DEFAULTS["dealing"]
+    ceiling_probes: list[float] = field(default_factory=list)  # the ceiling at each probe, in order
+    ceiling_probe_workers: list[list[float]] = field(default_factory=list)  # each probe's rate per worker
+    # the idle time an equal split of work would have left at the probes' per-worker rates (the
+    # machine's own inequality between cores, which no static dealing undoes); None with 1 worker
+    idle_floor: float | None = None
+
+
+def equal_split_idle(rates: Sequence[float]) -> float:
+    """The share of W workers' time idle when each gets the same work at these rates: the
+    slowest sets the wall time, and worker i is busy min(rates) / rates[i] of it."""
+    slowest = min(rates)
+    return 1.0 - sum(slowest / r for r in rates) / len(rates)
+
+
+def stretch_sizes(iterations: int, stretches: int) -> list[int]:
+    """The iterations of each timed stretch: `iterations` in min(stretches, iterations) nearly
+    equal parts, the larger first."""
+    parts = max(1, min(stretches, iterations))
+    size, extra = divmod(iterations, parts)
+    return [size + 1] * extra + [size] * (parts - extra)
+
+
+def bracketed_ratio(steps: Sequence[int], walls: Sequence[float], probes: Sequence[float]) -> tuple[float, float]:
+    """(ratio, ceiling) of stretches of `steps` in `walls` seconds, probe i taken before stretch
+    i and probe i + 1 after it: the ceiling of a stretch is the mean of its two probes, the ratio
+    the steps over what those ceilings would have stepped in the same times, and the ceiling the
+    time-weighted mean of the stretches'."""
+    if len(probes) != len(steps) + 1 or len(walls) != len(steps):
+        raise ValueError("one probe before the first stretch and one after each")
+    possible = sum(w * (a + b) / 2 for w, a, b in zip(walls, probes, probes[1:]))
+    return sum(steps) / possible, possible / sum(walls)
 
 
 def _ceiling(executor, seconds: float, replay: bool = False) -> list[float]:
@@ -105,41 +143,51 @@ def _learner(task: str, algo: str, workers: int, iterations: int, overrides: Seq
 
 
 def bench_one(task: str, algo: str, workers: int, iterations: int, seconds: float, overrides: Sequence[str] = (),
-              say=print, start: str | None = None) -> BenchRow:
-    learner = _learner(task, algo, workers, iterations, overrides, start, say)
+              say=print, start: str | None = None, stretches: int = 2) -> BenchRow:
+    learner = _learner(task, algo, workers, iterations + 1, overrides, start, say)  # (+1: the warm-up)
     executor = learner.executor
     try:
         random_actions = _ceiling(executor, seconds)
         executor.call_workers("record")
-        counters0 = executor.call_workers("counters")
+        learner.step()  # the warm-up, untimed: the first probe replays its episodes
+        probes = [_ceiling(executor, seconds, replay=True)]
         rows: list[dict] = []
-        steps_before = learner.counters.timesteps  # (a run continued from a checkpoint has some)
-        t0 = time.perf_counter()
-        learner.train(rows.append)
-        wall = time.perf_counter() - t0
-        steps = learner.counters.timesteps - steps_before
-        counters1 = executor.call_workers("counters")
-        per_worker = _ceiling(executor, seconds, replay=True)
+        steps, walls, physics = [], [], 0.0
+        for count in stretch_sizes(iterations, stretches):
+            counters0 = executor.call_workers("counters")
+            steps_before = learner.counters.timesteps
+            t0 = time.perf_counter()
+            for _ in range(count):
+                rows.append(learner.step())
+            walls.append(time.perf_counter() - t0)
+            steps.append(learner.counters.timesteps - steps_before)
+            counters1 = executor.call_workers("counters")
+            physics += sum(c1["physics_s"] - c0["physics_s"] for c0, c1 in zip(counters0, counters1))
+            probes.append(_ceiling(executor, seconds, replay=True))
         workers = executor.workers  # (none once closed)
     finally:
         executor.close()
-    ceiling = float(sum(per_worker))
-    trainer = steps / wall
-    physics = sum(c1["physics_s"] - c0["physics_s"] for c0, c1 in zip(counters0, counters1))
+    totals = [float(sum(p)) for p in probes]
+    ratio, ceiling = bracketed_ratio(steps, walls, totals)
+    wall = sum(walls)
+    trainer = sum(steps) / wall
+    floor = float(np.mean([equal_split_idle(p) for p in probes])) if len(probes[0]) > 1 else None
+    say(f"bench: ceiling probes {', '.join(f'{t:,.0f}' for t in totals)} steps/s"
+        + (f"; an equal split at their per-worker rates would idle {floor:.1%}" if floor is not None else ""))
     return BenchRow(
         task=learner.run.env_id,
         algo=learner.run.algo,
         workers=workers,
         iterations=len(rows),
         ceiling_steps_per_s=ceiling,
-        ceiling_per_worker=per_worker,
+        ceiling_per_worker=[float(np.mean(column)) for column in zip(*probes)],
         ceiling_random_steps_per_s=float(sum(random_actions)),
         trainer_steps_per_s=trainer,
-        ratio=trainer / ceiling,
+        ratio=ratio,
         idle_fraction=float(np.mean([r["idle_fraction"] for r in rows if r["idle_fraction"] is not None])),
         learner_share=float(sum(r["learner_s"] for r in rows) / wall),
         physics_share=physics / (workers * wall),
-        timesteps=steps,
+        timesteps=sum(steps),
         wall_s=wall,
         backend=counters1[0]["backend"],
         worker_niceness=[c["niceness"] for c in counters1],
@@ -147,6 +195,9 @@ def bench_one(task: str, algo: str, workers: int, iterations: int, seconds: floa
         start=start,
         score_on=learner.run.score_on,
         dealing=learner.run.dealing,
+        ceiling_probes=totals,
+        ceiling_probe_workers=[[float(r) for r in p] for p in probes],
+        idle_floor=floor,
     )
 
 
@@ -160,20 +211,22 @@ def _algo_label(row: BenchRow) -> str:
 
 def format_table(rows: Sequence[BenchRow]) -> str:
     lines = [
-        "| task | algo | workers | ceiling steps/s | trainer steps/s | ratio | speedup | idle | learner | physics share | backend |",
-        "|---|---|---:|---:|---:|---:|---:|---:|---:|---:|---|",
+        "| task | algo | workers | ceiling steps/s | trainer steps/s | ratio | speedup | idle | idle floor | learner | physics share | backend |",
+        "|---|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|---|",
     ]
     for r in rows:
         speedup = f"{r.speedup:.2f}" if r.speedup is not None else "-"
+        floor = f"{r.idle_floor:.1%}" if r.idle_floor is not None else "-"
         lines.append(
             f"| {r.task} | {_algo_label(r)} | {r.workers} | {r.ceiling_steps_per_s:,.0f} | {r.trainer_steps_per_s:,.0f} | "
-            f"{r.ratio:.2f} | {speedup} | {r.idle_fraction:.1%} | {r.learner_share:.1%} | {r.physics_share:.2f} | {r.backend} |"
+            f"{r.ratio:.2f} | {speedup} | {r.idle_fraction:.1%} | {floor} | {r.learner_share:.1%} | {r.physics_share:.2f} | {r.backend} |"
         )
     return "\n".join(lines)
 
 
 def run_bench(tasks: Sequence[str], algo: str, workers: Sequence[int], iterations: int, seconds: float,
-              overrides: Sequence[str], out: Path | None, say=print, start: str | None = None) -> list[BenchRow]:
+              overrides: Sequence[str], out: Path | None, say=print, start: str | None = None,
+              stretches: int = 2) -> list[BenchRow]:
     from workers.cluster import cluster
 
     rows = []
@@ -181,8 +234,10 @@ def run_bench(tasks: Sequence[str], algo: str, workers: Sequence[int], iteration
         for task in tasks:
             first = None
             for w in workers:
-                say(f"bench: {task}, {algo}, {w} worker(s): ceiling {seconds:g} s, {iterations} iterations, ceiling {seconds:g} s")
-                row = bench_one(task, algo, w, iterations, seconds, overrides, say=say, start=start)
+                parts = len(stretch_sizes(iterations, stretches))
+                say(f"bench: {task}, {algo}, {w} worker(s): random-action ceiling {seconds:g} s, a warm-up iteration, "
+                    f"then {iterations} iterations in {parts} stretch(es), a ceiling probe of {seconds:g} s before each and after the last")
+                row = bench_one(task, algo, w, iterations, seconds, overrides, say=say, start=start, stretches=stretches)
                 first = first or row
                 row.speedup = row.trainer_steps_per_s / first.trainer_steps_per_s if len(workers) > 1 else None
                 rows.append(row)
@@ -197,7 +252,8 @@ def run_bench(tasks: Sequence[str], algo: str, workers: Sequence[int], iteration
         },
         "command": "meps-dist bench " + " ".join(
             [f"--task {t}" for t in tasks] + [f"--algo {algo}", f"--workers {','.join(map(str, workers))}",
-             f"--iterations {iterations}", f"--seconds {seconds:g}"] + [f"--set {o}" for o in overrides]
+             f"--iterations {iterations}", f"--seconds {seconds:g}", f"--stretches {stretches}"]
+            + [f"--set {o}" for o in overrides]
             + ([f"--from {start}"] if start else [])
         ),
         "date": time.strftime("%Y-%m-%d %H:%M:%S"),
@@ -212,7 +268,7 @@ def add_parser(sub) -> None:
     bench = sub.add_parser(
         "bench", help="trainer env-steps/s against the raw MuJoCo ceiling",
         description="On the same Ray worker processes: the raw simulator rate (mj_step with the task's frame_skip, "
-        "every worker at once, before and after) and a real training run of K iterations with the paper preset, "
+        "every worker at once, probed around every stretch of the run) and a real training run of K iterations with the paper preset, "
         "evaluation included; prints both rates, their ratio, the workers' idle fraction, the learner's share and "
         "the share of worker time inside mj_step, and writes them to a JSON file.",
     )
@@ -222,6 +278,9 @@ def add_parser(sub) -> None:
                        "the speedup is against the first (default 2; e.g. 1,2)")
     bench.add_argument("--iterations", type=int, default=20, metavar="K", help="training iterations per row (default 20)")
     bench.add_argument("--seconds", type=float, default=5.0, help="seconds of each ceiling probe (default 5)")
+    bench.add_argument("--stretches", type=int, default=2, metavar="S", help="timed stretches the K iterations are cut "
+                       "into, with a ceiling probe before each and after the last, so that each is compared with the "
+                       "probes on either side of it (default 2)")
     bench.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE", help="config override for the training run (repeatable)")
     bench.add_argument("--json", default="bench.json", metavar="OUT.json", help="where the results go (default bench.json)")
     bench.add_argument("--from", dest="start", default=None, metavar="LOGDIR",
@@ -238,8 +297,8 @@ def cmd_bench(args: argparse.Namespace) -> int:
         raise MepsError(f"--workers takes worker counts separated by commas, e.g. 1,2; got {args.workers!r}") from None
     if not workers or min(workers) < 1:
         raise MepsError(f"--workers needs counts >= 1, got {args.workers!r}")
-    if args.iterations < 1 or args.seconds <= 0:
-        raise MepsError("--iterations must be >= 1 and --seconds > 0")
+    if args.iterations < 1 or args.seconds <= 0 or args.stretches < 1:
+        raise MepsError("--iterations and --stretches must be >= 1 and --seconds > 0")
     from meps_dist.core.envs import task_info
 
     if args.start is not None:
@@ -256,7 +315,7 @@ def cmd_bench(args: argparse.Namespace) -> int:
     for task in tasks:
         task_info(task)  # an unknown task id fails here, before Ray starts
     rows = run_bench(tasks, algo, workers, args.iterations, args.seconds, args.overrides, Path(args.json),
-                     say=lambda m: print(m, flush=True), start=args.start)
+                     say=lambda m: print(m, flush=True), start=args.start, stretches=args.stretches)
     print()
     print(format_table(rows))
     print(f"\nworker niceness {rows[0].worker_niceness} (RAY_worker_niceness={os.environ.get('RAY_worker_niceness', 'unset: 15')}); "

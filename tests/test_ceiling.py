@@ -52,3 +52,23 @@ def test_the_ceiling_replays_a_set_of_episodes_in_the_same_order_however_it_was_
     assert sorted(order) == sorted(e[0][0] for e in episodes)
     probe = raw_ceiling("Swimmer-v5", 0.2, episodes=episodes)
     assert probe["episodes"] == 6 and probe["steps"] > 0
+
+
+def test_the_bench_compares_each_stretch_with_the_ceiling_probes_on_either_side_of_it():
+    """meps_dist_cli.bench: K iterations in nearly equal stretches, and the ratio as the steps made
+    over the steps the mean of each stretch's two probes would have made in the same time."""
+    import pytest
+
+    from meps_dist_cli.bench import bracketed_ratio, equal_split_idle, stretch_sizes
+
+    assert stretch_sizes(10, 2) == [5, 5] and stretch_sizes(7, 3) == [3, 2, 2] and stretch_sizes(2, 5) == [1, 1]
+    assert stretch_sizes(1, 1) == [1]
+    # a machine that slows from 100 to 60 steps/s: a stretch of 10 s at 72 steps/s ran at 0.9 of
+    # the 80 its probes average, the next at 1.0 of 60; a single probe after would say 0.68 for the first
+    ratio, ceiling = bracketed_ratio([720, 300], [10.0, 5.0], [100.0, 60.0, 60.0])
+    assert ratio == pytest.approx(1020 / (10 * 80 + 5 * 60)) and ceiling == pytest.approx((10 * 80 + 5 * 60) / 15)
+    assert bracketed_ratio([500], [5.0], [100.0, 100.0]) == (1.0, 100.0)
+    with pytest.raises(ValueError):
+        bracketed_ratio([1, 2], [1.0, 1.0], [1.0, 1.0])
+    # equal work at 100 and 80 steps/s: the slower takes 1.25 times as long, the faster idles 0.2 of it
+    assert equal_split_idle([100.0, 80.0]) == pytest.approx(0.1) and equal_split_idle([50.0, 50.0, 50.0]) == 0.0

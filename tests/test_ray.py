@@ -284,7 +284,10 @@ def test_bench_continues_a_run_from_its_checkpoint(tmp_path, capsys):
     before = sorted((p.name, p.stat().st_mtime_ns) for p in logdir.rglob("*"))
     row = bench_one("Swimmer-v5", "ars", 2, 2, 0.2, ["dealing=feed"], say=lambda *_: None, start=str(logdir))
     assert (row.task, row.algo, row.iterations, row.start) == ("Swimmer-v5", "ars", 2, str(logdir))
-    assert row.timesteps == 2 * (2 * 2 * 40 + 40)  # 2 more iterations of 2 x 2 episodes and an evaluation, 40 steps each
+    assert row.timesteps == 2 * (2 * 2 * 40 + 40)  # 2 timed iterations of 2 x 2 episodes and an evaluation, 40 steps each
+    assert len(row.ceiling_probes) == 3 and min(row.ceiling_probes) > 0  # after the warm-up and after each of 2 stretches
+    assert [len(p) for p in row.ceiling_probe_workers] == [2, 2, 2] and 0 <= row.idle_floor < 1
+    assert row.ratio == pytest.approx(row.trainer_steps_per_s / row.ceiling_steps_per_s)
     assert (row.dealing, row.score_on) == ("feed", "workers")  # the settings the run had, --set's included
     assert "| Swimmer-v5 | ars (dealing=feed) | 2 |" in format_table([row])
     assert sorted((p.name, p.stat().st_mtime_ns) for p in logdir.rglob("*")) == before
