@@ -22,11 +22,11 @@ def main(argv: list[str] | None = None) -> int:
         if "rows" in result and "command" in result:  # (not scale.json: bench_scale.py's)
             results[path] = result
     # bench files from 2026-12-20 on probe the ceiling around every stretch: their probes' range
-    # and the idle floor they imply get columns of their own
+    # and the equal-split idle they imply get columns of their own
     probed = any("ceiling_probes" in r for result in results.values() for r in result["rows"])
     lines = [
         "| task | run | workers | ceiling steps/s | trainer steps/s | ratio | speedup (2 vs 1) | idle | learner | physics share |"
-        + (" ceiling probes | idle floor |" if probed else ""),
+        + (" ceiling probes | equal-split idle |" if probed else ""),
         "|---|---|---:|---:|---:|---:|---:|---:|---:|---:|" + ("---:|---:|" if probed else ""),
     ]
     sources = []
@@ -41,8 +41,8 @@ def main(argv: list[str] | None = None) -> int:
                     f"{r['ratio']:.2f} | {speedup} | {r['idle_fraction']:.1%} | {r['learner_share']:.1%} | {r['physics_share']:.2f} |")
             if probed:
                 probes = r.get("ceiling_probes") or []
-                floor = r.get("idle_floor")
-                line += (f" {min(probes):,.0f}-{max(probes):,.0f} |" if probes else " - |") + (f" {floor:.1%} |" if floor is not None else " - |")
+                even = r.get("idle_equal_split")
+                line += (f" {min(probes):,.0f}-{max(probes):,.0f} |" if probes else " - |") + (f" {even:.1%} |" if even is not None else " - |")
             lines.append(line)
     text = "\n".join(lines) + "\n\nFrom:\n\n" + "\n".join(sources) + "\n"
     (here / "table.md").write_text(text)

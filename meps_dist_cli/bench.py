@@ -15,14 +15,15 @@ For each task and worker count, on one set of Ray worker processes:
    workers, probed after the warm-up and after every stretch, so that each stretch is compared
    with the mean of the probes on either side of it: on a shared machine the rate moves by a
    fifth within minutes (Hopper, 2026-12-20: 19k to 25k steps/s between runs of one command), and
-   a single probe after the run made the ratio of one command range 0.69-1.02. The ratio is the
+   a single probe after the run made the ratio of one command range 0.69-1.05. The ratio is the
    trainer's steps over the steps the bracketing ceilings would have made in the same times. The
    rate with uniformly random actions is measured too (before training), for reference.
 
-It prints, per row, env-steps/s of each and their ratio, plus the workers' idle fraction and its
-floor on this machine (the idle an equal split of work would leave at the probes' per-worker
-rates: on a shared host one core runs slower than the other for seconds at a time), the
-learner's share of the wall time and the share of worker time spent inside the simulator
+It prints, per row, env-steps/s of each and their ratio, plus the workers' idle fraction and the
+equal-split idle (the idle an equal split of work would leave at the probes' per-worker rates: on
+a shared host one core runs slower than the other for seconds at a time; a reference for the
+idle fraction, not a bound on it: episodes of unequal length and dealing as lanes free move
+the idle either side of it), the learner's share of the wall time and the share of worker time spent inside the simulator
 (`physics share`: mj_step itself, however costly the visited states are), and writes all of it,
 with the machine and the workers' niceness, to a JSON file.
 
@@ -61,7 +62,7 @@ class BenchRow:
     workers: int
     iterations: int
     ceiling_steps_per_s: float  # all workers together, replaying the trained policy's episodes (time-weighted over the stretches)
-    ceiling_per_worker: list[float]  # each worker's mean over the probes
+    ceiling_per_worker: list[float]  # the plain mean of each worker's probes (the total is time-weighted: they need not add up to it)
     ceiling_random_steps_per_s: float  # the same with random actions, for reference
     trainer_steps_per_s: float
     ratio: float
@@ -80,9 +81,11 @@ class BenchRow:
     dealing: str = _RUN_DEFAULTS["dealing"]
     ceiling_probes: list[float] = field(default_factory=list)  # the ceiling at each probe, in order
     ceiling_probe_workers: list[list[float]] = field(default_factory=list)  # each probe's rate per worker
-    # the idle time an equal split of work would have left at the probes' per-worker rates (the
-    # machine's own inequality between cores, which no static dealing undoes); None with 1 worker
-    idle_floor: float | None = None
+    # the idle an equal split of work would have left at the probes' per-worker rates (the
+    # machine's own inequality between cores), their mean; None with 1 worker
+    idle_equal_split: float | None = None
+    stretch_steps: list[int] = field(default_factory=list)  # the timed stretches' steps and seconds,
+    stretch_walls: list[float] = field(default_factory=list)  # with which the probes give the ratio
 
 
 def equal_split_idle(rates: Sequence[float]) -> float:
@@ -165,15 +168,18 @@ def bench_one(task: str, algo: str, workers: int, iterations: int, seconds: floa
             physics += sum(c1["physics_s"] - c0["physics_s"] for c0, c1 in zip(counters0, counters1))
             probes.append(_ceiling(executor, seconds, replay=True))
         workers = executor.workers  # (none once closed)
+        if executor.workers_replaced or len({len(p) for p in probes}) != 1:
+            raise MepsError(f"bench: a worker was lost and replaced during the {task} row; the new one's recording and "
+                            "counters started again, so the row cannot be measured: run the command again")
     finally:
         executor.close()
     totals = [float(sum(p)) for p in probes]
     ratio, ceiling = bracketed_ratio(steps, walls, totals)
     wall = sum(walls)
     trainer = sum(steps) / wall
-    floor = float(np.mean([equal_split_idle(p) for p in probes])) if len(probes[0]) > 1 else None
+    even = float(np.mean([equal_split_idle(p) for p in probes])) if len(probes[0]) > 1 else None
     say(f"bench: ceiling probes {', '.join(f'{t:,.0f}' for t in totals)} steps/s"
-        + (f"; an equal split at their per-worker rates would idle {floor:.1%}" if floor is not None else ""))
+        + (f"; an equal split at their per-worker rates would idle {even:.1%}" if even is not None else ""))
     return BenchRow(
         task=learner.run.env_id,
         algo=learner.run.algo,
@@ -197,7 +203,9 @@ def bench_one(task: str, algo: str, workers: int, iterations: int, seconds: floa
         dealing=learner.run.dealing,
         ceiling_probes=totals,
         ceiling_probe_workers=[[float(r) for r in p] for p in probes],
-        idle_floor=floor,
+        idle_equal_split=even,
+        stretch_steps=[int(n) for n in steps],
+        stretch_walls=walls,
     )
 
 
@@ -211,15 +219,15 @@ def _algo_label(row: BenchRow) -> str:
 
 def format_table(rows: Sequence[BenchRow]) -> str:
     lines = [
-        "| task | algo | workers | ceiling steps/s | trainer steps/s | ratio | speedup | idle | idle floor | learner | physics share | backend |",
+        "| task | algo | workers | ceiling steps/s | trainer steps/s | ratio | speedup | idle | equal-split idle | learner | physics share | backend |",
         "|---|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|---|",
     ]
     for r in rows:
         speedup = f"{r.speedup:.2f}" if r.speedup is not None else "-"
-        floor = f"{r.idle_floor:.1%}" if r.idle_floor is not None else "-"
+        even = f"{r.idle_equal_split:.1%}" if r.idle_equal_split is not None else "-"
         lines.append(
             f"| {r.task} | {_algo_label(r)} | {r.workers} | {r.ceiling_steps_per_s:,.0f} | {r.trainer_steps_per_s:,.0f} | "
-            f"{r.ratio:.2f} | {speedup} | {r.idle_fraction:.1%} | {floor} | {r.learner_share:.1%} | {r.physics_share:.2f} | {r.backend} |"
+            f"{r.ratio:.2f} | {speedup} | {r.idle_fraction:.1%} | {even} | {r.learner_share:.1%} | {r.physics_share:.2f} | {r.backend} |"
         )
     return "\n".join(lines)
 

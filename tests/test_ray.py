@@ -286,8 +286,9 @@ def test_bench_continues_a_run_from_its_checkpoint(tmp_path, capsys):
     assert (row.task, row.algo, row.iterations, row.start) == ("Swimmer-v5", "ars", 2, str(logdir))
     assert row.timesteps == 2 * (2 * 2 * 40 + 40)  # 2 timed iterations of 2 x 2 episodes and an evaluation, 40 steps each
     assert len(row.ceiling_probes) == 3 and min(row.ceiling_probes) > 0  # after the warm-up and after each of 2 stretches
-    assert [len(p) for p in row.ceiling_probe_workers] == [2, 2, 2] and 0 <= row.idle_floor < 1
+    assert [len(p) for p in row.ceiling_probe_workers] == [2, 2, 2] and 0 <= row.idle_equal_split < 1
     assert row.ratio == pytest.approx(row.trainer_steps_per_s / row.ceiling_steps_per_s)
+    assert sum(row.stretch_steps) == row.timesteps and sum(row.stretch_walls) == pytest.approx(row.wall_s)
     assert (row.dealing, row.score_on) == ("feed", "workers")  # the settings the run had, --set's included
     assert "| Swimmer-v5 | ars (dealing=feed) | 2 |" in format_table([row])
     assert sorted((p.name, p.stat().st_mtime_ns) for p in logdir.rglob("*")) == before
