@@ -25,17 +25,19 @@ from pathlib import Path
 
 
 def rows_of(run: Path) -> list[dict]:
+    """The run's evaluation rows (an iteration that did not evaluate, eval_every > 1, is left out)."""
     if run.suffix == ".csv":
         with open(run, newline="") as fh:
-            return [{key: float(value) for key, value in row.items() if value != ""} for row in csv.DictReader(fh)]
-    rows = []
-    with open(run / "metrics.jsonl") as fh:
-        for line in fh:
-            try:
-                rows.append(json.loads(line))
-            except json.JSONDecodeError:  # a torn last line of a run still going
-                break
-    return rows
+            rows = [{key: float(value) for key, value in row.items() if value != ""} for row in csv.DictReader(fh)]
+    else:
+        rows = []
+        with open(run / "metrics.jsonl") as fh:
+            for line in fh:
+                try:
+                    rows.append(json.loads(line))
+                except json.JSONDecodeError:  # a torn last line of a run still going
+                    break
+    return [r for r in rows if r.get("eval_return") is not None]
 
 
 def at(rows: list[dict], steps: int, episodes: int = 10) -> tuple[float, float, int] | None:
@@ -71,7 +73,8 @@ def main(argv=None) -> int:
              "(a run of this package: its last 10 iterations, one episode each; a CSV row of 100 episodes: that "
              "row), the mean training-episode length over the same rows, and the last of those rows' step "
              "count; '-' where the run had not got there.\n",
-             "| run | " + " | ".join(f"at {s:,} steps: return / episode length" for s in args.steps) + " | run so far |",
+             "| run | " + " | ".join(f"at {s:,} steps: return / episode length (last row's steps)" for s in args.steps)
+             + " | run so far |",
              "|---|" + "---:|" * (len(args.steps) + 1)]
     curves = {}
     for run in sorted(args.runs, key=lambda p: (p.parent.name, p.name)):
@@ -82,7 +85,7 @@ def main(argv=None) -> int:
         cells = []
         for s in args.steps:
             got = at(rows, s)
-            cells.append("-" if got is None else f"{got[0]:,.1f} / {got[1]:,.0f}")
+            cells.append("-" if got is None else f"{got[0]:,.1f} / {got[1]:,.0f} ({got[2] / 1e6:.2f}M)")
         lines.append(f"| {run.parent.name}/{run.name} | " + " | ".join(cells) + f" | {int(rows[-1]['timesteps']):,} steps |")
     args.out.parent.mkdir(parents=True, exist_ok=True)
     args.out.write_text("\n".join(lines) + "\n")
