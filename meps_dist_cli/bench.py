@@ -23,9 +23,9 @@ It prints, per row, env-steps/s of each and their ratio, plus the workers' idle 
 equal-split idle (the idle an equal split of work would leave at the probes' per-worker rates: on
 a shared host one core runs slower than the other for seconds at a time; a reference for the
 idle fraction, not a bound on it: episodes of unequal length and dealing as lanes free move
-the idle either side of it), the learner's share of the wall time and the share of worker time spent inside the simulator
-(`physics share`: mj_step itself, however costly the visited states are), and writes all of it,
-with the machine and the workers' niceness, to a JSON file.
+the idle either side of it), the learner's share of the wall time and the share of worker time
+spent inside the simulator (`physics share`: mj_step itself, however costly the visited states
+are), and writes all of it, with the machine and the workers' niceness, to a JSON file.
 
 The trainer's steps include its evaluation episodes. With `--set score_on=scorer` those run on
 the scorer (a zero-CPU actor on the driver's node, workers/ray_executor.py), outside the workers
@@ -61,8 +61,9 @@ class BenchRow:
     algo: str
     workers: int
     iterations: int
-    ceiling_steps_per_s: float  # all workers together, replaying the trained policy's episodes (time-weighted over the stretches)
-    ceiling_per_worker: list[float]  # the plain mean of each worker's probes (the total is time-weighted: they need not add up to it)
+    # all workers together, replaying the trained policy's episodes, time-weighted over the stretches
+    ceiling_steps_per_s: float
+    ceiling_per_worker: list[float]  # the plain mean of each worker's probes (need not add up to the total)
     ceiling_random_steps_per_s: float  # the same with random actions, for reference
     trainer_steps_per_s: float
     ratio: float
