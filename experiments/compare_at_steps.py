@@ -48,13 +48,12 @@ def at(rows: list[dict], steps: int, episodes: int = 10) -> tuple[float, float, 
     kept = [r for r in rows if r["timesteps"] <= steps]
     if not kept or rows[-1]["timesteps"] < 0.97 * steps:
         return None
-    last, held = [], 0
+    last, weights = [], []
     for row in reversed(kept):
-        if held >= episodes:
+        if sum(weights) >= episodes:
             break
         last.append(row)
-        held += int(row.get("eval_episodes", 1))
-    weights = [int(r.get("eval_episodes", 1)) for r in last]
+        weights.append(int(row.get("eval_episodes", 1)))
     return (sum(w * r["eval_return"] for w, r in zip(weights, last)) / sum(weights),
             sum(r["train_episode_length"] for r in last) / len(last), int(kept[-1]["timesteps"]))
 
