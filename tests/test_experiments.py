@@ -7,6 +7,7 @@ from pathlib import Path
 
 import gymnasium as gym
 import numpy as np
+import pytest
 
 EXPERIMENTS = Path(__file__).resolve().parents[1] / "experiments"
 
@@ -51,3 +52,38 @@ def test_compare_at_steps_weights_rows_by_their_evaluation_episodes(tmp_path):
     assert script.at(theirs, 19_999) == (10.0, 5.0, 10_000)
     assert script.at(theirs + [{"timesteps": 25_000.0, "eval_return": 1.0, "train_episode_length": 5.0}], 25_000) \
         == ((1.0 + 100 * 20.0) / 101, 5.0, 25_000)
+
+
+def test_ars_authors_start_runs_their_policy_from_iteration_0(tmp_path):
+    """ars_authors_start: a file in the ARS authors' format ([W (act x obs), mean, std] as a pickled
+    object array) becomes a run at iteration 0 whose policy acts as their run_policy.py does,
+    W @ ((obs - mean) / std); it resumes; a policy of another shape, or a filter where the variant
+    does not normalise, is refused."""
+    from meps_dist.core.policy import act, normalise
+    from meps_dist.engine.evaluation import load_policy
+    from meps_dist.engine.run import resume, train
+    from meps_dist.errors import MepsError
+
+    script = _script("ars_authors_start")
+    rng = np.random.default_rng(0)
+    W, mean, std = rng.normal(size=(2, 8)), rng.normal(size=8), rng.uniform(0.5, 2.0, size=8)
+    theirs = tmp_path / "lin_policy_plus.npz"
+    np.savez(theirs, np.array([W, mean, std], dtype=object))
+    with pytest.raises(MepsError, match="does not normalise"):  # the paper's Swimmer preset is V1
+        script.start(theirs, "Swimmer-v5", tmp_path / "v1", count=1000)
+    logdir = script.start(theirs, "Swimmer-v5", tmp_path / "run", count=1000, overrides=["variant=V2-t"])
+
+    policy = load_policy(logdir)
+    np.testing.assert_allclose(policy.mu, W.T)
+    np.testing.assert_allclose(policy.obs_mean, mean)
+    np.testing.assert_allclose(policy.obs_std, std, rtol=1e-12)
+    obs = rng.normal(size=8)
+    np.testing.assert_allclose(act(policy.mu, normalise(obs, policy.obs_mean, policy.obs_std)), W @ ((obs - mean) / std))
+
+    session = resume(logdir, iterations=1, executor="serial")
+    assert (session.start["iteration"], session.start["timesteps"]) == (0, 0)
+    result = train(session)
+    assert result.iterations == 1 and result.finished
+
+    with pytest.raises(MepsError, match="another task"):
+        script.start(theirs, "Hopper-v5", tmp_path / "hopper", count=1000)
