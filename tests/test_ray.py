@@ -299,6 +299,27 @@ def test_bench_continues_a_run_from_its_checkpoint(tmp_path, capsys):
     assert "nothing" in capsys.readouterr().err
 
 
+def test_dealing_ab_alternates_the_dealings_on_one_run(tmp_path):
+    """experiments/dealing_ab.py: iterations A B B A of one run, the feed used on B's only, the
+    run directory untouched."""
+    import importlib.util
+
+    from meps_dist_cli.cli import main
+
+    spec = importlib.util.spec_from_file_location("dealing_ab", Path(__file__).resolve().parents[1] / "experiments" / "dealing_ab.py")
+    script = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(script)
+    logdir = tmp_path / "run"
+    assert main(["train", "--algo", "ars", "--env", "Swimmer-v5", "--iterations", "1", "--logdir", str(logdir), "--quiet",
+                 "--set", "N=4", "--set", "b=2", "--set", "max_episode_steps=20", "--set", f"noise_table_size={SMALL_TABLE}"]) == 0
+    before = sorted((p.name, p.stat().st_mtime_ns) for p in logdir.rglob("*"))
+    result = script.run(str(logdir), 2, 4, "static", "feed", say=lambda *_: None)
+    assert [r["dealing"] for r in result["rows"]] == ["static", "feed", "feed", "static"]
+    assert [r["fed"] > 0 for r in result["rows"]] == [False, True, True, False]  # 9 jobs: a first chunk of 3 a worker, 3 fed
+    assert result["summary"]["static"]["iterations"] == 2 and result["summary"]["median_pair_ratio"] > 0
+    assert sorted((p.name, p.stat().st_mtime_ns) for p in logdir.rglob("*")) == before
+
+
 def test_the_job_feed_hands_out_fair_shares_and_remembers_who_took_what():
     from workers.feed import JobFeed
 

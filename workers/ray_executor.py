@@ -390,7 +390,7 @@ class RayExecutor(Executor):
     def _evaluate_on_workers(self, context: RolloutContext, jobs: Sequence[RolloutJob], context_ref) -> list[RolloutResult]:
         self._call += 1
         call = _Call(self, context, jobs)
-        if self._feed is not None:
+        if self.dealing == "feed" and self._feed is not None:  # (experiments/dealing_ab.py switches dealing per call)
             self._fill_feed(call)
         last_answer = time.monotonic()
         while len(call.results) < len(jobs):
