@@ -10,7 +10,8 @@ same 17 entries as Walker2d-v5's (so are Hopper's, HalfCheetah's and Swimmer's),
 maps over as it is: mu = W^T, and the normaliser's statistics are the filter's mean and std with
 `--count` states behind them (the files do not keep the count; it sets how far the states of
 the iterations that follow move the normaliser). The run's checkpoint is at iteration 0: its
-first iteration is the first from the authors' policy.
+first iteration is the first from the authors' policy; give `meps-dist train --resume` a budget
+(--iterations or --timesteps), as the run directory's own is one iteration.
 
     git clone https://github.com/modestyachts/ARS /tmp/ARS
     python experiments/ars_authors_start.py /tmp/ARS/trained_policies/Walker2d-v1/gait5_reward_11200.npz \\
@@ -36,9 +37,18 @@ from meps_dist.errors import MepsError
 
 
 def load(path: Path, obs_dim: int, act_dim: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """(W, mean, std) of an ARS authors' policy file, checked against the task's dimensions."""
-    with np.load(path, allow_pickle=True) as data:  # their files are pickled object arrays
-        W, mean, std = (np.asarray(a, dtype=np.float64) for a in data[data.files[0]])
+    """(W, mean, std) of an ARS authors' policy file, checked against the task's dimensions. A V1
+    policy's file holds the scalars 0 and 1 of their NoFilter: they are broadcast. The std is
+    theirs as saved (their filter's std + 1e-8, as code/run_policy.py divides by it)."""
+    try:
+        with np.load(path, allow_pickle=True) as data:  # their files are pickled object arrays
+            W, mean, std = (np.asarray(a, dtype=np.float64) for a in data[data.files[0]])
+    except OSError:
+        raise
+    except Exception as exc:  # noqa: BLE001 - not a zip, not a pickle, not three arrays
+        raise MepsError(f"{path}: not an ARS policy file ([W, mean, std] in an .npz): {type(exc).__name__}: {exc}") from None
+    if mean.ndim == 0 and std.ndim == 0:
+        mean, std = np.full(obs_dim, float(mean)), np.full(obs_dim, float(std))
     if W.shape != (act_dim, obs_dim) or mean.shape != (obs_dim,) or std.shape != (obs_dim,):
         raise MepsError(f"{path}: W is {W.shape} and the filter {mean.shape}; the task needs W of "
                         f"({act_dim}, {obs_dim}): a policy of another task")
@@ -66,10 +76,15 @@ def start(path: Path, env_id: str, logdir: Path, count: int, overwrite: bool = F
         session.config["start"] = {"policy": str(path), "count": count}
         session.run_dir.lock()
         try:
-            session.run_dir.write_config(session.config)
-            save_checkpoint(session.run_dir.path, learner, session.config, session.run.keep_checkpoints)
-            obs_mean, obs_std = learner.normaliser()
-            session.run_dir.save_policy("policy_last.npz", learner.strategy.mean, obs_mean, obs_std, env_id, "ars")
+            session.run_dir.clear()  # --overwrite: the run that was there goes, checkpoints and all
+            try:
+                session.run_dir.write_config(session.config)
+                save_checkpoint(session.run_dir.path, learner, session.config, session.run.keep_checkpoints)
+                obs_mean, obs_std = learner.normaliser()
+                session.run_dir.save_policy("policy_last.npz", learner.strategy.mean, obs_mean, obs_std, env_id, "ars")
+            except BaseException:
+                session.run_dir.clear()  # no half-written run: a rerun starts afresh
+                raise
         finally:
             session.run_dir.unlock()
     return session.run_dir.path

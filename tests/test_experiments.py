@@ -71,6 +71,7 @@ def test_ars_authors_start_runs_their_policy_from_iteration_0(tmp_path):
     np.savez(theirs, np.array([W, mean, std], dtype=object))
     with pytest.raises(MepsError, match="does not normalise"):  # the paper's Swimmer preset is V1
         script.start(theirs, "Swimmer-v5", tmp_path / "v1", count=1000)
+    assert not (tmp_path / "v1").exists()
     logdir = script.start(theirs, "Swimmer-v5", tmp_path / "run", count=1000, overrides=["variant=V2-t"])
 
     policy = load_policy(logdir)
@@ -87,3 +88,19 @@ def test_ars_authors_start_runs_their_policy_from_iteration_0(tmp_path):
 
     with pytest.raises(MepsError, match="another task"):
         script.start(theirs, "Hopper-v5", tmp_path / "hopper", count=1000)
+    assert not (tmp_path / "hopper").exists()
+    junk = tmp_path / "junk.npz"
+    junk.write_bytes(b"not a zip")
+    with pytest.raises(MepsError, match="not an ARS policy file"):
+        script.start(junk, "Swimmer-v5", tmp_path / "junk", count=1000, overrides=["variant=V2-t"])
+
+    # --overwrite over the run trained above: its checkpoints and metrics go; a V1 policy's
+    # file (their NoFilter saves the scalars 0 and 1) starts a V1 run
+    W1 = rng.normal(size=(2, 8))
+    v1 = tmp_path / "v1_policy.npz"
+    np.savez(v1, np.array([W1, 0.0, 1.0], dtype=object))
+    script.start(v1, "Swimmer-v5", logdir, count=1000, overwrite=True)
+    assert not (logdir / "metrics.jsonl").exists()
+    session = resume(logdir, iterations=1, executor="serial")
+    assert (session.start["iteration"], session.start["timesteps"]) == (0, 0)
+    np.testing.assert_array_equal(load_policy(logdir).mu, W1.T)
