@@ -5,11 +5,13 @@ minutes apart differ more than the dealings do.
 The run in LOGDIR continues from its latest checkpoint on W Ray workers (the run directory is not
 written), and its iterations alternate between the dealings (A B B A A B B A ...: each pair of
 neighbours holds one of each, and neither always goes first), so both see the same host, the same
-policy and nearly the same episodes. Dealing never changes a number, so the iterations are those
-the run would make with either. Per iteration: environment steps per second of wall time (the
-learner's own row) and the workers' idle share; the summary gives, for each dealing, the median
-idle and the steps per second over all its iterations, and the median over neighbouring pairs of
-the ratio B / A of steps per second.
+policy and similar episodes (neighbours' mean lengths differed by a median of 4% on Walker2d and
+12% on Hopper here). Dealing never changes a number, so the iterations are those the run would
+make with either, and a second round with --a and --b swapped gives each iteration the other
+dealing. Per iteration: environment steps per second of wall time (the learner's own row) and
+the workers' idle share; the summary gives, for each dealing, the median idle and its steps
+over its wall time, and over neighbouring pairs the median and quartiles of the ratio B / A of
+steps per second, and how many pairs B won.
 
     python experiments/dealing_ab.py LOGDIR --workers 2 --iterations 40 -o results.json
 """
@@ -39,29 +41,45 @@ def run(logdir: str, workers: int, iterations: int, a: str, b: str, say=print) -
     restore(learner, session.state)
     rows = []
     with learner.executor as executor:
-        learner.step()  # untimed: workers warm, the normaliser and the first call's episode lengths known
+        before = learner.step()["timesteps"]  # untimed: workers warm, the feed started
         for i, dealing in enumerate(order(iterations, a, b)):
             executor.dealing = dealing
             fed = executor.jobs_fed
             row = learner.step()
-            rows.append({"dealing": dealing, "steps_per_s": row["steps_per_s"], "idle": row["idle_fraction"],
-                         "timesteps": row["train_timesteps"] + row["eval_timesteps"], "fed": executor.jobs_fed - fed,
+            rows.append({"dealing": dealing, "steps": row["timesteps"] - before, "wall_s": row["iteration_s"],
+                         "steps_per_s": row["steps_per_s"], "idle": row["idle_fraction"], "fed": executor.jobs_fed - fed,
                          "train_episode_length": row["train_episode_length"]})
+            before = row["timesteps"]
             say(f"{i:3d} {dealing:>6} {row['steps_per_s']:9,.0f} steps/s  idle {row['idle_fraction']:6.1%}  "
                 f"fed {rows[-1]['fed']}")
-    summary = {}
-    for d in (a, b):
-        mine = [r for r in rows if r["dealing"] == d]
-        summary[d] = {"iterations": len(mine), "median_idle": statistics.median(r["idle"] for r in mine),
-                      "steps_per_s": sum(r["timesteps"] for r in mine) / sum(r["timesteps"] / r["steps_per_s"] for r in mine)}
-    pairs = []
-    for i in range(0, len(rows) - 1, 2):
-        by = {rows[i]["dealing"]: rows[i], rows[i + 1]["dealing"]: rows[i + 1]}
-        pairs.append(by[b]["steps_per_s"] / by[a]["steps_per_s"])
-    summary["median_pair_ratio"] = statistics.median(pairs) if pairs else None
-    summary["pair_ratio_quartiles"] = statistics.quantiles(pairs, n=4) if len(pairs) >= 2 else None
     return {"logdir": str(logdir), "task": session.run.env_id, "algo": session.run.algo, "workers": workers,
-            "a": a, "b": b, "summary": summary, "rows": rows, "date": time.strftime("%Y-%m-%d %H:%M:%S")}
+            "a": a, "b": b, "summary": summarise(rows, a, b, say), "rows": rows, "date": time.strftime("%Y-%m-%d %H:%M:%S")}
+
+
+def summarise(rows: list[dict], a: str, b: str, say=print) -> dict:
+    """Per dealing: its iterations, their median idle, and all their steps over all their wall
+    time; over neighbouring pairs (0-1, 2-3, ...): the median and quartiles of b's steps/s over
+    a's, and how many pairs favour b. A feed iteration that took nothing from the feed (a call
+    too small, a feed lost) is no feed iteration: its pair is left out, with a warning."""
+    unfed = [i for i, r in enumerate(rows) if r["dealing"] == "feed" and r["fed"] == 0]
+    if unfed:
+        say(f"dealing_ab: warning: iteration(s) {unfed} were to use the feed but took nothing from it; their pairs are left out")
+    pairs = [(rows[i], rows[i + 1]) for i in range(0, len(rows) - 1, 2) if i not in unfed and i + 1 not in unfed]
+    kept = [r for pair in pairs for r in pair]
+    summary: dict = {}
+    for d in (a, b):
+        mine = [r for r in kept if r["dealing"] == d]
+        summary[d] = {"iterations": len(mine), "median_idle": statistics.median(r["idle"] for r in mine),
+                      "steps_per_s": sum(r["steps"] for r in mine) / sum(r["steps"] / r["steps_per_s"] for r in mine)}
+    ratios = []
+    for first, second in pairs:
+        by = {first["dealing"]: first, second["dealing"]: second}
+        ratios.append(by[b]["steps_per_s"] / by[a]["steps_per_s"])
+    summary["median_pair_ratio"] = statistics.median(ratios) if ratios else None
+    summary["pair_ratio_quartiles"] = statistics.quantiles(ratios, n=4) if len(ratios) >= 2 else None
+    summary["pairs_b_faster"] = sum(r > 1 for r in ratios)
+    summary["pairs"] = len(ratios)
+    return summary
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -73,14 +91,15 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--b", default="feed", help="the second dealing (default feed)")
     parser.add_argument("-o", "--out", type=Path, help="write the rows and the summary here (JSON)")
     args = parser.parse_args(argv)
-    if args.iterations < 2 or args.a == args.b or args.a not in ("static", "feed") or args.b not in ("static", "feed"):
+    if args.iterations < 2 or args.a == args.b or {args.a, args.b} != {"static", "feed"}:
         parser.error("--iterations must be >= 2, and --a and --b two different dealings of static and feed")
     result = run(args.logdir, args.workers, args.iterations, args.a, args.b)
     s = result["summary"]
     for d in (args.a, args.b):
         print(f"{d:>6}: {s[d]['iterations']} iterations, {s[d]['steps_per_s']:,.0f} steps/s, median idle {s[d]['median_idle']:.1%}")
     print(f"{args.b} / {args.a}, steps/s of neighbouring iterations: median {s['median_pair_ratio']:.3f}"
-          + (f" (quartiles {s['pair_ratio_quartiles'][0]:.3f}-{s['pair_ratio_quartiles'][2]:.3f})" if s["pair_ratio_quartiles"] else ""))
+          + (f" (quartiles {s['pair_ratio_quartiles'][0]:.3f}-{s['pair_ratio_quartiles'][2]:.3f})" if s["pair_ratio_quartiles"] else "")
+          + f"; {args.b} faster in {s['pairs_b_faster']} of {s['pairs']} pairs")
     if args.out:
         args.out.parent.mkdir(parents=True, exist_ok=True)
         args.out.write_text(json.dumps(result, indent=2) + "\n")

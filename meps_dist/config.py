@@ -112,8 +112,9 @@ class RunConfig:
     )
     dealing: str = doc_field(
         "static", "how the Ray executor deals an iteration's episodes: 'static' (one chunk per worker) or 'feed' "
-        "(a first chunk per worker, the last fifth taken by whichever worker has a slot free: for tasks whose "
-        "episodes end unequally); never changes a number"
+        "(a first chunk per worker, the last fifth taken by whichever worker has a slot free as episodes end; "
+        "measured on Hopper and Walker2d it did not raise the steps per second: README, Performance); never "
+        "changes a number"
     )
     score_on: str = doc_field(
         "workers", "where the Ray executor runs an iteration's evaluation episodes: 'workers', or 'scorer' (a Ray "

@@ -316,7 +316,14 @@ def test_dealing_ab_alternates_the_dealings_on_one_run(tmp_path):
     result = script.run(str(logdir), 2, 4, "static", "feed", say=lambda *_: None)
     assert [r["dealing"] for r in result["rows"]] == ["static", "feed", "feed", "static"]
     assert [r["fed"] > 0 for r in result["rows"]] == [False, True, True, False]  # 9 jobs: a first chunk of 3 a worker, 3 fed
-    assert result["summary"]["static"]["iterations"] == 2 and result["summary"]["median_pair_ratio"] > 0
+    summary, rows = result["summary"], result["rows"]
+    assert summary["static"]["iterations"] == 2 and summary["pairs"] == 2
+    assert [r["steps"] for r in rows] == [4 * 2 * 20 + 20] * 4  # this iteration's: 8 training episodes and an evaluation
+    for dealing in ("static", "feed"):
+        mine = [r for r in rows if r["dealing"] == dealing]
+        assert summary[dealing]["steps_per_s"] == pytest.approx(sum(r["steps"] for r in mine) / sum(r["wall_s"] for r in mine))
+    rows[1]["fed"] = 0  # a feed iteration that took nothing: its pair is left out
+    assert script.summarise(rows, "static", "feed", say=lambda *_: None)["pairs"] == 1
     assert sorted((p.name, p.stat().st_mtime_ns) for p in logdir.rglob("*")) == before
 
 
