@@ -70,7 +70,7 @@ def summarise(rows: list[dict], a: str, b: str, say=print) -> dict:
     for d in (a, b):
         mine = [r for r in kept if r["dealing"] == d]
         summary[d] = {"iterations": len(mine), "median_idle": statistics.median(r["idle"] for r in mine),
-                      "steps_per_s": sum(r["steps"] for r in mine) / sum(r["steps"] / r["steps_per_s"] for r in mine)}
+                      "steps_per_s": sum(r["steps"] for r in mine) / sum(r["wall_s"] for r in mine)}
     ratios = []
     for first, second in pairs:
         by = {first["dealing"]: first, second["dealing"]: second}
