@@ -68,7 +68,8 @@ def main() -> int:
         print(lines[-1], flush=True)
     OUT.write_text(
         "Bytes per iteration through the Ray executor (2 workers), from `python experiments/bench_network.py`.\n"
-        "'sent' includes two context puts per iteration (training and evaluation).\n\n" + "\n".join(lines) + "\n"
+        "'sent' includes the context put of the iteration's one executor call (its training rollouts and its "
+        "evaluation episode run in the same call).\n\n" + "\n".join(lines) + "\n"
     )
     print(f"wrote {OUT}")
     return 0
