@@ -104,3 +104,53 @@ def test_ars_authors_start_runs_their_policy_from_iteration_0(tmp_path):
     session = resume(logdir, iterations=1, executor="serial")
     assert (session.start["iteration"], session.start["timesteps"]) == (0, 0)
     np.testing.assert_array_equal(load_policy(logdir).mu, W1.T)
+
+
+def test_reeval_replays_a_run_and_scores_its_means_on_more_episodes(tmp_path):
+    """reeval.replay: from a checkpoint, the replayed rows are the run's own (checked), the first
+    scored episode is the run's own evaluation, the other episodes are those `meps-dist eval`
+    plays for that mean, and the run's directory is left untouched; a replay that differs from
+    metrics.jsonl, or iterations before the checkpoint, are refused."""
+    import json
+    import shutil
+
+    from meps_dist.engine.evaluation import evaluate_policy, load_policy
+    from meps_dist.errors import MepsError
+    from meps_dist_cli.cli import main
+
+    from conftest import SMALL_TABLE
+
+    script = _script("reeval")
+    logdir = tmp_path / "run"
+    assert main(["train", "--algo", "ars", "--env", "Swimmer-v5", "--iterations", "4", "--logdir", str(logdir), "--quiet",
+                 "--executor", "serial", "--set", "N=4", "--set", "b=2", "--set", "max_episode_steps=20",
+                 "--set", f"noise_table_size={SMALL_TABLE}", "--set", "checkpoint_every=1",
+                 "--set", "keep_checkpoints=10"]) == 0
+    ckpts = logdir / "checkpoints"
+    before = sorted((p.name, p.stat().st_mtime_ns) for p in logdir.rglob("*"))
+    result = script.replay(str(logdir), str(ckpts / "ckpt_00000001.pkl"), [3, 4], 3, executor="serial",
+                           threshold=0.0, say=lambda *_: None)
+    assert sorted((p.name, p.stat().st_mtime_ns) for p in logdir.rglob("*")) == before
+    rows = {r["iteration"]: r for r in map(json.loads, (logdir / "metrics.jsonl").read_text().splitlines())}
+    assert [s["iteration"] for s in result["scored"]] == [3, 4]
+    for s in result["scored"]:
+        assert len(s["returns"]) == 3 and s["returns"][0] == rows[s["iteration"]]["eval_return"] == s["run_eval_return"]
+        assert s["mean"] == pytest.approx(np.mean(s["returns"])) and s["lengths"] == [20, 20, 20]
+        assert s["share_at_least_threshold"] == np.mean(np.asarray(s["returns"]) >= 0.0)
+
+    # iteration 4 scores the mean iteration 3 ended with: what `meps-dist eval` plays for checkpoint 3
+    alone = tmp_path / "alone"
+    (alone / "checkpoints").mkdir(parents=True)
+    shutil.copy(logdir / "config.json", alone)
+    shutil.copy(ckpts / "ckpt_00000003.pkl", alone / "checkpoints")
+    played = evaluate_policy(load_policy(alone), 3, seed=1, max_episode_steps=20)
+    assert [r for r, _ in played] == result["scored"][1]["returns"]
+
+    with pytest.raises(MepsError, match="give iterations after it"):
+        script.replay(str(logdir), str(ckpts / "ckpt_00000003.pkl"), [2, 4], 3, executor="serial", say=lambda *_: None)
+    lines = (logdir / "metrics.jsonl").read_text().splitlines()
+    second = json.loads(lines[1])
+    second["eval_return"] += 1.0
+    (logdir / "metrics.jsonl").write_text("\n".join([lines[0], json.dumps(second), *lines[2:]]) + "\n")
+    with pytest.raises(MepsError, match="differs from the run at iteration 2"):
+        script.replay(str(logdir), str(ckpts / "ckpt_00000001.pkl"), [3], 3, executor="serial", say=lambda *_: None)

@@ -1,0 +1,149 @@
+"""Score a run's mean policies on many evaluation episodes, by replaying the run from a checkpoint.
+
+A run scores the mean each iteration starts from on `eval_episodes` episodes (1 for the Humanoid
+run): one episode from one reset state, a noisy figure to call a threshold reached on. The ARS
+paper scores 100 episodes. This replays the iterations after a checkpoint and, before each
+iteration named, scores the mean it starts from on K episodes from the run's evaluation seeds
+(the first of them is the run's own evaluation episode).
+
+A seed fixes a run at any worker count, so the replay is the run itself. Each replayed row's
+evaluation return and steps are checked against the run's metrics.jsonl, and the first of the K
+episodes against the row's own evaluation; a difference stops the replay with an error. Nothing is
+written into the run's directory. CKPT may be any checkpoint file of the run, e.g. one copied out
+before the run's rotation (`keep_checkpoints`) deleted it.
+
+    .venv/bin/python experiments/reeval.py LOGDIR CKPT --score 697,698 --episodes 100 [--threshold 6000] [--workers 2] -o out.json
+"""
+
+from __future__ import annotations
+
+import os
+
+os.environ.setdefault("RAY_ENABLE_WINDOWS_OR_OSX_CLUSTER", "0")  # a local cluster on 127.0.0.1; read at Ray's import
+
+import argparse
+import json
+import pickle
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+from meps_dist.engine.checkpoint import FORMAT, restore
+from meps_dist.engine.run import build_learner, resume
+from meps_dist.errors import MepsError
+
+
+def recorded_rows(logdir: Path) -> dict[int, dict]:
+    rows = {}
+    with open(logdir / "metrics.jsonl") as fh:
+        for line in fh:
+            if line.strip():
+                row = json.loads(line)
+                rows[row["iteration"]] = row
+    return rows
+
+
+def replay(logdir: str, ckpt: str, score: list[int], episodes: int, executor: str = "ray", workers: int = 2,
+           threshold: float | None = None, say=print) -> dict:
+    """Replay `logdir`'s run from `ckpt` through max(score); before each iteration in `score`, score
+    the mean it starts from on `episodes` evaluation episodes (with the share of them at or above
+    `threshold`, if given)."""
+    logdir = Path(logdir)
+    with open(ckpt, "rb") as fh:
+        state = pickle.load(fh)
+    if not isinstance(state, dict) or state.get("format") != FORMAT:
+        raise MepsError(f"{ckpt!r} is not a meps-dist checkpoint of format {FORMAT}")
+    start = state["counters"]["iteration"]
+    if not score or min(score) <= start:
+        raise MepsError(f"{ckpt!r} is at iteration {start}: give iterations after it to score (--score)")
+    recorded = recorded_rows(logdir)
+    missing = [i for i in range(start + 1, max(score) + 1) if i not in recorded]
+    if missing:
+        raise MepsError(f"{logdir}/metrics.jsonl has no rows for iterations {missing[0]}-{missing[-1]}: the replay "
+                        "could not be checked against them")
+    session = resume(logdir, iterations=10**9, executor=executor, workers=workers)
+    if (state["algo"], state["env_id"]) != (session.run.algo, session.run.env_id):
+        raise MepsError(f"{ckpt!r} is of a {state['algo']} run on {state['env_id']}, not of {logdir}")
+    learner = build_learner(session.run, session.algo_config, session.task, say=say)
+    restore(learner, state)
+    limit = session.task.max_episode_steps or 0
+    scored = []
+    with learner.executor:
+        while learner.counters.iteration < max(score):
+            iteration = learner.counters.iteration + 1  # the row this step writes, scoring the mean it starts from
+            t0 = time.perf_counter()
+            many = learner.evaluate(episodes) if iteration in score else None
+            row = learner.step()
+            want = recorded[iteration]
+            got = (row["iteration"], row["timesteps"], row["eval_return"])
+            if got != (want["iteration"], want["timesteps"], want["eval_return"]):
+                raise MepsError(f"the replay differs from the run at iteration {iteration}: {got} against "
+                                f"{(want['iteration'], want['timesteps'], want['eval_return'])}")
+            if many is None:
+                say(f"iteration {iteration}: replayed as recorded")
+                continue
+            returns, lengths = many
+            own = session.run.eval_episodes  # the run's own evaluation: the first of these episodes
+            if row["eval_return"] is not None and episodes >= own and float(np.mean(returns[:own])) != row["eval_return"]:
+                raise MepsError(f"iteration {iteration}: the first {own} of the {episodes} episodes scored "
+                                f"{float(np.mean(returns[:own]))!r}, the run's own evaluation {row['eval_return']!r}")
+            entry = {
+                "iteration": iteration,
+                "timesteps": want["timesteps"],
+                "episodes": want["episodes"],
+                "run_eval_return": want["eval_return"],
+                "eval_episodes": episodes,
+                "mean": float(np.mean(returns)),
+                "std": float(np.std(returns)),
+                "median": float(np.median(returns)),
+                "min": float(np.min(returns)),
+                "max": float(np.max(returns)),
+                "threshold": threshold,
+                "share_at_least_threshold": None if threshold is None else float(np.mean(np.asarray(returns) >= threshold)),
+                "mean_length": float(np.mean(lengths)),
+                "full_length_share": float(np.mean(np.asarray(lengths) >= limit)),
+                "returns": [float(r) for r in returns],
+                "lengths": [int(n) for n in lengths],
+                "seconds": time.perf_counter() - t0,
+            }
+            scored.append(entry)
+            say(f"iteration {iteration}: the run's evaluation {want['eval_return']:,.1f}; over {episodes} episodes "
+                f"mean {entry['mean']:,.1f} (std {entry['std']:,.1f}, median {entry['median']:,.1f}, "
+                f"{entry['min']:,.1f}-{entry['max']:,.1f}), {entry['full_length_share']:.0%} of them the full "
+                f"{limit} steps")
+    return {"logdir": str(logdir), "checkpoint": str(ckpt), "task": session.run.env_id, "algo": session.run.algo,
+            "seed": session.run.seed, "executor": executor, "workers": workers, "scored": scored,
+            "date": time.strftime("%Y-%m-%d %H:%M:%S")}
+
+
+def main(argv=None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    parser.add_argument("logdir", help="the run's directory (config.json, metrics.jsonl); only read")
+    parser.add_argument("ckpt", help="a checkpoint file of that run to replay from")
+    parser.add_argument("--score", required=True, help="iterations to score, comma-separated (each after the checkpoint's)")
+    parser.add_argument("--episodes", type=int, default=100, help="evaluation episodes per scored iteration (default 100)")
+    parser.add_argument("--threshold", type=float, default=None, help="also give the share of episodes at or above this return")
+    parser.add_argument("--executor", choices=("serial", "ray"), default="ray")
+    parser.add_argument("--workers", type=int, default=2)
+    parser.add_argument("-o", "--out", required=True, metavar="OUT.json")
+    args = parser.parse_args(argv)
+    try:
+        score = sorted({int(i) for i in args.score.split(",") if i.strip()})
+    except ValueError:
+        parser.error(f"--score takes iteration numbers, comma-separated, not {args.score!r}")
+    if args.episodes < 1:
+        parser.error("--episodes must be at least 1")
+    try:
+        result = replay(args.logdir, args.ckpt, score, args.episodes, args.executor, args.workers, args.threshold)
+    except MepsError as exc:
+        print(f"reeval: {exc}", file=sys.stderr)
+        return 2
+    Path(args.out).write_text(json.dumps(result, indent=1) + "\n")
+    print(f"wrote {args.out}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
