@@ -12,7 +12,7 @@ episodes against the row's own evaluation; a difference stops the replay with an
 written into the run's directory. CKPT may be any checkpoint file of the run, e.g. one copied out
 before the run's rotation (`keep_checkpoints`) deleted it.
 
-    .venv/bin/python experiments/reeval.py LOGDIR CKPT --score 697,698 --episodes 100 [--threshold 6000] [--workers 2] -o out.json
+    .venv/bin/python experiments/reeval.py LOGDIR CKPT --score 697,698 --episodes 100 [--threshold 6000] [--save DIR] [--workers 2] -o out.json
 """
 
 from __future__ import annotations
@@ -32,6 +32,7 @@ import numpy as np
 
 from meps_dist.engine.checkpoint import FORMAT, restore
 from meps_dist.engine.run import build_learner, resume
+from meps_dist.engine.run_dir import save_policy
 from meps_dist.errors import MepsError
 
 
@@ -46,10 +47,11 @@ def recorded_rows(logdir: Path) -> dict[int, dict]:
 
 
 def replay(logdir: str, ckpt: str, score: list[int], episodes: int, executor: str = "ray", workers: int = 2,
-           threshold: float | None = None, say=print) -> dict:
+           threshold: float | None = None, save: str | None = None, say=print) -> dict:
     """Replay `logdir`'s run from `ckpt` through max(score); before each iteration in `score`, score
     the mean it starts from on `episodes` evaluation episodes (with the share of them at or above
-    `threshold`, if given)."""
+    `threshold`, if given), and with `save`, write each scored mean there as a policy file
+    (policy_iterNNNNN.npz, for `meps-dist eval --seed RUN_SEED`)."""
     logdir = Path(logdir)
     with open(ckpt, "rb") as fh:
         state = pickle.load(fh)
@@ -75,6 +77,10 @@ def replay(logdir: str, ckpt: str, score: list[int], episodes: int, executor: st
             iteration = learner.counters.iteration + 1  # the row this step writes, scoring the mean it starts from
             t0 = time.perf_counter()
             many = learner.evaluate(episodes) if iteration in score else None
+            if many is not None and save:
+                Path(save).mkdir(parents=True, exist_ok=True)
+                save_policy(Path(save) / f"policy_iter{iteration:05d}.npz", learner.strategy.mean.copy(),
+                            *learner.normaliser(), session.run.env_id, session.run.algo)
             row = learner.step()
             want = recorded[iteration]
             got = (row["iteration"], row["timesteps"], row["eval_return"])
@@ -125,6 +131,7 @@ def main(argv=None) -> int:
     parser.add_argument("--score", required=True, help="iterations to score, comma-separated (each after the checkpoint's)")
     parser.add_argument("--episodes", type=int, default=100, help="evaluation episodes per scored iteration (default 100)")
     parser.add_argument("--threshold", type=float, default=None, help="also give the share of episodes at or above this return")
+    parser.add_argument("--save", default=None, metavar="DIR", help="write each scored mean into DIR as a policy file")
     parser.add_argument("--executor", choices=("serial", "ray"), default="ray")
     parser.add_argument("--workers", type=int, default=2)
     parser.add_argument("-o", "--out", required=True, metavar="OUT.json")
@@ -136,7 +143,7 @@ def main(argv=None) -> int:
     if args.episodes < 1:
         parser.error("--episodes must be at least 1")
     try:
-        result = replay(args.logdir, args.ckpt, score, args.episodes, args.executor, args.workers, args.threshold)
+        result = replay(args.logdir, args.ckpt, score, args.episodes, args.executor, args.workers, args.threshold, args.save)
     except MepsError as exc:
         print(f"reeval: {exc}", file=sys.stderr)
         return 2

@@ -129,7 +129,7 @@ def test_reeval_replays_a_run_and_scores_its_means_on_more_episodes(tmp_path):
     ckpts = logdir / "checkpoints"
     before = sorted((p.name, p.stat().st_mtime_ns) for p in logdir.rglob("*"))
     result = script.replay(str(logdir), str(ckpts / "ckpt_00000001.pkl"), [3, 4], 3, executor="serial",
-                           threshold=0.0, say=lambda *_: None)
+                           threshold=0.0, save=str(tmp_path / "scored"), say=lambda *_: None)
     assert sorted((p.name, p.stat().st_mtime_ns) for p in logdir.rglob("*")) == before
     rows = {r["iteration"]: r for r in map(json.loads, (logdir / "metrics.jsonl").read_text().splitlines())}
     assert [s["iteration"] for s in result["scored"]] == [3, 4]
@@ -138,13 +138,17 @@ def test_reeval_replays_a_run_and_scores_its_means_on_more_episodes(tmp_path):
         assert s["mean"] == pytest.approx(np.mean(s["returns"])) and s["lengths"] == [20, 20, 20]
         assert s["share_at_least_threshold"] == np.mean(np.asarray(s["returns"]) >= 0.0)
 
-    # iteration 4 scores the mean iteration 3 ended with: what `meps-dist eval` plays for checkpoint 3
+    # iteration 4 scores the mean iteration 3 ended with: checkpoint 3's, and the saved file's,
+    # which `meps-dist eval` plays the same episodes for
     alone = tmp_path / "alone"
     (alone / "checkpoints").mkdir(parents=True)
     shutil.copy(logdir / "config.json", alone)
     shutil.copy(ckpts / "ckpt_00000003.pkl", alone / "checkpoints")
-    played = evaluate_policy(load_policy(alone), 3, seed=1, max_episode_steps=20)
+    saved = load_policy(tmp_path / "scored" / "policy_iter00004.npz")
+    np.testing.assert_array_equal(saved.mu, load_policy(alone).mu)
+    played = evaluate_policy(saved, 3, seed=1, max_episode_steps=20)
     assert [r for r, _ in played] == result["scored"][1]["returns"]
+    assert sorted(p.name for p in (tmp_path / "scored").iterdir()) == ["policy_iter00003.npz", "policy_iter00004.npz"]
 
     with pytest.raises(MepsError, match="give iterations after it"):
         script.replay(str(logdir), str(ckpts / "ckpt_00000003.pkl"), [2, 4], 3, executor="serial", say=lambda *_: None)
