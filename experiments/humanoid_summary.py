@@ -9,7 +9,9 @@ about 16.8 CPU-hours, and 142,600 episodes in their Table 1).
 
 The wall time is the run's own (`wall_time_s` of metrics.jsonl: summed over its sittings, the
 time between them not counted). Writes curve.csv and summary.md; the PNG comes from
-`meps-dist plot`.
+`meps-dist plot`. With `--reeval FILE.json` (experiments/reeval.py's output, repeatable) the
+summary adds the means it scored on many episodes: a run's own evaluation is `eval_episodes`
+episodes (1 for the Humanoid run), where the ARS authors' code averages 100.
 """
 
 from __future__ import annotations
@@ -29,11 +31,17 @@ COLUMNS = ("iteration", "timesteps", "episodes", "train_episodes", "wall_time_s"
            "eval_episode_length", "train_episode_length", "steps_per_s", "idle_fraction")
 
 
+def episodes_word(n: int) -> str:
+    return "one episode, on the run's fixed evaluation seed" if n == 1 else f"the mean of {n} episodes, on the run's fixed evaluation seeds"
+
+
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("run", type=Path, help="a run directory (metrics.jsonl, config.json)")
     parser.add_argument("--cpus", type=int, required=True, help="the CPUs the run had (its workers and driver)")
     parser.add_argument("--machine", default="", help="a line naming the machine, for the summary")
+    parser.add_argument("--reeval", type=Path, action="append", default=[], metavar="FILE.json",
+                        help="experiments/reeval.py's scores of some of the run's means on many episodes (repeatable)")
     parser.add_argument("-o", "--out", type=Path, required=True)
     args = parser.parse_args(argv)
     rows = [r for r in read_metrics(args.run) if r.get("eval_return") is not None]
@@ -60,12 +68,14 @@ def main(argv: list[str] | None = None) -> int:
         "",
         f"Run: `{args.run}`{'; ' + args.machine if args.machine else ''}. Written by "
         f"`python experiments/humanoid_summary.py {args.run} --cpus {args.cpus}"
-        f"{' --machine ' + shlex.quote(args.machine) if args.machine else ''} -o {args.out}`.",
+        f"{' --machine ' + shlex.quote(args.machine) if args.machine else ''}"
+        f"{''.join(' --reeval ' + str(p) for p in args.reeval)} -o {args.out}`.",
         "",
         f"- where it stands: iteration {last['iteration']:,}, {last['timesteps']:,} environment steps, "
         f"{last['episodes']:,} episodes ({last['train_episodes']:,} of them training), "
         f"{last['wall_time_s'] / 60:,.1f} min wall on {args.cpus} CPUs = {cpu_h(last):.2f} CPU-hours",
-        f"- evaluation return: last {last['eval_return']:,.1f} (episode of {last['eval_episode_length']:.0f} steps), "
+        f"- evaluation return ({episodes_word(config['run']['eval_episodes'])}, "
+        f"every iteration): last {last['eval_return']:,.1f} (episode of {last['eval_episode_length']:.0f} steps), "
         f"mean of the last {len(tail)} {sum(r['eval_return'] for r in tail) / len(tail):,.1f}, "
         f"best {best['eval_return']:,.1f} (iteration {best['iteration']})",
         f"- the ARS paper, Humanoid-v1 to 6,000: median {ARS_PAPER['minutes']} min on {ARS_PAPER['cpus']} CPUs = "
@@ -84,6 +94,25 @@ def main(argv: list[str] | None = None) -> int:
                   if threshold == 6_000 else "")
         lines.append(f"| {threshold:,} | {hit['iteration']:,} | {hit['timesteps']:,} | {hit['episodes']:,} | "
                      f"{hit['wall_time_s'] / 60:,.1f} | {cpu_h(hit):.2f} | {versus} |")
+    if config["run"]["eval_episodes"] < 100:
+        lines += ["", f"The thresholds are crossed by the run's own evaluation, {episodes_word(config['run']['eval_episodes'])}; "
+                  "the ARS authors' code (modestyachts/ARS, ars.py) averages 100 every 10 iterations."]
+    scored = sorted((s for path in args.reeval for s in json.loads(path.read_text())["scored"]), key=lambda s: s["iteration"])
+    if scored:
+        lines += [
+            "",
+            "Means scored again on more episodes (`experiments/reeval.py`: the run replayed from a checkpoint, "
+            "each replayed row checked against metrics.jsonl; the first episode is the run's own evaluation):",
+            "",
+            "| iteration | environment steps | the run's evaluation | episodes | mean | median | min-max | share >= 6,000 "
+            "| share of full length |",
+            "|---:|---:|---:|---:|---:|---:|---|---:|---:|",
+        ]
+        for s in scored:
+            at_least = sum(r >= 6_000 for r in s["returns"]) / len(s["returns"])
+            lines.append(f"| {s['iteration']:,} | {s['timesteps']:,} | {s['run_eval_return']:,.1f} | {s['eval_episodes']} | "
+                         f"{s['mean']:,.1f} | {s['median']:,.1f} | {s['min']:,.1f}-{s['max']:,.1f} | {at_least:.0%} | "
+                         f"{s['full_length_share']:.0%} |")
     (args.out / "summary.md").write_text("\n".join(lines) + "\n")
     print("\n".join(lines))
     return 0

@@ -2,9 +2,10 @@
 
 A run scores the mean each iteration starts from on `eval_episodes` episodes (1 for the Humanoid
 run): one episode from one reset state, a noisy figure to call a threshold reached on. The ARS
-paper scores 100 episodes. This replays the iterations after a checkpoint and, before each
-iteration named, scores the mean it starts from on K episodes from the run's evaluation seeds
-(the first of them is the run's own evaluation episode).
+authors' code (modestyachts/ARS, ars.py) averages 100 episodes every 10 iterations. This replays
+the iterations after a checkpoint and, before each iteration named, scores the mean it starts
+from on K episodes from the run's evaluation seeds (the first of them is the run's own
+evaluation episode).
 
 A seed fixes a run at any worker count, so the replay is the run itself. Each replayed row's
 evaluation return and steps are checked against the run's metrics.jsonl, and the first of the K

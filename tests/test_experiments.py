@@ -158,3 +158,31 @@ def test_reeval_replays_a_run_and_scores_its_means_on_more_episodes(tmp_path):
     (logdir / "metrics.jsonl").write_text("\n".join([lines[0], json.dumps(second), *lines[2:]]) + "\n")
     with pytest.raises(MepsError, match="differs from the run at iteration 2"):
         script.replay(str(logdir), str(ckpts / "ckpt_00000001.pkl"), [3], 3, executor="serial", say=lambda *_: None)
+
+
+def test_humanoid_summary_thresholds_cpu_hours_and_rescored_means(tmp_path):
+    """humanoid_summary: the first row at or above each threshold, its CPU-hours (wall x CPUs), the
+    ARS paper's figures beside 6,000, and the means reeval.py scored on more episodes."""
+    import json
+
+    script = _script("humanoid_summary")
+    run = tmp_path / "run"
+    run.mkdir()
+    (run / "config.json").write_text(json.dumps({"run": {"env_id": "Humanoid-v5", "algo": "ars", "seed": 1, "eval_episodes": 1}}))
+    returns = [400.0, 1200.0, 900.0, 6100.0, 3000.0]
+    rows = [{"iteration": i + 1, "timesteps": 1000 * (i + 1), "episodes": 10 * (i + 1), "train_episodes": 9 * (i + 1),
+             "wall_time_s": 1800.0 * (i + 1), "eval_return": r, "eval_episode_length": 100.0} for i, r in enumerate(returns)]
+    (run / "metrics.jsonl").write_text("".join(json.dumps(r) + "\n" for r in rows))
+    scores = tmp_path / "reeval.json"
+    scores.write_text(json.dumps({"scored": [{"iteration": 4, "timesteps": 4000, "run_eval_return": 6100.0, "eval_episodes": 4,
+                                              "mean": 3550.0, "median": 3500.0, "min": 1000.0, "max": 6100.0,
+                                              "returns": [6100.0, 1000.0, 3000.0, 4100.0], "full_length_share": 0.25}]}))
+    out = tmp_path / "out"
+    assert script.main([str(run), "--cpus", "2", "--reeval", str(scores), "-o", str(out)]) == 0
+    summary = (out / "summary.md").read_text()
+    assert "| 1,000 | 2 | 2,000 | 20 | 60.0 | 2.00 |  |" in summary
+    assert "| 4,000 | 4 | 4,000 | 40 | 120.0 | 4.00 |  |" in summary
+    assert "| 6,000 | 4 | 4,000 | 40 | 120.0 | 4.00 | 0.24 of its CPU-hours, 0.00 of its episodes |" in summary
+    assert "one episode, on the run's fixed evaluation seed" in summary
+    assert "| 4 | 4,000 | 6,100.0 | 4 | 3,550.0 | 3,500.0 | 1,000.0-6,100.0 | 25% | 25% |" in summary
+    assert len((out / "curve.csv").read_text().splitlines()) == 1 + len(rows)
