@@ -145,3 +145,33 @@ def test_nan_return_skip_drops_the_directions_and_goes_on():
     assert sum(r["n_nonfinite"] for r in rows) > 0
     assert np.isfinite(learner.strategy.mean).all() and np.abs(learner.strategy.mean).sum() > 0
     assert np.isfinite(learner.obs_stats.m2).all()
+
+
+@pytest.mark.parametrize("algo", ["ars", "cmaes"])
+def test_the_learner_computes_on_one_blas_thread_whatever_the_process_allows(algo):
+    """A long matrix product's sums round differently with BLAS's thread count, so a step runs on
+    one BLAS thread (core/threads.py) in any process: its update and its evaluation see one thread,
+    and the process's own setting is back after them."""
+    from threadpoolctl import threadpool_info, threadpool_limits
+
+    def blas_threads():
+        return [lib["num_threads"] for lib in threadpool_info() if lib["user_api"] == "blas"]
+
+    learner = make_learner(algo)
+    seen = []
+    tell = learner.strategy.tell
+
+    def spy(*args, **kwargs):
+        seen.append(blas_threads())
+        return tell(*args, **kwargs)
+
+    learner.strategy.tell = spy
+    with threadpool_limits(limits=2, user_api="blas"):
+        outer = blas_threads()
+        learner.step()
+        assert blas_threads() == outer
+        evaluate = learner.executor.evaluate
+        learner.executor.evaluate = lambda *a, **k: (seen.append(blas_threads()), evaluate(*a, **k))[1]
+        learner.evaluate(1)
+        assert blas_threads() == outer
+    assert outer and seen == [[1] * len(outer)] * 2

@@ -19,6 +19,7 @@ from meps_dist.core.messages import NO_OFFSET, Candidate, CandidateResult, Rollo
 from meps_dist.core.noise import NoiseTable
 from meps_dist.core.running_stats import ObsStats, merge_all
 from meps_dist.core.seeding import eval_seed
+from meps_dist.core.threads import one_blas_thread
 from meps_dist.engine.executor import Executor
 from meps_dist.errors import NonFiniteReturnError
 
@@ -179,7 +180,8 @@ class Learner:
         strategy, the normaliser and the counters are put back as they were before it."""
         snapshot = (copy.deepcopy(self.strategy.state_dict()), self.obs_stats, dataclasses.replace(self.counters))
         try:
-            return self._step()
+            with one_blas_thread():  # a seed's numbers in any process (core/threads.py)
+                return self._step()
         except BaseException:
             strategy_state, self.obs_stats, self.counters = snapshot
             self.strategy.load_state_dict(strategy_state)
@@ -293,7 +295,8 @@ class Learner:
         """Score mu without parameter noise on the run's fixed evaluation seeds (environment return only)."""
         needs = self.strategy.rollout_needs()
         context = self._context(RolloutNeeds(normalize_obs=needs.normalize_obs, entropy=needs.entropy))  # mu itself
-        results = self.executor.evaluate(context, self._eval_jobs(episodes))
+        with one_blas_thread():
+            results = self.executor.evaluate(context, self._eval_jobs(episodes))
         return [r.env_return for r in results], [r.steps for r in results]
 
     def final_evaluation(self) -> dict[str, Any]:
