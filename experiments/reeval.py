@@ -11,7 +11,9 @@ A seed fixes a run at any worker count, so the replay is the run itself. Each re
 evaluation return and steps are checked against the run's metrics.jsonl, and the first of the K
 episodes against the row's own evaluation; a difference stops the replay with an error. Nothing is
 written into the run's directory. CKPT may be any checkpoint file of the run, e.g. one copied out
-before the run's rotation (`keep_checkpoints`) deleted it.
+before the run's rotation (`keep_checkpoints`) deleted it. The run's last checkpoint with
+`--score LAST+1` scores the mean the run ended with (policy_final.npz's), checked against
+final_eval.json, with nothing to replay.
 
     .venv/bin/python experiments/reeval.py LOGDIR CKPT --score 697,698 --episodes 100 [--threshold 6000] [--save DIR] [--workers 2] -o out.json
 """
@@ -47,6 +49,35 @@ def recorded_rows(logdir: Path) -> dict[int, dict]:
     return rows
 
 
+def entry(iteration: int, want: dict, returns, lengths, threshold, limit: int, seconds: float) -> dict:
+    return {
+        "iteration": iteration,
+        "timesteps": want["timesteps"],
+        "episodes": want["episodes"],
+        "run_eval_return": want["eval_return"],
+        "eval_episodes": len(returns),
+        "mean": float(np.mean(returns)),
+        "std": float(np.std(returns)),
+        "median": float(np.median(returns)),
+        "min": float(np.min(returns)),
+        "max": float(np.max(returns)),
+        "threshold": threshold,
+        "share_at_least_threshold": None if threshold is None else float(np.mean(np.asarray(returns) >= threshold)),
+        "mean_length": float(np.mean(lengths)),
+        "full_length_share": float(np.mean(np.asarray(lengths) >= limit)),
+        "returns": [float(r) for r in returns],
+        "lengths": [int(n) for n in lengths],
+        "seconds": seconds,
+    }
+
+
+def describe(e: dict, own: str, limit: int) -> str:
+    run = "-" if e["run_eval_return"] is None else f"{e['run_eval_return']:,.1f}"
+    return (f"iteration {e['iteration']}: {own} {run}; over {e['eval_episodes']} episodes mean {e['mean']:,.1f} "
+            f"(std {e['std']:,.1f}, median {e['median']:,.1f}, {e['min']:,.1f}-{e['max']:,.1f}), "
+            f"{e['full_length_share']:.0%} of them the full {limit} steps")
+
+
 def replay(logdir: str, ckpt: str, score: list[int], episodes: int, executor: str = "ray", workers: int = 2,
            threshold: float | None = None, save: str | None = None, say=print) -> dict:
     """Replay `logdir`'s run from `ckpt` through max(score); before each iteration in `score`, score
@@ -62,7 +93,8 @@ def replay(logdir: str, ckpt: str, score: list[int], episodes: int, executor: st
     if not score or min(score) <= start:
         raise MepsError(f"{ckpt!r} is at iteration {start}: give iterations after it to score (--score)")
     recorded = recorded_rows(logdir)
-    missing = [i for i in range(start + 1, max(score) + 1) if i not in recorded]
+    final = score == [start + 1] and start == max(recorded, default=None) and start + 1 not in recorded
+    missing = [] if final else [i for i in range(start + 1, max(score) + 1) if i not in recorded]
     if missing:
         raise MepsError(f"{logdir}/metrics.jsonl has no rows for iterations {missing[0]}-{missing[-1]}: the replay "
                         "could not be checked against them")
@@ -74,7 +106,18 @@ def replay(logdir: str, ckpt: str, score: list[int], episodes: int, executor: st
     limit = session.task.max_episode_steps or 0
     scored = []
     with learner.executor:
-        while learner.counters.iteration < max(score):
+        if final:  # the mean the run ended with (policy_final.npz's): nothing to replay
+            returns, lengths = learner.evaluate(episodes)
+            ended = json.loads((logdir / "final_eval.json").read_text()) if (logdir / "final_eval.json").is_file() else None
+            own = len(ended["eval_returns"]) if ended else 0
+            if ended and episodes >= own and returns[:own] != ended["eval_returns"]:
+                raise MepsError(f"the final mean's first {own} episodes scored {returns[:own]}, final_eval.json "
+                                f"{ended['eval_returns']}")
+            last = recorded[start]
+            scored.append(entry(start + 1, {**last, "eval_return": ended["eval_return"] if ended else None}, returns,
+                                lengths, threshold, limit, 0.0) | {"final": True})
+            say(describe(scored[-1], "the run's final evaluation", limit))
+        while not final and learner.counters.iteration < max(score):
             iteration = learner.counters.iteration + 1  # the row this step writes, scoring the mean it starts from
             t0 = time.perf_counter()
             many = learner.evaluate(episodes) if iteration in score else None
@@ -96,30 +139,8 @@ def replay(logdir: str, ckpt: str, score: list[int], episodes: int, executor: st
             if row["eval_return"] is not None and episodes >= own and float(np.mean(returns[:own])) != row["eval_return"]:
                 raise MepsError(f"iteration {iteration}: the first {own} of the {episodes} episodes scored "
                                 f"{float(np.mean(returns[:own]))!r}, the run's own evaluation {row['eval_return']!r}")
-            entry = {
-                "iteration": iteration,
-                "timesteps": want["timesteps"],
-                "episodes": want["episodes"],
-                "run_eval_return": want["eval_return"],
-                "eval_episodes": episodes,
-                "mean": float(np.mean(returns)),
-                "std": float(np.std(returns)),
-                "median": float(np.median(returns)),
-                "min": float(np.min(returns)),
-                "max": float(np.max(returns)),
-                "threshold": threshold,
-                "share_at_least_threshold": None if threshold is None else float(np.mean(np.asarray(returns) >= threshold)),
-                "mean_length": float(np.mean(lengths)),
-                "full_length_share": float(np.mean(np.asarray(lengths) >= limit)),
-                "returns": [float(r) for r in returns],
-                "lengths": [int(n) for n in lengths],
-                "seconds": time.perf_counter() - t0,
-            }
-            scored.append(entry)
-            say(f"iteration {iteration}: the run's evaluation {want['eval_return']:,.1f}; over {episodes} episodes "
-                f"mean {entry['mean']:,.1f} (std {entry['std']:,.1f}, median {entry['median']:,.1f}, "
-                f"{entry['min']:,.1f}-{entry['max']:,.1f}), {entry['full_length_share']:.0%} of them the full "
-                f"{limit} steps")
+            scored.append(entry(iteration, want, returns, lengths, threshold, limit, time.perf_counter() - t0))
+            say(describe(scored[-1], "the run's evaluation", limit))
     return {"logdir": str(logdir), "checkpoint": str(ckpt), "task": session.run.env_id, "algo": session.run.algo,
             "seed": session.run.seed, "executor": executor, "workers": workers, "scored": scored,
             "date": time.strftime("%Y-%m-%d %H:%M:%S")}

@@ -150,6 +150,13 @@ def test_reeval_replays_a_run_and_scores_its_means_on_more_episodes(tmp_path):
     assert [r for r, _ in played] == result["scored"][1]["returns"]
     assert sorted(p.name for p in (tmp_path / "scored").iterdir()) == ["policy_iter00003.npz", "policy_iter00004.npz"]
 
+    # the last checkpoint: the mean the run ended with, scored with nothing to replay
+    ended = json.loads((logdir / "final_eval.json").read_text())
+    final = script.replay(str(logdir), str(ckpts / "ckpt_00000004.pkl"), [5], 3, executor="serial", say=lambda *_: None)
+    (s,) = final["scored"]
+    assert s["final"] and s["returns"][:1] == ended["eval_returns"] and s["run_eval_return"] == ended["eval_return"]
+    assert s["returns"] == [r for r, _ in evaluate_policy(load_policy(logdir), 3, seed=1, max_episode_steps=20)]
+
     with pytest.raises(MepsError, match="give iterations after it"):
         script.replay(str(logdir), str(ckpts / "ckpt_00000003.pkl"), [2, 4], 3, executor="serial", say=lambda *_: None)
     lines = (logdir / "metrics.jsonl").read_text().splitlines()
