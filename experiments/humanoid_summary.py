@@ -102,7 +102,8 @@ def main(argv: list[str] | None = None) -> int:
         lines += [
             "",
             "Means scored again on more episodes (`experiments/reeval.py`: the run replayed from a checkpoint, "
-            "each replayed row checked against metrics.jsonl; the first episode is the run's own evaluation):",
+            "each replayed row checked against metrics.jsonl; the first episode is the run's own evaluation; an "
+            "iteration scores the mean it starts from):",
             "",
             "| iteration | environment steps | the run's evaluation | episodes | mean | median | min-max | share >= 6,000 "
             "| share of full length |",
@@ -110,7 +111,8 @@ def main(argv: list[str] | None = None) -> int:
         ]
         for s in scored:
             at_least = sum(r >= 6_000 for r in s["returns"]) / len(s["returns"])
-            lines.append(f"| {s['iteration']:,} | {s['timesteps']:,} | {s['run_eval_return']:,.1f} | {s['eval_episodes']} | "
+            label = f"the final mean (after {s['iteration'] - 1:,})" if s.get("final") else f"{s['iteration']:,}"
+            lines.append(f"| {label} | {s['timesteps']:,} | {s['run_eval_return']:,.1f} | {s['eval_episodes']} | "
                          f"{s['mean']:,.1f} | {s['median']:,.1f} | {s['min']:,.1f}-{s['max']:,.1f} | {at_least:.0%} | "
                          f"{s['full_length_share']:.0%} |")
     (args.out / "summary.md").write_text("\n".join(lines) + "\n")
