@@ -7,8 +7,9 @@ Humanoid run trained in a `meps-dist sweep` trial, a Ray actor, where Ray sets o
 machine's cores, its second iteration differed in the last digits (experiments/reeval.py), and
 with one thread it matched. So the learner computes on one BLAS thread wherever it runs: a
 `meps-dist train` driver, a sweep trial, a notebook, and the serial executor's rollouts, as the
-Ray workers do. Its products are small beside the rollouts (about a millisecond on Humanoid).
-threadpoolctl (joblib's) is the one portable way to set that after numpy has loaded its BLAS.
+Ray workers do. Its products are small beside the rollouts; CMA-ES's eigendecompositions at
+thousands of parameters are the exception that one thread may slow. threadpoolctl (joblib's) is
+the one portable way to set the thread count after numpy has loaded its BLAS.
 """
 
 from __future__ import annotations
