@@ -112,7 +112,8 @@ def main(argv: list[str] | None = None) -> int:
         for s in scored:
             at_least = sum(r >= 6_000 for r in s["returns"]) / len(s["returns"])
             label = f"the final mean (after {s['iteration'] - 1:,})" if s.get("final") else f"{s['iteration']:,}"
-            lines.append(f"| {label} | {s['timesteps']:,} | {s['run_eval_return']:,.1f} | {s['eval_episodes']} | "
+            own = "-" if s["run_eval_return"] is None else f"{s['run_eval_return']:,.1f}"
+            lines.append(f"| {label} | {s['timesteps']:,} | {own} | {s['eval_episodes']} | "
                          f"{s['mean']:,.1f} | {s['median']:,.1f} | {s['min']:,.1f}-{s['max']:,.1f} | {at_least:.0%} | "
                          f"{s['full_length_share']:.0%} |")
     (args.out / "summary.md").write_text("\n".join(lines) + "\n")

@@ -168,6 +168,7 @@ def test_the_learner_computes_on_one_blas_thread_whatever_the_process_allows(alg
     learner.strategy.tell = spy
     with threadpool_limits(limits=2, user_api="blas"):
         outer = blas_threads()
+        assert outer and outer == [2] * len(outer), f"BLAS could not be given 2 threads here ({outer}): nothing to test"
         learner.step()
         assert blas_threads() == outer
         evaluate = learner.executor.evaluate

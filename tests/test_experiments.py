@@ -183,7 +183,10 @@ def test_humanoid_summary_thresholds_cpu_hours_and_rescored_means(tmp_path):
     scores = tmp_path / "reeval.json"
     scores.write_text(json.dumps({"scored": [{"iteration": 4, "timesteps": 4000, "run_eval_return": 6100.0, "eval_episodes": 4,
                                               "mean": 3550.0, "median": 3500.0, "min": 1000.0, "max": 6100.0,
-                                              "returns": [6100.0, 1000.0, 3000.0, 4100.0], "full_length_share": 0.25}]}))
+                                              "returns": [6100.0, 1000.0, 3000.0, 4100.0], "full_length_share": 0.25},
+                                             {"iteration": 6, "timesteps": 5000, "run_eval_return": None, "eval_episodes": 2,
+                                              "mean": 6500.0, "median": 6500.0, "min": 6000.0, "max": 7000.0, "final": True,
+                                              "returns": [6000.0, 7000.0], "full_length_share": 1.0}]}))
     out = tmp_path / "out"
     assert script.main([str(run), "--cpus", "2", "--reeval", str(scores), "-o", str(out)]) == 0
     summary = (out / "summary.md").read_text()
@@ -192,4 +195,5 @@ def test_humanoid_summary_thresholds_cpu_hours_and_rescored_means(tmp_path):
     assert "| 6,000 | 4 | 4,000 | 40 | 120.0 | 4.00 | 0.24 of its CPU-hours, 0.00 of its episodes |" in summary
     assert "one episode, on the run's fixed evaluation seed" in summary
     assert "| 4 | 4,000 | 6,100.0 | 4 | 3,550.0 | 3,500.0 | 1,000.0-6,100.0 | 25% | 25% |" in summary
+    assert "| the final mean (after 5) | 5,000 | - | 2 | 6,500.0 | 6,500.0 | 6,000.0-7,000.0 | 100% | 100% |" in summary
     assert len((out / "curve.csv").read_text().splitlines()) == 1 + len(rows)

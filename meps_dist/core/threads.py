@@ -23,5 +23,5 @@ def one_blas_thread():
     """A context in which numpy's BLAS runs on one thread; the process's setting is put back after."""
     global _controller
     if _controller is None:
-        _controller = ThreadpoolController()  # the BLAS libraries loaded now: numpy's, imported above us
+        _controller = ThreadpoolController()  # the BLAS libraries loaded by now: numpy's (the learner imports numpy)
     return _controller.limit(limits=1, user_api="blas")
