@@ -35,18 +35,8 @@ import numpy as np
 
 from meps_dist.engine.checkpoint import FORMAT, restore
 from meps_dist.engine.run import build_learner, resume
-from meps_dist.engine.run_dir import save_policy
+from meps_dist.engine.run_dir import read_metrics, save_policy
 from meps_dist.errors import MepsError
-
-
-def recorded_rows(logdir: Path) -> dict[int, dict]:
-    rows = {}
-    with open(logdir / "metrics.jsonl") as fh:
-        for line in fh:
-            if line.strip():
-                row = json.loads(line)
-                rows[row["iteration"]] = row
-    return rows
 
 
 def entry(iteration: int, want: dict, returns, lengths, threshold, limit: int, seconds: float) -> dict:
@@ -92,7 +82,7 @@ def replay(logdir: str, ckpt: str, score: list[int], episodes: int, executor: st
     start = state["counters"]["iteration"]
     if not score or min(score) <= start:
         raise MepsError(f"{ckpt!r} is at iteration {start}: give iterations after it to score (--score)")
-    recorded = recorded_rows(logdir)
+    recorded = {row["iteration"]: row for row in read_metrics(logdir)}
     final = score == [start + 1] and start == max(recorded, default=None) and start + 1 not in recorded
     missing = [] if final else [i for i in range(start + 1, max(score) + 1) if i not in recorded]
     if missing:
