@@ -26,14 +26,13 @@ os.environ.setdefault("RAY_ENABLE_WINDOWS_OR_OSX_CLUSTER", "0")  # a local clust
 
 import argparse
 import json
-import pickle
 import sys
 import time
 from pathlib import Path
 
 import numpy as np
 
-from meps_dist.engine.checkpoint import FORMAT, restore
+from meps_dist.engine.checkpoint import read_checkpoint, restore
 from meps_dist.engine.run import build_learner, resume
 from meps_dist.engine.run_dir import read_metrics, save_policy
 from meps_dist.errors import MepsError
@@ -75,10 +74,10 @@ def replay(logdir: str, ckpt: str, score: list[int], episodes: int, executor: st
     `threshold`, if given), and with `save`, write each scored mean there as a policy file
     (policy_iterNNNNN.npz, for `meps-dist eval --seed RUN_SEED`)."""
     logdir = Path(logdir)
-    with open(ckpt, "rb") as fh:
-        state = pickle.load(fh)
-    if not isinstance(state, dict) or state.get("format") != FORMAT:
-        raise MepsError(f"{ckpt!r} is not a meps-dist checkpoint of format {FORMAT}")
+    try:
+        state = read_checkpoint(Path(ckpt))
+    except Exception as exc:  # noqa: BLE001 - a truncated or foreign file
+        raise MepsError(f"{ckpt!r} is not a usable checkpoint ({type(exc).__name__}: {exc})") from None
     start = state["counters"]["iteration"]
     if not score or min(score) <= start:
         raise MepsError(f"{ckpt!r} is at iteration {start}: give iterations after it to score (--score)")

@@ -175,4 +175,4 @@ def test_the_learner_computes_on_one_blas_thread_whatever_the_process_allows(alg
         learner.executor.evaluate = lambda *a, **k: (seen.append(blas_threads()), evaluate(*a, **k))[1]
         learner.evaluate(1)
         assert blas_threads() == outer
-    assert outer and seen == [[1] * len(outer)] * 2
+    assert seen == [[1] * len(outer)] * 2

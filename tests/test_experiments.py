@@ -157,6 +157,8 @@ def test_reeval_replays_a_run_and_scores_its_means_on_more_episodes(tmp_path):
     assert s["final"] and s["returns"][:1] == ended["eval_returns"] and s["run_eval_return"] == ended["eval_return"]
     assert s["returns"] == [r for r, _ in evaluate_policy(load_policy(logdir), 3, seed=1, max_episode_steps=20)]
 
+    with pytest.raises(MepsError, match="not a usable checkpoint"):
+        script.replay(str(logdir), str(logdir / "config.json"), [2], 3, executor="serial", say=lambda *_: None)
     with pytest.raises(MepsError, match="give iterations after it"):
         script.replay(str(logdir), str(ckpts / "ckpt_00000003.pkl"), [2, 4], 3, executor="serial", say=lambda *_: None)
     lines = (logdir / "metrics.jsonl").read_text().splitlines()

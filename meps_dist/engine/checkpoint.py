@@ -72,16 +72,21 @@ def save_checkpoint(run_path: Path, learner: Learner, config: dict[str, Any], ke
     return path
 
 
+def read_checkpoint(path: Path) -> dict[str, Any]:
+    """One checkpoint file's state; ValueError (or pickle's own error) if it is not one."""
+    with open(path, "rb") as fh:
+        state = pickle.load(fh)
+    if not isinstance(state, dict) or state.get("format") != FORMAT:
+        raise ValueError(f"not a meps-dist checkpoint of format {FORMAT}")
+    return state
+
+
 def load_latest_checkpoint(run_path: Path) -> tuple[dict[str, Any], Path, list[str]]:
     """(state, its path, what was skipped and why); LogdirError when no checkpoint loads."""
     skipped = []
     for path in checkpoint_files(run_path):
         try:
-            with open(path, "rb") as fh:
-                state = pickle.load(fh)
-            if not isinstance(state, dict) or state.get("format") != FORMAT:
-                raise ValueError(f"not a meps-dist checkpoint of format {FORMAT}")
-            return state, path, skipped
+            return read_checkpoint(path), path, skipped
         except Exception as exc:  # noqa: BLE001 - a truncated or foreign file: try the previous one
             # NOTE: renamed aside, so that pruning never keeps it in place of a good checkpoint
             aside = path.with_name(path.name + ".corrupt")
