@@ -83,6 +83,12 @@ def replay(logdir: str, ckpt: str, score: list[int], episodes: int, executor: st
         raise MepsError(f"{ckpt!r} is at iteration {start}: give iterations after it to score (--score)")
     recorded = {row["iteration"]: row for row in read_metrics(logdir)}
     final = score == [start + 1] and start == max(recorded, default=None) and start + 1 not in recorded
+    last = max(recorded, default=0)
+    beyond = [] if final else [i for i in score if i > last]
+    if beyond:
+        raise MepsError(f"{logdir}/metrics.jsonl ends at iteration {last}: {', '.join(map(str, beyond))} "
+                        f"{'is' if len(beyond) == 1 else 'are'} past it (the mean it ended with, {last + 1}, is scored "
+                        f"on its own, from the checkpoint at iteration {last}: --score {last + 1})")
     missing = [] if final else [i for i in range(start + 1, max(score) + 1) if i not in recorded]
     if missing:
         raise MepsError(f"{logdir}/metrics.jsonl has no rows for iterations {missing[0]}-{missing[-1]}: the replay "
@@ -96,7 +102,9 @@ def replay(logdir: str, ckpt: str, score: list[int], episodes: int, executor: st
     scored = []
     with learner.executor:
         if final:  # the mean the run ended with (policy_final.npz's): nothing to replay
+            t0 = time.perf_counter()
             returns, lengths = learner.evaluate(episodes)
+            seconds = time.perf_counter() - t0
             ended = json.loads((logdir / "final_eval.json").read_text()) if (logdir / "final_eval.json").is_file() else None
             own = len(ended["eval_returns"]) if ended else 0
             if ended and episodes >= own and returns[:own] != ended["eval_returns"]:
@@ -104,12 +112,13 @@ def replay(logdir: str, ckpt: str, score: list[int], episodes: int, executor: st
                                 f"{ended['eval_returns']}")
             last = recorded[start]
             scored.append(entry(start + 1, {**last, "eval_return": ended["eval_return"] if ended else None}, returns,
-                                lengths, threshold, limit, 0.0) | {"final": True})
+                                lengths, threshold, limit, seconds) | {"final": True})
             say(describe(scored[-1], "the run's final evaluation", limit))
         while not final and learner.counters.iteration < max(score):
             iteration = learner.counters.iteration + 1  # the row this step writes, scoring the mean it starts from
             t0 = time.perf_counter()
             many = learner.evaluate(episodes) if iteration in score else None
+            seconds = time.perf_counter() - t0  # the scoring only, not the replayed step
             if many is not None and save:
                 Path(save).mkdir(parents=True, exist_ok=True)
                 save_policy(Path(save) / f"policy_iter{iteration:05d}.npz", learner.strategy.mean.copy(),
@@ -128,7 +137,7 @@ def replay(logdir: str, ckpt: str, score: list[int], episodes: int, executor: st
             if row["eval_return"] is not None and episodes >= own and float(np.mean(returns[:own])) != row["eval_return"]:
                 raise MepsError(f"iteration {iteration}: the first {own} of the {episodes} episodes scored "
                                 f"{float(np.mean(returns[:own]))!r}, the run's own evaluation {row['eval_return']!r}")
-            scored.append(entry(iteration, want, returns, lengths, threshold, limit, time.perf_counter() - t0))
+            scored.append(entry(iteration, want, returns, lengths, threshold, limit, seconds))
             say(describe(scored[-1], "the run's evaluation", limit))
     return {"logdir": str(logdir), "checkpoint": str(ckpt), "task": session.run.env_id, "algo": session.run.algo,
             "seed": session.run.seed, "executor": executor, "workers": workers, "scored": scored,

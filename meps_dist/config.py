@@ -74,7 +74,11 @@ class RunConfig:
         None, "stop once this many environment steps (training and evaluation) are done"
     )
     eval_episodes: int = doc_field(
-        1, "episodes of the mean policy (no noise) scored in an evaluated iteration (the mean it starts from) and at the end (final_eval.json)"
+        1, "episodes of the mean policy (no noise) scored in an evaluated iteration (the mean it starts from); their steps count"
+    )
+    final_eval_episodes: int = doc_field(
+        10, "episodes the final mean is scored on at the end (final_eval.json), on the evaluation seeds an iteration's "
+        "episodes start from (meps-dist eval LOGDIR's 10 by default); their steps are not counted, so it changes no row"
     )
     eval_every: int = doc_field(1, "evaluate every this many iterations (the final mean is always scored)")
     noise_table_size: int = doc_field(25_000_000, "float32 entries in the shared noise table (100 MB)")
@@ -130,6 +134,7 @@ class RunConfig:
         if self.timesteps is not None:
             require(self.timesteps >= 1, "timesteps", self.timesteps, "an integer >= 1")
         require(self.eval_episodes >= 1, "eval_episodes", self.eval_episodes, "an integer >= 1")
+        require(self.final_eval_episodes >= 1, "final_eval_episodes", self.final_eval_episodes, "an integer >= 1")
         require(self.eval_every >= 1, "eval_every", self.eval_every, "an integer >= 1")
         require(self.noise_table_size >= 1, "noise_table_size", self.noise_table_size, "an integer >= 1")
         require(self.noise_seed >= 0, "noise_seed", self.noise_seed, "an integer >= 0")
@@ -158,6 +163,7 @@ class RunConfig:
 # Fields of RunConfig that --set may change (the rest have their own command-line options).
 RUN_SETTABLE = (
     "eval_episodes",
+    "final_eval_episodes",
     "eval_every",
     "noise_table_size",
     "noise_seed",
@@ -177,7 +183,7 @@ RUN_SETTABLE = (
 # Run settings that --resume may change: they decide what happens on errors and how often state
 # is saved, or how fast rollouts run, never a number of the run.
 RESUME_SETTABLE = ("nan_policy", "worker_timeout_s", "checkpoint_every", "keep_checkpoints", "rollout_backend", "dealing",
-                   "score_on")
+                   "score_on", "final_eval_episodes")
 
 
 # What a config.json written before a field existed means by leaving it out: the behaviour of

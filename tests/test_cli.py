@@ -51,7 +51,9 @@ def test_train_end_to_end_writes_config_metrics_and_a_usable_policy(tmp_path):
         obs, reward, terminated, truncated, _ = env.step(action)
         total += reward
         done = terminated or truncated
-    assert total == final["eval_return"]
+    assert total == final["eval_returns"][0]
+    # the final mean is scored on final_eval_episodes (10), the first of them this episode
+    assert len(final["eval_returns"]) == 10 and final["eval_return"] == np.mean(final["eval_returns"])
 
 
 def test_presets_lists_every_algorithm_for_the_paper_tasks(capsys):
@@ -95,6 +97,7 @@ BAD_INPUTS = [
     (["--env-kwargs", "[1, 2]"], "--env-kwargs takes a JSON object"),
     (["--set", "entropy_baseline=running"], "entropy_baseline = 'running' is out of range: choose one of none, iteration_mean"),
     (["--set", "obs_std_floor=0"], "obs_std_floor = 0.0 is out of range: a finite number > 0"),
+    (["--set", "final_eval_episodes=0"], "final_eval_episodes = 0 is out of range: an integer >= 1"),
 ]
 
 

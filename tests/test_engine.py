@@ -68,7 +68,7 @@ class RecordingExecutor:
 
 
 def test_normaliser_is_frozen_during_an_iteration_and_only_training_rollouts_update_it():
-    learner = make_learner("meps", overrides=["N=2", "b=1", "eval_episodes=3"], iterations=3)
+    learner = make_learner("meps", overrides=["N=2", "b=1", "eval_episodes=3", "final_eval_episodes=5"], iterations=3)
     learner.executor = RecordingExecutor(learner.executor)
     train_rows(learner)
     calls = learner.executor.calls  # one call per iteration: its training rollouts and the evaluation of its mean
@@ -83,7 +83,7 @@ def test_normaliser_is_frozen_during_an_iteration_and_only_training_rollouts_upd
     assert learner.obs_stats.count == 3 * 2 * 2 * 50
     # the final mean is scored apart, under the normaliser the run ends with
     final = learner.final_evaluation()
-    assert final["iteration"] == 3 and len(final["eval_returns"]) == 3
+    assert final["iteration"] == 3 and len(final["eval_returns"]) == 5  # final_eval_episodes, not eval_episodes
     assert np.array_equal(learner.executor.calls[-1][0].obs_mean, learner.normaliser()[0])
 
 

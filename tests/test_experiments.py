@@ -125,7 +125,7 @@ def test_reeval_replays_a_run_and_scores_its_means_on_more_episodes(tmp_path):
     assert main(["train", "--algo", "ars", "--env", "Swimmer-v5", "--iterations", "4", "--logdir", str(logdir), "--quiet",
                  "--executor", "serial", "--set", "N=4", "--set", "b=2", "--set", "max_episode_steps=20",
                  "--set", f"noise_table_size={SMALL_TABLE}", "--set", "checkpoint_every=1",
-                 "--set", "keep_checkpoints=10"]) == 0
+                 "--set", "keep_checkpoints=10", "--set", "final_eval_episodes=2"]) == 0
     ckpts = logdir / "checkpoints"
     before = sorted((p.name, p.stat().st_mtime_ns) for p in logdir.rglob("*"))
     result = script.replay(str(logdir), str(ckpts / "ckpt_00000001.pkl"), [3, 4], 3, executor="serial",
@@ -154,8 +154,10 @@ def test_reeval_replays_a_run_and_scores_its_means_on_more_episodes(tmp_path):
     ended = json.loads((logdir / "final_eval.json").read_text())
     final = script.replay(str(logdir), str(ckpts / "ckpt_00000004.pkl"), [5], 3, executor="serial", say=lambda *_: None)
     (s,) = final["scored"]
-    assert s["final"] and s["returns"][:1] == ended["eval_returns"] and s["run_eval_return"] == ended["eval_return"]
+    assert s["final"] and s["returns"][:2] == ended["eval_returns"] and s["run_eval_return"] == ended["eval_return"]
     assert s["returns"] == [r for r, _ in evaluate_policy(load_policy(logdir), 3, seed=1, max_episode_steps=20)]
+    with pytest.raises(MepsError, match=r"ends at iteration 4: 5, 6 are past it .*--score 5\)"):
+        script.replay(str(logdir), str(ckpts / "ckpt_00000004.pkl"), [5, 6], 3, executor="serial", say=lambda *_: None)
 
     with pytest.raises(MepsError, match="not a usable checkpoint"):
         script.replay(str(logdir), str(logdir / "config.json"), [2], 3, executor="serial", say=lambda *_: None)

@@ -26,10 +26,12 @@ def cheetah_run(tmp_path_factory):
 
 
 def test_eval_reproduces_the_runs_own_evaluation(cheetah_run, capsys):
-    assert main(["eval", str(cheetah_run), "--episodes", "1"]) == 0  # a logdir brings its run's seed
+    assert main(["eval", str(cheetah_run)]) == 0  # a logdir brings its run's seed; 10 episodes, as final_eval.json's
     out = capsys.readouterr().out
-    expected = json.loads((cheetah_run / "final_eval.json").read_text())["eval_return"]
-    assert f"return: {expected:.1f} +/- 0.0" in out and "length: 1000" in out
+    final = json.loads((cheetah_run / "final_eval.json").read_text())
+    assert len(final["eval_returns"]) == 10
+    assert f"episodes: 10  return: {final['eval_return']:.1f} +/- {final['eval_return_std']:.1f}" in out
+    assert "length: 1000" in out
 
 
 def test_eval_renders_a_video_whose_frames_change(cheetah_run, tmp_path):

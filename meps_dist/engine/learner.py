@@ -300,10 +300,10 @@ class Learner:
         return [r.env_return for r in results], [r.steps for r in results]
 
     def final_evaluation(self) -> dict[str, Any]:
-        """Score the mean the run ends with (what policy_final.npz holds) on the evaluation seeds.
-        Its steps are not in the counters: a run extended later has the same rows as one that
-        ran longer from the start."""
-        returns, lengths = self.evaluate(self.run.eval_episodes)
+        """Score the mean the run ends with (what policy_final.npz holds) on the first
+        final_eval_episodes evaluation seeds. Its steps are not in the counters: a run extended
+        later has the same rows as one that ran longer from the start."""
+        returns, lengths = self.evaluate(self.run.final_eval_episodes)
         c = self.counters
         return {
             "iteration": c.iteration,
