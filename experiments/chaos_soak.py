@@ -26,7 +26,7 @@ import threading
 import time
 from pathlib import Path
 
-os.environ.setdefault("RAY_ENABLE_WINDOWS_OR_OSX_CLUSTER", "0")  # a local cluster on loopback (DESIGN.md)
+os.environ.setdefault("RAY_ENABLE_WINDOWS_OR_OSX_CLUSTER", "0")  # a local cluster on loopback (workers/cluster.py)
 
 import meps_dist  # noqa: E402,F401 - before numpy: the BLAS kernel pin (meps_dist/_blas.py)
 import numpy as np  # noqa: E402

@@ -68,7 +68,7 @@ class RunConfig:
     env_id: str = doc_field("HalfCheetah-v5", "gymnasium task id (continuous actions)")
     algo: str = doc_field("meps", "algorithm: meps, ars, ves or cmaes")
     preset: str | None = doc_field(None, "hyperparameter preset applied before --set overrides")
-    seed: int = doc_field(1, "run seed: fixes every random number of the run (DESIGN.md seed plan)")
+    seed: int = doc_field(1, "run seed: fixes every random number of the run, at any worker count (the seed plan: meps_dist/core/seeding.py)")
     iterations: int | None = doc_field(None, "stop after this many iterations")
     timesteps: int | None = doc_field(
         None, "stop once this many environment steps (training and evaluation) are done"

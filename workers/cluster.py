@@ -3,7 +3,7 @@
 `cluster(address, cpus)` is a context manager used by train (through the Ray executor), bench
 and sweep: it joins the cluster at `address` (or RAY_ADDRESS, as `ray job submit` sets it), or
 starts a local cluster of `cpus` CPUs on loopback, and shuts down only a cluster it started.
-Ray is imported here, after the loopback setting it reads at import (DESIGN.md).
+Ray is imported here, after the loopback setting it reads at import.
 """
 
 from __future__ import annotations
@@ -26,7 +26,7 @@ def _on_loopback(address: str) -> bool:
 
 
 def use_loopback_unless_joining(address: str | None = None) -> None:
-    """A local cluster stays on 127.0.0.1 (DESIGN.md). Ray reads this when it is imported, so it
+    """A local cluster stays on 127.0.0.1. Ray reads this when it is imported, so it
     is set before the first `import ray`; a process that joins a cluster keeps Ray's choice of
     address (the other hosts must reach it), unless the cluster's address is a loopback one."""
     # NOTE: without it, Ray rewrites a loopback GCS address to this host's network address, where a

@@ -99,8 +99,8 @@ class MEPS(AntitheticStrategy):
         top = top_directions(g_plus, g_minus, b)  # line 11
         delta_r = float(np.std(np.concatenate([g_plus[top], g_minus[top]])))  # line 12's delta_R
         # NOTE: Algorithm 1 divides by b * sigma * delta_R ('paper'); ARS by b * delta_R ('ars', the
-        # default: with lr = 0.02 and sigma = 0.03 the paper's step is 33x larger and diverged here,
-        # DESIGN.md); the authors' code by b * 100 ('fixed').
+        # default: with lr = 0.02 and sigma = 0.03 the paper's step is 33x larger and diverged here:
+        # README, What the implementation decides); the authors' code by b * 100 ('fixed').
         sigma_divisor = c.sigma if c.step_scale == "paper" else 1.0
         scale = c.fixed_delta_R if c.step_scale == "fixed" else max(delta_r, MIN_RETURN_STD)
         step = (c.lr / (b * sigma_divisor * scale)) * ((g_plus[top] - g_minus[top]) @ eps[top])  # line 12

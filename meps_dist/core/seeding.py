@@ -1,4 +1,4 @@
-"""The seed plan (DESIGN.md): every random number is a pure function of its keys.
+"""The seed plan: every random number is a pure function of its keys.
 
 Keys are (run seed, stream, iteration, job id, ...). Nothing depends on which worker ran a job,
 how many workers there are, or in which order jobs finished, so a run is bit-identical at any

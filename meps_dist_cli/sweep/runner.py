@@ -197,7 +197,7 @@ class _Reporter:
 
 def tune_callback(reporter):
     """A Tune callback that hands the trials' starts and ends to `reporter` (Ray Tune is imported
-    only here: Ray reads its loopback setting when first imported, DESIGN.md)."""
+    only here: Ray reads its loopback setting when first imported, workers/cluster.py)."""
     from ray.tune import Callback
 
     class Hand(Callback):
