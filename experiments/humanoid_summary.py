@@ -102,8 +102,8 @@ def main(argv: list[str] | None = None) -> int:
         lines += [
             "",
             "Means scored again on more episodes (`experiments/reeval.py`: the run replayed from a checkpoint, "
-            "each replayed row checked against metrics.jsonl; the first episode is the run's own evaluation; an "
-            "iteration scores the mean it starts from):",
+            "each replayed row checked against metrics.jsonl; the first episodes are the run's own evaluation "
+            "(its `eval_episodes`, or for the final mean final_eval.json's); an iteration scores the mean it starts from):",
             "",
             "| iteration | environment steps | the run's evaluation | episodes | mean | median | min-max | share >= 6,000 "
             "| share of full length |",

@@ -4,12 +4,14 @@ A run scores the mean each iteration starts from on `eval_episodes` episodes (1 
 run): one episode from one reset state, a noisy figure to call a threshold reached on. The ARS
 authors' code (modestyachts/ARS, ars.py) averages 100 episodes every 10 iterations. This replays
 the iterations after a checkpoint and, before each iteration named, scores the mean it starts
-from on K episodes from the run's evaluation seeds (the first of them is the run's own
-evaluation episode).
+from on K episodes from the run's evaluation seeds (its first `eval_episodes` are the run's own
+evaluation of it; for the final mean, its first `final_eval_episodes` are final_eval.json's).
 
 A seed fixes a run at any worker count, so the replay is the run itself. Each replayed row's
 evaluation return and steps are checked against the run's metrics.jsonl, and the first of the K
-episodes against the row's own evaluation; a difference stops the replay with an error. Nothing is
+episodes against the row's own evaluation (where K is at least as many); a difference stops the
+replay with an error. A scored entry's `seconds` are those of its scoring only (before
+2026-12-21 they included the replayed iteration that follows it). Nothing is
 written into the run's directory. CKPT may be any checkpoint file of the run, e.g. one copied out
 before the run's rotation (`keep_checkpoints`) deleted it. The run's last checkpoint with
 `--score LAST+1` scores the mean the run ended with (policy_final.npz's), checked against

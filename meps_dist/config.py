@@ -77,8 +77,9 @@ class RunConfig:
         1, "episodes of the mean policy (no noise) scored in an evaluated iteration (the mean it starts from); their steps count"
     )
     final_eval_episodes: int = doc_field(
-        10, "episodes the final mean is scored on at the end (final_eval.json), on the evaluation seeds an iteration's "
-        "episodes start from (meps-dist eval LOGDIR's 10 by default); their steps are not counted, so it changes no row"
+        10, "episodes the final mean is scored on at the end (final_eval.json), on the run's evaluation seeds (the first "
+        "eval_episodes of them are those every iteration plays); what meps-dist eval LOGDIR plays; their steps are not "
+        "counted, so it changes no row"
     )
     eval_every: int = doc_field(1, "evaluate every this many iterations (the final mean is always scored)")
     noise_table_size: int = doc_field(25_000_000, "float32 entries in the shared noise table (100 MB)")
@@ -181,7 +182,8 @@ RUN_SETTABLE = (
 
 
 # Run settings that --resume may change: they decide what happens on errors and how often state
-# is saved, or how fast rollouts run, never a number of the run.
+# is saved, how fast rollouts run, or how many episodes score the final mean (final_eval.json),
+# never a metrics row, mu or the normaliser.
 RESUME_SETTABLE = ("nan_policy", "worker_timeout_s", "checkpoint_every", "keep_checkpoints", "rollout_backend", "dealing",
                    "score_on", "final_eval_episodes")
 

@@ -26,7 +26,9 @@ def build_parser() -> argparse.ArgumentParser:
         "--video renders the first episode offscreen (MUJOCO_GL=egl by default) to MP4, or GIF for a .gif path.",
     )
     evaluate.add_argument("path", metavar="PATH", help="a policy .npz, or a run's logdir (policy_final.npz, else policy_last.npz, else its latest checkpoint)")
-    evaluate.add_argument("--episodes", type=int, default=10, help="episodes (default 10)")
+    evaluate.add_argument("--episodes", type=int, default=None,
+                          help="episodes (default: for a run's logdir or policy file, its final_eval_episodes, the "
+                          "episodes final_eval.json holds; else 10)")
     evaluate.add_argument("--seed", type=int, default=None, help="seed of the episodes' resets (default: the run's seed for a logdir, else 0)")
     evaluate.add_argument("--env", default=None, metavar="ENV_ID", help="run on this task instead of the policy's own")
     evaluate.add_argument("--max-episode-steps", type=int, default=None, help="cut episodes at this length")
@@ -66,12 +68,14 @@ def cmd_eval(args: argparse.Namespace) -> int:
         if value is not None and value < 1:
             raise MepsError(f"--{name.replace('_', '-')} must be >= 1, got {value}")
     policy = load_policy(args.path)
-    # A run's logdir brings its own seed, time limit and action clipping, so that eval repeats the run's evaluation.
+    # A run's logdir brings its own seed, time limit, action clipping and final_eval_episodes, so that eval repeats
+    # the run's final evaluation.
     run_settings = policy.run_settings
     seed = args.seed if args.seed is not None else run_settings.get("seed", 0)
     max_steps = args.max_episode_steps or run_settings.get("max_episode_steps")
+    episodes = args.episodes or run_settings.get("final_eval_episodes", 10)
     print(f"policy: {policy.source} ({policy.algo} on {policy.env_id}); episodes seeded from {seed}", flush=True)
-    results = evaluate_policy(policy, args.episodes, seed, args.env, max_steps,
+    results = evaluate_policy(policy, episodes, seed, args.env, max_steps,
                               Path(args.video) if args.video else None, args.width, args.height,
                               clip_actions=run_settings.get("clip_actions", True),
                               # another task than the policy's own does not take its run's task arguments

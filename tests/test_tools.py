@@ -34,6 +34,22 @@ def test_eval_reproduces_the_runs_own_evaluation(cheetah_run, capsys):
     assert "length: 1000" in out
 
 
+def test_final_eval_episodes_is_settable_on_resume_and_eval_plays_them(tmp_path, capsys):
+    """final_eval.json holds final_eval_episodes episodes, a resume may change how many (no row
+    changes), and `meps-dist eval LOGDIR` plays that many by default, with the same returns."""
+    logdir = tmp_path / "run"
+    assert main(["train", "--algo", "ars", "--env", "Swimmer-v5", "--iterations", "1", "--logdir", str(logdir), "--quiet",
+                 "--set", "max_episode_steps=20", "--set", "N=2", "--set", "b=1", "--set", "noise_table_size=100000", "--set", "final_eval_episodes=3"]) == 0
+    assert len(json.loads((logdir / "final_eval.json").read_text())["eval_returns"]) == 3
+    assert main(["train", "--resume", str(logdir), "--iterations", "2", "--quiet", "--set", "final_eval_episodes=4"]) == 0
+    final = json.loads((logdir / "final_eval.json").read_text())
+    assert final["iteration"] == 2 and len(final["eval_returns"]) == 4
+    capsys.readouterr()
+    assert main(["eval", str(logdir)]) == 0
+    out = capsys.readouterr().out
+    assert f"episodes: 4  return: {final['eval_return']:.1f} +/- {final['eval_return_std']:.1f}" in out
+
+
 def test_eval_renders_a_video_whose_frames_change(cheetah_run, tmp_path):
     video = tmp_path / "hc.mp4"
     proc = subprocess.run([CLI, "eval", str(cheetah_run / "policy_final.npz"), "--episodes", "2",

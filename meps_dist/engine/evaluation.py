@@ -75,7 +75,7 @@ def _run_settings(logdir: Path) -> dict:
         run = RunDir(logdir).read_config()["run"]
     except LogdirError:
         return {}
-    settings = {k: run[k] for k in ("seed", "max_episode_steps", "clip_actions", "env_kwargs") if k in run}
+    settings = {k: run[k] for k in ("seed", "max_episode_steps", "clip_actions", "env_kwargs", "final_eval_episodes") if k in run}
     if "env_kwargs" in settings:
         settings["env_kwargs"] = env_kwargs_from_json(settings["env_kwargs"])
     return settings

@@ -113,7 +113,7 @@ def format_row(run: RunSpec, status: str, info: dict[str, Any], seconds: float |
 
 
 def summary_table(spec: Spec, runs: Sequence[RunSpec]) -> str:
-    lines = [f"sweep {spec.name}: {len(runs)} runs (eval: the final mean's evaluation, else the last one)"]
+    lines = [f"sweep {spec.name}: {len(runs)} runs (eval: the final mean's evaluation, final_eval_episodes episodes, else the last iteration's, eval_episodes)"]
     for run in runs:
         info = run_summary(run)
         status = run_status(run)
