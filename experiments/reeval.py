@@ -85,12 +85,12 @@ def replay(logdir: str, ckpt: str, score: list[int], episodes: int, executor: st
         raise MepsError(f"{ckpt!r} is at iteration {start}: give iterations after it to score (--score)")
     recorded = {row["iteration"]: row for row in read_metrics(logdir)}
     final = score == [start + 1] and start == max(recorded, default=None) and start + 1 not in recorded
-    last = max(recorded, default=0)
-    beyond = [] if final else [i for i in score if i > last]
+    end = max(recorded, default=0)
+    beyond = [] if final else [i for i in score if i > end]
     if beyond:
-        raise MepsError(f"{logdir}/metrics.jsonl ends at iteration {last}: {', '.join(map(str, beyond))} "
-                        f"{'is' if len(beyond) == 1 else 'are'} past it (the mean it ended with, {last + 1}, is scored "
-                        f"on its own, from the checkpoint at iteration {last}: --score {last + 1})")
+        raise MepsError(f"{logdir}/metrics.jsonl ends at iteration {end}: {', '.join(map(str, beyond))} "
+                        f"{'is' if len(beyond) == 1 else 'are'} past it (the mean it ended with, {end + 1}, is scored "
+                        f"on its own, from the checkpoint at iteration {end}: --score {end + 1})")
     missing = [] if final else [i for i in range(start + 1, max(score) + 1) if i not in recorded]
     if missing:
         raise MepsError(f"{logdir}/metrics.jsonl has no rows for iterations {missing[0]}-{missing[-1]}: the replay "

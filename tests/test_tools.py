@@ -35,8 +35,8 @@ def test_eval_reproduces_the_runs_own_evaluation(cheetah_run, capsys):
 
 
 def test_final_eval_episodes_is_settable_on_resume_and_eval_plays_them(tmp_path, capsys):
-    """final_eval.json holds final_eval_episodes episodes, a resume may change how many (no row
-    changes), and `meps-dist eval LOGDIR` plays that many by default, with the same returns."""
+    """final_eval.json holds final_eval_episodes episodes, a resume may change how many, and
+    `meps-dist eval LOGDIR` plays that many by default, with the same returns."""
     logdir = tmp_path / "run"
     assert main(["train", "--algo", "ars", "--env", "Swimmer-v5", "--iterations", "1", "--logdir", str(logdir), "--quiet",
                  "--set", "max_episode_steps=20", "--set", "N=2", "--set", "b=1", "--set", "noise_table_size=100000", "--set", "final_eval_episodes=3"]) == 0
