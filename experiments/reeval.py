@@ -84,8 +84,8 @@ def replay(logdir: str, ckpt: str, score: list[int], episodes: int, executor: st
     if not score or min(score) <= start:
         raise MepsError(f"{ckpt!r} is at iteration {start}: give iterations after it to score (--score)")
     recorded = {row["iteration"]: row for row in read_metrics(logdir)}
-    final = score == [start + 1] and start == max(recorded, default=None) and start + 1 not in recorded
     end = max(recorded, default=0)
+    final = bool(recorded) and score == [start + 1] and start == end  # the last checkpoint's mean: the final one
     beyond = [] if final else [i for i in score if i > end]
     if beyond:
         raise MepsError(f"{logdir}/metrics.jsonl ends at iteration {end}: {', '.join(map(str, beyond))} "

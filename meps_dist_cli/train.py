@@ -134,9 +134,6 @@ def cmd_train(args: argparse.Namespace) -> int:
         print(f"meps-dist: stopped by {signal.Signals(stop_signal[0]).name} after iteration {result.iterations} "
               f"({result.timesteps:,} steps); continue with: meps-dist train --resume {result.logdir}", file=sys.stderr)
         return 128 + stop_signal[0]
-    scored = (f"; final mean: eval return {result.final_eval['eval_return']:.1f} over "
-              f"{len(result.final_eval['eval_returns'])} episodes" if result.final_eval else "")
-    progress.message(f"done: {result.iterations} iterations, {result.timesteps:,} steps, {result.episodes:,} episodes "
-                     f"in {result.wall_s:.0f} s{scored}")
+    progress.message(result.summary())
     print(f"results: {result.logdir}", flush=True)
     return 0

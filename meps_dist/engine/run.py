@@ -67,6 +67,13 @@ class TrainResult:
     final_eval: dict | None  # final_eval.json (None if unfinished or if the final evaluation failed)
     rows: list[dict] = field(default_factory=list)  # this call's metrics rows
 
+    def summary(self) -> str:
+        """The line `train` and a sweep trial end with: counters, wall time and the final mean's score."""
+        scored = (f"; final mean: eval return {self.final_eval['eval_return']:.1f} over "
+                  f"{len(self.final_eval['eval_returns'])} episodes" if self.final_eval else "")
+        return (f"done: {self.iterations} iterations, {self.timesteps:,} steps, {self.episodes:,} episodes in "
+                f"{self.wall_s:.0f} s{scored}")
+
 
 def create(algo: str, env_id: str, preset: str | None = None, overrides: Sequence[str] = (),
            logdir: str | Path | None = None, overwrite: bool = False, command: Sequence[str] | None = None,

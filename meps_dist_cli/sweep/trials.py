@@ -89,10 +89,7 @@ def train_run(run: RunSpec, workers: int, stop_file: str, on_row: Callable[[dict
         say(traceback.format_exc().rstrip())
         raise
     if result.finished:
-        scored = (f"; final mean: eval return {result.final_eval['eval_return']:.1f} over "
-                  f"{len(result.final_eval['eval_returns'])} episodes" if result.final_eval else "")
-        say(f"done: {result.iterations} iterations, {result.timesteps:,} steps, {result.episodes:,} episodes in "
-            f"{result.wall_s:.0f} s{scored}")
+        say(result.summary())
     else:
         say(f"meps-dist: stopped by the sweep after iteration {result.iterations} ({result.timesteps:,} steps); "
             f"continue with: meps-dist train --resume {result.logdir}")
