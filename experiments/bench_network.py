@@ -1,9 +1,10 @@
 """Bytes that cross the network per iteration (issue 3): what the learner sends and receives
 through the Ray executor, against mu's own size.
 
-Counted: mu's put (the pickled RolloutContext: mu and the normaliser, once per iteration), the
-pickled job chunks sent and the pickled results received, for the training rollouts and the
-evaluation episode. Ray's own framing (task specs, object references) is not counted. Episodes
+Counted: the context (the pickled RolloutContext: mu and the normaliser), once per iteration
+where it is put in the object store and once per chunk where it travels inline with the chunks
+(workers/ray_executor.py, INLINE_CONTEXT_BYTES), the pickled job chunks sent and the pickled
+results received, for the training rollouts and the evaluation episode. Ray's own framing (task specs, object references) is not counted. Episodes
 are cut to 10 steps (`max_episode_steps=10`): the messages do not depend on episode length, and
 the table then takes a minute instead of hours.
 
@@ -22,6 +23,7 @@ from pathlib import Path
 from meps_dist.core.envs import task_info
 from meps_dist.engine.configure import resolve
 from meps_dist.engine.run import build_learner
+from workers.ray_executor import INLINE_CONTEXT_BYTES
 
 OUT = Path(__file__).resolve().parent / "results" / "network.md"
 CASES = [
@@ -54,7 +56,7 @@ def measure(env_id, algo, overrides, iterations=3):
 
 def main() -> int:
     lines = [
-        "| task | algorithm | N (CMA-ES: population 2N) | rollouts / iteration | mu (float64) | context put, per call | sent / iteration | received / iteration | sent per rollout | received per rollout |",
+        "| task | algorithm | N (CMA-ES: population 2N) | rollouts / iteration | mu (float64) | context, per copy | sent / iteration | received / iteration | sent per rollout | received per rollout |",
         "|---|---|---:|---:|---:|---:|---:|---:|---:|---:|",
     ]
     for env_id, algo, n, overrides in CASES:
@@ -68,8 +70,9 @@ def main() -> int:
         print(lines[-1], flush=True)
     OUT.write_text(
         "Bytes per iteration through the Ray executor (2 workers), from `python experiments/bench_network.py`.\n"
-        "'sent' includes the context put of the iteration's one executor call (its training rollouts and its "
-        "evaluation episode run in the same call).\n\n" + "\n".join(lines) + "\n"
+        "'sent' includes the context of the iteration's one executor call (its training rollouts and its "
+        "evaluation episode run in the same call): one copy with each chunk where the copies come to at most "
+        f"{INLINE_CONTEXT_BYTES // 1024} KiB, else one put.\n\n" + "\n".join(lines) + "\n"
     )
     print(f"wrote {OUT}")
     return 0

@@ -3,7 +3,8 @@ static dealing on tasks whose episodes end unequally (issue 16, item 2).
 
 The run in LOGDIR continues from its latest checkpoint on W Ray workers (its directory is not
 written). For every executor call the driver notes when the call's dealing began (after the
-context's `ray.put`, which the learner's `idle_fraction` counts and this does not) and when each
+context's `ray.put` where it is put, not sent inline, which the learner's `idle_fraction` counts
+and this does not) and when each
 chunk's result arrived; each chunk brings the seconds its worker spent computing (`busy`), and
 its results the episodes' lengths. A call's idle worker time, W x its wall time less the
 workers' busy seconds, then splits into
@@ -58,10 +59,10 @@ def record(executor):
     on_chunk = ray_executor._Call.on_chunk
     t0 = [0.0]
 
-    def timed_evaluate(context, jobs, context_ref):
+    def timed_evaluate(context, jobs, arg):
         t0[0] = time.perf_counter()
         calls.append({"start": 0.0, "chunks": []})
-        out = evaluate(context, jobs, context_ref)
+        out = evaluate(context, jobs, arg)
         calls[-1]["end"] = time.perf_counter() - t0[0]
         return out
 

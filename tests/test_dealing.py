@@ -8,14 +8,14 @@ import itertools
 
 import pytest
 
-from workers.ray_executor import MAX_CHUNK_JOBS, RayExecutor, _Call, _Slot, chunk_sizes
+from workers.ray_executor import MAX_CHUNK_JOBS, RayExecutor, _Call, _ContextArg, _Slot, chunk_sizes
 
 
 class _Method:
     def __init__(self, worker: int, calls: list):
         self.worker, self.calls = worker, calls
 
-    def remote(self, context_ref, chunk, *feed):
+    def remote(self, context, chunk, *feed):
         ref = ("ref", self.worker, len(self.calls))
         self.calls.append((self.worker, list(chunk)))
         return ref
@@ -43,7 +43,7 @@ def simulate(jobs: int, workers: int, speeds=None) -> tuple[list[int], list[int]
 
     def deal():
         before = len(calls)
-        executor._dispatch(call, context_ref=None)
+        executor._dispatch(call, _ContextArg(None))
         for ref, entry in list(executor._pending.items()):
             if ref[2] >= before:  # a chunk dealt just now: it runs after those its worker holds
                 worker = entry.slot.index

@@ -3,6 +3,7 @@ worker count, and faults (a killed worker, a crashed worker, all workers gone, a
 inside a rollout) handled without losing or changing anything."""
 
 import os
+import pickle
 import re
 import signal
 import threading
@@ -18,6 +19,7 @@ from meps_dist.engine.configure import resolve
 from meps_dist.engine.executor import WorkerSpec
 from meps_dist.engine.run import build_learner
 from meps_dist.errors import RolloutError, WorkersLostError
+from workers import ray_executor
 from workers.ray_executor import RayExecutor
 
 from tests.fault_envs import task as fault_task
@@ -61,6 +63,22 @@ def test_ray_gives_the_serial_numbers_at_1_2_and_3_workers(algo, overrides):
         rows = train_rows(learner)
         assert np.array_equal(learner.strategy.mean, serial.strategy.mean), workers
         assert strip_wall_clock(rows) == reference, workers
+
+
+def test_a_context_put_in_the_object_store_gives_the_numbers_of_one_sent_inline(monkeypatch):
+    # a small context travels inline with each chunk, a large one is put once (INLINE_CONTEXT_BYTES)
+    overrides = ["N=5", "b=2"]
+    inline = ray_learner("ars", 2, overrides=overrides, iterations=3)
+    inline_rows = train_rows(inline)
+    size = len(pickle.dumps(inline._context(inline.strategy.rollout_needs()), protocol=pickle.HIGHEST_PROTOCOL))
+    monkeypatch.setattr(ray_executor, "INLINE_CONTEXT_BYTES", size - 1)
+    put = ray_learner("ars", 2, overrides=overrides, iterations=3)
+    put_rows = train_rows(put)
+    assert strip_wall_clock(put_rows) == strip_wall_clock(inline_rows)
+    assert np.array_equal(put.strategy.mean, inline.strategy.mean)
+    # 10 training episodes and the evaluation go out as two chunks: inline, the context is sent twice
+    assert len(ray_executor.chunk_sizes(11, 2)) == 2
+    assert [i["bytes_sent"] - p["bytes_sent"] for i, p in zip(inline_rows, put_rows)] == [size] * 3
 
 
 @pytest.mark.parametrize("baseline, draws, workers", [("none", 1, (2,)), ("iteration_mean", 2, (1, 2))])
@@ -330,6 +348,21 @@ def test_dealing_ab_alternates_the_dealings_on_one_run(tmp_path):
     rows[1]["fed"] = 0  # a feed iteration that took nothing: its pair is left out
     assert script.summarise(rows, "static", "feed", say=lambda *_: None)["pairs"] == 1
     assert sorted((p.name, p.stat().st_mtime_ns) for p in logdir.rglob("*")) == before
+
+
+def test_context_ab_alternates_inline_and_put_on_one_run():
+    """experiments/context_ab.py: iterations put, inline, inline, put of one fresh run, the
+    context inline (sent with each of the two chunks) only on the inline ones; the limit is put back."""
+    script = _script("context_ab")
+    limit = ray_executor.INLINE_CONTEXT_BYTES
+    overrides = ["N=4", "b=4", "max_episode_steps=20", f"noise_table_size={SMALL_TABLE}"]
+    result = script.run("Swimmer-v5", "ars", 2, 4, overrides, say=lambda *_: None)
+    rows = result["rows"]
+    assert [r["way"] for r in rows] == ["put", "inline", "inline", "put"]
+    assert [r["steps"] for r in rows] == [4 * 2 * 20 + 20] * 4
+    # (the jobs' pickles differ by a few bytes from iteration to iteration; a context copy is hundreds)
+    assert min(rows[1]["bytes_sent"], rows[2]["bytes_sent"]) > max(rows[0]["bytes_sent"], rows[3]["bytes_sent"])
+    assert result["summary"]["pairs"] == 2 and ray_executor.INLINE_CONTEXT_BYTES == limit
 
 
 def test_idle_breakdown_records_every_call_and_puts_the_executor_back(tmp_path):

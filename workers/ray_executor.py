@@ -1,7 +1,9 @@
 """The Ray executor: rollout jobs on Ray actors, one CPU each, anywhere in a cluster.
 
-Per iteration the context (mu and the frozen normaliser) goes into the object store once; jobs go
-out in chunks whose sizes are planned per call (`chunk_sizes`: the fewest whole rounds of one chunk
+Per iteration the context (mu and the frozen normaliser) travels with each chunk where the copies
+come to at most INLINE_CONTEXT_BYTES (a small policy on a few workers), else it goes into the
+object store once and the chunks carry its reference; jobs go out in chunks whose sizes are
+planned per call (`chunk_sizes`: the fewest whole rounds of one chunk
 per worker with chunks of at most MAX_CHUNK_JOBS, split evenly), each to a worker with nothing to
 do, so a call of J jobs on W workers is dealt as J/W jobs per worker (to within a chunk where the
 workers differ in speed). Before, a worker with nothing to do took min(MAX_CHUNK_JOBS, its share of
@@ -94,6 +96,12 @@ ALIVE_TIMEOUT_S = 10.0
 # their slots free (the rest is dealt as one first chunk per worker)
 FEED_SHARE = 0.2
 DEALINGS = ("static", "feed")
+# A call's context goes inline with each of its chunks (and the scorer's) while the copies come
+# to at most this many bytes, and into the object store once otherwise: a put and its reference
+# cost about 4 ms more per call than the same context inline (2 workers on this 2-core machine,
+# 2026-12-21), a tenth of an InvertedPendulum iteration from scratch, while a large policy or
+# many workers would send many copies (Ray itself puts any argument over 100 KiB)
+INLINE_CONTEXT_BYTES = 64 * 1024
 SCORE_ON = ("scorer", "workers")
 
 
@@ -107,6 +115,15 @@ def chunk_sizes(jobs: int, workers: int) -> list[int]:
     chunks = max(1, min(chunks, jobs))
     small, extra = divmod(jobs, chunks)
     return [small] * (chunks - extra) + [small + 1] * extra
+
+
+@dataclass(frozen=True)
+class _ContextArg:
+    """A call's context as its remote calls take it: the context itself (`per_send`: the bytes
+    each call carries) or its object-store reference (`per_send` 0: put once, counted once)."""
+
+    value: Any
+    per_send: int = 0
 
 
 def is_mean_policy(job: RolloutJob) -> bool:
@@ -317,16 +334,25 @@ class RayExecutor(Executor):
     # --- the executor interface ---------------------------------------------------------------
     def evaluate(self, context: RolloutContext, jobs: Sequence[RolloutJob]) -> list[RolloutResult]:
         scoring = self._scoring_jobs(jobs)
-        context_ref = ray.put(context)
-        self.bytes_sent += len(pickle.dumps(context, protocol=pickle.HIGHEST_PROTOCOL))
+        arg = self._context_arg(context, len(chunk_sizes(len(jobs) - len(scoring), self.workers)) + bool(scoring))
         scorer = self._scorer_handle() if scoring else None
         if scorer is None:
-            return self._evaluate_on_workers(context, jobs, context_ref)
-        scored = scorer.run.remote(context_ref, scoring)
+            return self._evaluate_on_workers(context, jobs, arg)
+        scored = scorer.run.remote(arg.value, scoring)
+        self.bytes_sent += arg.per_send
         ids = {job.job_id for job in scoring}
-        by_id = {r.job_id: r for r in self._evaluate_on_workers(context, [j for j in jobs if j.job_id not in ids], context_ref)}
-        by_id.update((r.job_id, r) for r in self._scorer_results(scorer, scored, context, scoring, context_ref))
+        by_id = {r.job_id: r for r in self._evaluate_on_workers(context, [j for j in jobs if j.job_id not in ids], arg)}
+        by_id.update((r.job_id, r) for r in self._scorer_results(scorer, scored, context, scoring, arg))
         return [by_id[job.job_id] for job in jobs]
+
+    def _context_arg(self, context: RolloutContext, sends: int) -> _ContextArg:
+        """The context inline, where `sends` copies of it come to at most INLINE_CONTEXT_BYTES,
+        else put once (module docstring)."""
+        size = len(pickle.dumps(context, protocol=pickle.HIGHEST_PROTOCOL))
+        if size * max(1, sends) <= INLINE_CONTEXT_BYTES:
+            return _ContextArg(context, size)
+        self.bytes_sent += size
+        return _ContextArg(ray.put(context))
 
     # --- the scorer -----------------------------------------------------------------------
     def _scoring_jobs(self, jobs: Sequence[RolloutJob]) -> list[RolloutJob]:
@@ -354,7 +380,7 @@ class RayExecutor(Executor):
             self._scorer_info = self._scorer.info.remote()  # (its name, for messages)
         return self._scorer
 
-    def _scorer_results(self, scorer, scored, context: RolloutContext, jobs: list, context_ref) -> list[RolloutResult]:
+    def _scorer_results(self, scorer, scored, context: RolloutContext, jobs: list, arg: _ContextArg) -> list[RolloutResult]:
         """The scorer's results for `jobs`; if it is lost, the jobs run on the workers instead."""
         while True:
             try:
@@ -384,7 +410,7 @@ class RayExecutor(Executor):
                      f"after {MAX_FAILED_STARTS} scorers lost in a row, the workers run them from now on")
             self.log(f"meps-dist: {name} lost ({reason}); its {len(jobs)} evaluation episode(s) run again on "
                      f"the workers, and {later}")
-            return self._evaluate_on_workers(context, jobs, context_ref)
+            return self._evaluate_on_workers(context, jobs, arg)
         self._scorer_losses = 0
         self.bytes_received += size
         if isinstance(out, JobFailure):
@@ -392,7 +418,7 @@ class RayExecutor(Executor):
         self.jobs_scored += len(jobs)
         return out
 
-    def _evaluate_on_workers(self, context: RolloutContext, jobs: Sequence[RolloutJob], context_ref) -> list[RolloutResult]:
+    def _evaluate_on_workers(self, context: RolloutContext, jobs: Sequence[RolloutJob], arg: _ContextArg) -> list[RolloutResult]:
         self._call += 1
         call = _Call(self, context, jobs)
         if self.dealing == "feed" and self._feed is not None:  # (experiments/dealing_ab.py switches dealing per call)
@@ -400,7 +426,7 @@ class RayExecutor(Executor):
         last_answer = time.monotonic()
         while len(call.results) < len(jobs):
             call.raise_failure()
-            self._dispatch(call, context_ref)
+            self._dispatch(call, arg)
             if self._collect(timeout_s=1.0, on_chunk=call.on_chunk):
                 last_answer = time.monotonic()
             elif time.monotonic() - last_answer > self.worker_timeout_s:
@@ -462,21 +488,22 @@ class RayExecutor(Executor):
         call.feed_collects = any(job.collect_obs_stats for job in rest)
         self.jobs_fed += len(rest)
 
-    def _feed_run(self, call: "_Call", slot: _Slot, chunk: list, context_ref) -> None:
+    def _feed_run(self, call: "_Call", slot: _Slot, chunk: list, arg: _ContextArg) -> None:
         """A chunk on `slot` that takes more jobs from the feed as its slots free."""
         self._tokens += 1
         feed = (self._feed, self._call, self._tokens, call.lanes, call.feed_collects)
-        self._pending[slot.handle.run.remote(context_ref, chunk, feed)] = _Chunk(slot, slot.handle, chunk, self._call, self._tokens)
+        self._pending[slot.handle.run.remote(arg.value, chunk, feed)] = _Chunk(slot, slot.handle, chunk, self._call, self._tokens)
+        self.bytes_sent += arg.per_send
         self._flight[id(slot.handle)] = self._flight.get(id(slot.handle), 0) + 1
 
-    def _dispatch_feed(self, call: "_Call", context_ref) -> None:
+    def _dispatch_feed(self, call: "_Call", arg: _ContextArg) -> None:
         """The call's queue is dealt; while the feed may hold jobs, an idle worker (a replacement,
         one that started late) takes from it. Once a chunk came back having found the feed
         empty, a job that is neither done nor running (its feed gone) is dealt directly."""
         if call.feeding():
             for slot in self._slots:
                 if slot.ready and self._in_flight(slot) == 0:
-                    self._feed_run(call, slot, [], context_ref)
+                    self._feed_run(call, slot, [], arg)
         elif len(call.results) < len(call.jobs) and not any(
             isinstance(e, _Chunk) and e.call == self._call for e in self._pending.values()
         ):
@@ -486,10 +513,10 @@ class RayExecutor(Executor):
             call.queue.extend(missing)
             call.fed = 0
 
-    def _dispatch(self, call: "_Call", context_ref) -> None:
+    def _dispatch(self, call: "_Call", arg: _ContextArg) -> None:
         """Give each ready worker its chunk(s) of the call's waiting jobs (see the module docstring)."""
         if not call.waiting() and call.fed:
-            self._dispatch_feed(call, context_ref)
+            self._dispatch_feed(call, arg)
         if not call.waiting():  # (the common case once a call's jobs are dealt: nothing to look at)
             return
         ready_slots = [s for s in self._slots if s.ready]
@@ -507,9 +534,10 @@ class RayExecutor(Executor):
                 chunk = call.next_chunk()
                 self.bytes_sent += len(pickle.dumps(chunk, protocol=pickle.HIGHEST_PROTOCOL))
                 if call.feeding() and not alone:
-                    self._feed_run(call, slot, chunk, context_ref)
+                    self._feed_run(call, slot, chunk, arg)
                     continue
-                self._pending[slot.handle.run.remote(context_ref, chunk)] = _Chunk(slot, slot.handle, chunk, self._call)
+                self._pending[slot.handle.run.remote(arg.value, chunk)] = _Chunk(slot, slot.handle, chunk, self._call)
+                self.bytes_sent += arg.per_send
                 self._flight[id(slot.handle)] = self._flight.get(id(slot.handle), 0) + 1
 
     def _reclaim(self, token: int) -> list:
