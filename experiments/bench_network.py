@@ -4,7 +4,8 @@ through the Ray executor, against mu's own size.
 Counted: the context (the pickled RolloutContext: mu and the normaliser), once per iteration
 where it is put in the object store and once per chunk where it travels inline with the chunks
 (workers/ray_executor.py, INLINE_CONTEXT_BYTES), the pickled job chunks sent and the pickled
-results received, for the training rollouts and the evaluation episode. Ray's own framing (task specs, object references) is not counted. Episodes
+results received, for the training rollouts and the evaluation episode. Ray's own framing (task
+specs, object references) is not counted. Episodes
 are cut to 10 steps (`max_episode_steps=10`): the messages do not depend on episode length, and
 the table then takes a minute instead of hours.
 

@@ -3,12 +3,13 @@ iteration by iteration in one training run (workers/ray_executor.py, INLINE_CONT
 
 A fresh run of TASK (the paper preset where there is one, else the defaults, as `meps-dist bench`
 starts it) goes on W Ray workers for a few untimed iterations, then its iterations alternate
-between the two ways (A B B A ...: each pair of neighbours holds one of each, neither always
-first), so both see the same host and nearly the same episodes; how the context travels never
-changes a number. Per pair, the inline iteration's wall time per environment step over the put
+between the two ways (put, inline, inline, put, ...: each pair of neighbours holds one of each,
+neither always first; `--first inline` swaps them), so both see the same host and nearly the same
+episodes; how the context travels never changes a number, so a second round with the ways swapped
+gives each iteration the other way (a fresh run replays the same iterations). Per pair, the inline iteration's wall time per environment step over the put
 one's (neighbours' episodes differ, the more so while a run learns fast); the summary gives their
-median and quartiles, how many pairs inline won, each way's steps over its total wall time and
-its median idle share.
+median and quartiles, how many pairs inline won, each way's steps over its total wall time (so
+its long iterations weigh the most) and its median idle share.
 
     python experiments/context_ab.py InvertedPendulum-v5 --iterations 400 -o results.json
 """
@@ -17,17 +18,22 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import statistics
 import sys
 import time
 
 import workers.ray_executor as ray_executor
+from meps_dist.core.machine import cpu_info
 from meps_dist_cli.bench import _learner
 
 WAYS = ("put", "inline")
 
 
-def run(task: str, algo: str, workers: int, iterations: int, overrides: list[str], say=print) -> dict:
+def run(task: str, algo: str, workers: int, iterations: int, overrides: list[str], say=print, first: str = "put") -> dict:
+    if iterations < 2 or iterations % 2:
+        raise ValueError(f"--iterations {iterations}: give an even number of at least 2 (whole pairs)")
+    a, b = first, next(way for way in WAYS if way != first)
     learner = _learner(task, algo, workers, iterations + 5, overrides, None, say)
     inline_bytes = ray_executor.INLINE_CONTEXT_BYTES
     rows = []
@@ -35,7 +41,7 @@ def run(task: str, algo: str, workers: int, iterations: int, overrides: list[str
         for _ in range(5):  # untimed: workers warm, the first short episodes past
             before = learner.step()["timesteps"]
         for i in range(iterations):
-            way = ("put", "inline", "inline", "put")[i % 4]
+            way = (a, b, b, a)[i % 4]
             ray_executor.INLINE_CONTEXT_BYTES = 0 if way == "put" else inline_bytes
             row = learner.step()
             rows.append({"way": way, "iteration_s": row["iteration_s"], "idle": row["idle_fraction"],
@@ -44,8 +50,9 @@ def run(task: str, algo: str, workers: int, iterations: int, overrides: list[str
     finally:
         ray_executor.INLINE_CONTEXT_BYTES = inline_bytes
         learner.executor.close()
-    return {"task": task, "algo": algo, "workers": workers, "overrides": overrides, "summary": summarise(rows, say),
-            "rows": rows, "date": time.strftime("%Y-%m-%d %H:%M:%S")}
+    return {"task": task, "algo": algo, "workers": workers, "overrides": overrides, "first": first,
+            "summary": summarise(rows, say), "rows": rows, "date": time.strftime("%Y-%m-%d %H:%M:%S"),
+            "machine": {"cpu": cpu_info().get("model"), "cores": os.cpu_count()}}
 
 
 def summarise(rows: list[dict], say=print) -> dict:
@@ -53,7 +60,7 @@ def summarise(rows: list[dict], say=print) -> dict:
     for a, b in zip(rows[0::2], rows[1::2]):
         put, inline = (a, b) if a["way"] == "put" else (b, a)
         ratios.append((inline["iteration_s"] / inline["steps"]) / (put["iteration_s"] / put["steps"]))
-    q = statistics.quantiles(ratios, n=4) if len(ratios) > 1 else [ratios[0]] * 3
+    q = statistics.quantiles(ratios, n=4) if len(ratios) > 1 else ratios * 3
     out = {
         "pairs": len(ratios), "inline_won": sum(r < 1 for r in ratios),
         "pair_ratio_median": statistics.median(ratios), "pair_ratio_quartiles": [q[0], q[2]],
@@ -76,10 +83,13 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--algo", default="meps")
     parser.add_argument("--workers", type=int, default=2)
     parser.add_argument("--iterations", type=int, default=200, help="timed iterations (an even number: whole pairs)")
+    parser.add_argument("--first", choices=WAYS, default="put", help="the way of the first timed iteration")
     parser.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE")
     parser.add_argument("-o", "--output", help="write the rows and the summary here (JSON)")
     args = parser.parse_args(argv)
-    result = run(args.task, args.algo, args.workers, args.iterations, args.overrides)
+    if args.iterations < 2 or args.iterations % 2:
+        parser.error(f"--iterations {args.iterations}: give an even number of at least 2 (whole pairs)")
+    result = run(args.task, args.algo, args.workers, args.iterations, args.overrides, first=args.first)
     if args.output:
         with open(args.output, "w") as f:
             json.dump(result, f, indent=1)

@@ -2,9 +2,7 @@
 static dealing on tasks whose episodes end unequally (issue 16, item 2).
 
 The run in LOGDIR continues from its latest checkpoint on W Ray workers (its directory is not
-written). For every executor call the driver notes when the call's dealing began (after the
-context's `ray.put` where it is put, not sent inline, which the learner's `idle_fraction` counts
-and this does not) and when each
+written). For every executor call the driver notes when the call's dealing began and when each
 chunk's result arrived; each chunk brings the seconds its worker spent computing (`busy`), and
 its results the episodes' lengths. A call's idle worker time, W x its wall time less the
 workers' busy seconds, then splits into

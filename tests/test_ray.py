@@ -65,20 +65,25 @@ def test_ray_gives_the_serial_numbers_at_1_2_and_3_workers(algo, overrides):
         assert strip_wall_clock(rows) == reference, workers
 
 
-def test_a_context_put_in_the_object_store_gives_the_numbers_of_one_sent_inline(monkeypatch):
+@pytest.mark.parametrize("settings", [[], ["dealing=feed"], ["score_on=scorer"]])
+def test_a_context_put_in_the_object_store_gives_the_numbers_of_one_sent_inline(monkeypatch, settings):
     # a small context travels inline with each chunk, a large one is put once (INLINE_CONTEXT_BYTES)
-    overrides = ["N=5", "b=2"]
+    overrides = ["N=5", "b=2", *settings]
+    puts = []
+    put = ray_executor.ray.put
+    monkeypatch.setattr(ray_executor.ray, "put", lambda value, **kw: puts.append(type(value).__name__) or put(value, **kw))
     inline = ray_learner("ars", 2, overrides=overrides, iterations=3)
     inline_rows = train_rows(inline)
+    assert "RolloutContext" not in puts
     size = len(pickle.dumps(inline._context(inline.strategy.rollout_needs()), protocol=pickle.HIGHEST_PROTOCOL))
     monkeypatch.setattr(ray_executor, "INLINE_CONTEXT_BYTES", size - 1)
-    put = ray_learner("ars", 2, overrides=overrides, iterations=3)
-    put_rows = train_rows(put)
-    assert strip_wall_clock(put_rows) == strip_wall_clock(inline_rows)
-    assert np.array_equal(put.strategy.mean, inline.strategy.mean)
-    # 10 training episodes and the evaluation go out as two chunks: inline, the context is sent twice
-    assert len(ray_executor.chunk_sizes(11, 2)) == 2
-    assert [i["bytes_sent"] - p["bytes_sent"] for i, p in zip(inline_rows, put_rows)] == [size] * 3
+    large = ray_learner("ars", 2, overrides=overrides, iterations=3)
+    large_rows = train_rows(large)
+    assert puts.count("RolloutContext") == 3  # one an iteration
+    assert strip_wall_clock(large_rows) == strip_wall_clock(inline_rows)
+    assert np.array_equal(large.strategy.mean, inline.strategy.mean)
+    if not settings:  # 10 training episodes and the evaluation go out as two chunks: inline, two copies
+        assert [i["bytes_sent"] - p["bytes_sent"] for i, p in zip(inline_rows, large_rows)] == [size] * 3
 
 
 @pytest.mark.parametrize("baseline, draws, workers", [("none", 1, (2,)), ("iteration_mean", 2, (1, 2))])
@@ -363,6 +368,8 @@ def test_context_ab_alternates_inline_and_put_on_one_run():
     # (the jobs' pickles differ by a few bytes from iteration to iteration; a context copy is hundreds)
     assert min(rows[1]["bytes_sent"], rows[2]["bytes_sent"]) > max(rows[0]["bytes_sent"], rows[3]["bytes_sent"])
     assert result["summary"]["pairs"] == 2 and ray_executor.INLINE_CONTEXT_BYTES == limit
+    with pytest.raises(ValueError, match="even number"):  # (before any run starts)
+        script.run("Swimmer-v5", "ars", 2, 3, overrides, say=lambda *_: None)
 
 
 def test_idle_breakdown_records_every_call_and_puts_the_executor_back(tmp_path):

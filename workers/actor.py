@@ -25,7 +25,8 @@ FEED_TIMEOUT_S = 60.0
 
 
 class RolloutWorker:
-    """Evaluates chunks of jobs against the context the learner put in the object store."""
+    """Evaluates chunks of jobs against their call's context (sent with each chunk, or put in the
+    object store once: workers/ray_executor.py)."""
 
     def __init__(self, spec, worker_index: int, scorer: bool = False):
         self.spec = spec

@@ -1,8 +1,8 @@
 """The Ray executor: rollout jobs on Ray actors, one CPU each, anywhere in a cluster.
 
 Per iteration the context (mu and the frozen normaliser) travels with each chunk where the copies
-come to at most INLINE_CONTEXT_BYTES (a small policy on a few workers), else it goes into the
-object store once and the chunks carry its reference; jobs go out in chunks whose sizes are
+its first dealing needs come to at most INLINE_CONTEXT_BYTES (a small policy on a few workers),
+else it goes into the object store once and the chunks carry its reference; jobs go out in chunks whose sizes are
 planned per call (`chunk_sizes`: the fewest whole rounds of one chunk
 per worker with chunks of at most MAX_CHUNK_JOBS, split evenly), each to a worker with nothing to
 do, so a call of J jobs on W workers is dealt as J/W jobs per worker (to within a chunk where the
@@ -96,11 +96,14 @@ ALIVE_TIMEOUT_S = 10.0
 # their slots free (the rest is dealt as one first chunk per worker)
 FEED_SHARE = 0.2
 DEALINGS = ("static", "feed")
-# A call's context goes inline with each of its chunks (and the scorer's) while the copies come
-# to at most this many bytes, and into the object store once otherwise: a put and its reference
-# cost about 4 ms more per call than the same context inline (2 workers on this 2-core machine,
-# 2026-12-21), a tenth of an InvertedPendulum iteration from scratch, while a large policy or
-# many workers would send many copies (Ray itself puts any argument over 100 KiB)
+# A call's context goes inline with each of its chunks (and the scorer's) while the copies of its
+# first dealing come to at most this many bytes, and into the object store once otherwise: a put
+# and its reference cost about 4 ms more per call than the same context inline (2 workers,
+# experiments/results/bench/issue16/inline-context/), a tenth of an InvertedPendulum iteration
+# from scratch. The limit itself is a judgement, not a measurement: past it, copies of a large
+# policy or to many workers would cost the driver's network more than a put (Ray itself puts any
+# argument over 100 KiB). On 2 workers the Humanoids' contexts (53 KB) are put, Ant's (8.8 KB)
+# past 384 jobs a call (8 chunks), and from 8 workers on Ant's always.
 INLINE_CONTEXT_BYTES = 64 * 1024
 SCORE_ON = ("scorer", "workers")
 
@@ -334,7 +337,10 @@ class RayExecutor(Executor):
     # --- the executor interface ---------------------------------------------------------------
     def evaluate(self, context: RolloutContext, jobs: Sequence[RolloutJob]) -> list[RolloutResult]:
         scoring = self._scoring_jobs(jobs)
-        arg = self._context_arg(context, len(chunk_sizes(len(jobs) - len(scoring), self.workers)) + bool(scoring))
+        # the copies inline would take: the first dealing's chunks (the feed's first chunks are fewer,
+        # a worker lost adds some) and the scorer's call
+        sends = len(chunk_sizes(len(jobs) - len(scoring), self.workers)) + bool(scoring)
+        arg = self._context_arg(context, sends)
         scorer = self._scorer_handle() if scoring else None
         if scorer is None:
             return self._evaluate_on_workers(context, jobs, arg)
@@ -347,9 +353,9 @@ class RayExecutor(Executor):
 
     def _context_arg(self, context: RolloutContext, sends: int) -> _ContextArg:
         """The context inline, where `sends` copies of it come to at most INLINE_CONTEXT_BYTES,
-        else put once (module docstring)."""
+        else put once (see INLINE_CONTEXT_BYTES)."""
         size = len(pickle.dumps(context, protocol=pickle.HIGHEST_PROTOCOL))
-        if size * max(1, sends) <= INLINE_CONTEXT_BYTES:
+        if size * sends <= INLINE_CONTEXT_BYTES:
             return _ContextArg(context, size)
         self.bytes_sent += size
         return _ContextArg(ray.put(context))

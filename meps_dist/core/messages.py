@@ -57,7 +57,7 @@ class RolloutJob:
 
 @dataclass(frozen=True)
 class RolloutContext:
-    """What every job of one executor call shares: sent once per call, not per job."""
+    """What every job of one executor call shares: sent per chunk or put once per call, not per job."""
 
     iteration: int
     mu: np.ndarray  # (obs_dim, act_dim), float64
