@@ -1,8 +1,8 @@
 """Two hosts on one machine: network namespaces joined by a veth pair, each with its own address.
 A Ray head runs in host A, a worker node in host B, both with token authentication on (README,
 On a Ray cluster); training uses actors on both; then host B's Ray processes are killed mid-run,
-and the run must finish on A's workers with the mu of an undisturbed run. Namespaces and
-processes are removed afterwards, also on failure."""
+and the run must go on on A's workers, until it is stopped, with the mu of an undisturbed run.
+Namespaces and processes are removed afterwards, also on failure."""
 
 import os
 import signal
@@ -24,7 +24,6 @@ pytestmark = [
 
 SUBNET = "10.213.{}.{}"
 OVERRIDES = ["N=4", "b=2", "M=1"]
-ITERATIONS = 6
 
 
 def sh(*args):
@@ -92,8 +91,11 @@ class Cluster:
         wait_for(lambda: (self.logdir / "metrics.jsonl").exists() and len(read_metrics(self.logdir)) >= rows,
                  300, f"{rows} iterations", 0.2)
 
-    def finish(self):
-        assert self.driver.wait(timeout=600) == 0, self.driver_log.read_text()[-4000:]
+    def stop(self):
+        """SIGTERM the driver, which stops after the current iteration and saves policy_last.npz;
+        its output."""
+        os.killpg(self.driver.pid, signal.SIGTERM)
+        assert self.driver.wait(timeout=300) == 143, self.driver_log.read_text()[-4000:]
         return self.driver_log.read_text()
 
     def close(self):
@@ -105,15 +107,27 @@ class Cluster:
             else:
                 stop_ray(proc)
 
-    def same_mu_as_serial(self, iterations):
-        reference = make_learner("meps", "Swimmer-v5", OVERRIDES, iterations=iterations)
+    def rows_with_the_serial_mu(self, ceiling):
+        """The run's metrics rows, checked: iterations 1, 2, ... short of `ceiling`, and its last
+        mu the serial executor's after as many iterations."""
+        rows = read_metrics(self.logdir)
+        assert [r["iteration"] for r in rows] == list(range(1, len(rows) + 1)) and len(rows) < ceiling
+        reference = make_learner("meps", "Swimmer-v5", OVERRIDES, iterations=len(rows))
         train_rows(reference)
-        return np.array_equal(np.load(self.logdir / "policy_final.npz")["mu"], reference.strategy.mean)
+        assert np.array_equal(np.load(self.logdir / "policy_last.npz")["mu"], reference.strategy.mean)
+        return rows
+
+
+LOSS_ITERATIONS = 1000  # a ceiling: the run is stopped (SIGTERM) once it has gone on 2 iterations past host B's loss
 
 
 def test_training_survives_losing_a_worker_host(two_hosts, tmp_path):
     hosts, addresses = two_hosts
     cluster = Cluster(hosts, addresses, tmp_path)
+
+    def lost():
+        return [line for line in cluster.driver_log.read_text().splitlines() if " lost (" in line]
+
     try:
         cluster.node("a")
         worker_node = cluster.node("b")
@@ -124,20 +138,21 @@ def test_training_survives_losing_a_worker_host(two_hosts, tmp_path):
             return status.returncode == 0 and status.stdout.count("node_") >= 2 and "4.0 CPU" in status.stdout
 
         wait_for(two_nodes, 120, "a two-node cluster")
-        cluster.train(ITERATIONS, extra=["score_on=scorer"])  # (which must stay beside the driver, on host A)
+        cluster.train(LOSS_ITERATIONS, extra=["score_on=scorer"])  # (which must stay beside the driver, on host A)
         cluster.wait_for_rows(2)
         stop_ray(worker_node, grace_s=0)  # SIGKILL host B's whole Ray process group mid-run
-        assert len(read_metrics(cluster.logdir)) < ITERATIONS, "the run ended before host B was killed"
-        out = cluster.finish()
+        # NOTE: a fixed iteration count raced here: iterations of 0.7 s could all be done before
+        # the run's next call to host B's workers, and then nothing was lost
+        wait_for(lambda: len(lost()) >= 2, 300, "both of host B's workers reported lost", 0.5)
+        cluster.wait_for_rows(len(read_metrics(cluster.logdir)) + 2)  # and the run goes on without them
+        out = cluster.stop()
     finally:
         cluster.close()
 
     assert f"{addresses['a']}, pid" in out and f"{addresses['b']}, pid" in out, out[:2000]
-    lost = [line for line in out.splitlines() if " lost (" in line]
-    assert len(lost) >= 2 and all(addresses["b"] in line for line in lost), out[-3000:]
-    assert not any(line.startswith("meps-dist: scorer (") for line in lost), out[-3000:]  # it lives beside the driver
-    assert [r["iteration"] for r in read_metrics(cluster.logdir)] == list(range(1, ITERATIONS + 1))
-    assert cluster.same_mu_as_serial(ITERATIONS)
+    assert all(addresses["b"] in line for line in lost()), out[-3000:]
+    assert not any(line.startswith("meps-dist: scorer (") for line in lost()), out[-3000:]  # it lives beside the driver
+    cluster.rows_with_the_serial_mu(LOSS_ITERATIONS)
 
 
 JOIN_ITERATIONS = 1000  # a ceiling: the run is stopped (SIGTERM) a few iterations after host B's workers start
@@ -161,16 +176,10 @@ def test_a_worker_host_that_joins_mid_run_is_used_and_the_numbers_stay(two_hosts
         cluster.node("b")
         wait_for(joined, 300, "host B's two workers", 0.5)
         cluster.wait_for_rows(len(read_metrics(cluster.logdir)) + 3)
-        os.killpg(cluster.driver.pid, signal.SIGTERM)  # stops after the current iteration, saving policy_last.npz
-        assert cluster.driver.wait(timeout=300) == 143, cluster.driver_log.read_text()[-4000:]
-        out = cluster.driver_log.read_text().splitlines()
+        out = cluster.stop().splitlines()
     finally:
         cluster.close()
 
     assert any("more than the cluster's 2 CPUs; using 2 workers now, the other 2 when nodes" in line for line in out), out
     assert "4 workers now" in joined()[-1]
-    rows = read_metrics(cluster.logdir)
-    assert [r["iteration"] for r in rows] == list(range(1, len(rows) + 1)) and len(rows) < JOIN_ITERATIONS
-    reference = make_learner("meps", "Swimmer-v5", OVERRIDES, iterations=len(rows))
-    train_rows(reference)
-    assert np.array_equal(np.load(cluster.logdir / "policy_last.npz")["mu"], reference.strategy.mean)
+    cluster.rows_with_the_serial_mu(JOIN_ITERATIONS)
