@@ -2,8 +2,8 @@
 
 Per iteration the context (mu and the frozen normaliser) travels with each chunk where the copies
 its first dealing needs come to at most INLINE_CONTEXT_BYTES (a small policy on a few workers),
-else it goes into the object store once and the chunks carry its reference; jobs go out in chunks whose sizes are
-planned per call (`chunk_sizes`: the fewest whole rounds of one chunk
+else it goes into the object store once and the chunks carry its reference; jobs go out in
+chunks whose sizes are planned per call (`chunk_sizes`: the fewest whole rounds of one chunk
 per worker with chunks of at most MAX_CHUNK_JOBS, split evenly), each to a worker with nothing to
 do, so a call of J jobs on W workers is dealt as J/W jobs per worker (to within a chunk where the
 workers differ in speed). Before, a worker with nothing to do took min(MAX_CHUNK_JOBS, its share of
@@ -344,8 +344,7 @@ class RayExecutor(Executor):
         scorer = self._scorer_handle() if scoring else None
         if scorer is None:
             return self._evaluate_on_workers(context, jobs, arg)
-        scored = scorer.run.remote(arg.value, scoring)
-        self.bytes_sent += arg.per_send
+        scored = self._run(scorer, arg, scoring)
         ids = {job.job_id for job in scoring}
         by_id = {r.job_id: r for r in self._evaluate_on_workers(context, [j for j in jobs if j.job_id not in ids], arg)}
         by_id.update((r.job_id, r) for r in self._scorer_results(scorer, scored, context, scoring, arg))
@@ -359,6 +358,11 @@ class RayExecutor(Executor):
             return _ContextArg(context, size)
         self.bytes_sent += size
         return _ContextArg(ray.put(context))
+
+    def _run(self, handle, arg: _ContextArg, *args):
+        """`handle.run` with the call's context, counting the copy it carries where it is inline."""
+        self.bytes_sent += arg.per_send
+        return handle.run.remote(arg.value, *args)
 
     # --- the scorer -----------------------------------------------------------------------
     def _scoring_jobs(self, jobs: Sequence[RolloutJob]) -> list[RolloutJob]:
@@ -498,8 +502,7 @@ class RayExecutor(Executor):
         """A chunk on `slot` that takes more jobs from the feed as its slots free."""
         self._tokens += 1
         feed = (self._feed, self._call, self._tokens, call.lanes, call.feed_collects)
-        self._pending[slot.handle.run.remote(arg.value, chunk, feed)] = _Chunk(slot, slot.handle, chunk, self._call, self._tokens)
-        self.bytes_sent += arg.per_send
+        self._pending[self._run(slot.handle, arg, chunk, feed)] = _Chunk(slot, slot.handle, chunk, self._call, self._tokens)
         self._flight[id(slot.handle)] = self._flight.get(id(slot.handle), 0) + 1
 
     def _dispatch_feed(self, call: "_Call", arg: _ContextArg) -> None:
@@ -542,8 +545,7 @@ class RayExecutor(Executor):
                 if call.feeding() and not alone:
                     self._feed_run(call, slot, chunk, arg)
                     continue
-                self._pending[slot.handle.run.remote(arg.value, chunk)] = _Chunk(slot, slot.handle, chunk, self._call)
-                self.bytes_sent += arg.per_send
+                self._pending[self._run(slot.handle, arg, chunk)] = _Chunk(slot, slot.handle, chunk, self._call)
                 self._flight[id(slot.handle)] = self._flight.get(id(slot.handle), 0) + 1
 
     def _reclaim(self, token: int) -> list:
