@@ -5,9 +5,10 @@ A fresh run of TASK (the paper preset where there is one, else the defaults, as 
 starts it) goes on W Ray workers for a few untimed iterations, then its iterations alternate
 between the two ways (put, inline, inline, put, ...: each pair of neighbours holds one of each,
 neither always first; `--first inline` swaps them), so both see the same host and nearly the same
-episodes; how the context travels never changes a number, so a second round with the ways swapped
-gives each iteration the other way (a fresh run replays the same iterations). Per pair, the inline iteration's wall time per environment step over the put
-one's (neighbours' episodes differ, the more so while a run learns fast); the summary gives their
+episodes; how the context travels never changes a number, so a second round with the ways
+swapped gives each iteration the other way (a fresh run replays the same iterations). Per pair,
+the inline iteration's wall time per environment step over the put one's (neighbours' episodes
+differ, the more so while a run learns fast); the summary gives their
 median and quartiles, how many pairs inline won, each way's steps over its total wall time (so
 its long iterations weigh the most) and its median idle share.
 
@@ -30,9 +31,16 @@ from meps_dist_cli.bench import _learner
 WAYS = ("put", "inline")
 
 
-def run(task: str, algo: str, workers: int, iterations: int, overrides: list[str], say=print, first: str = "put") -> dict:
+def iterations_problem(iterations: int) -> str | None:
+    """What is wrong with a count of timed iterations, if anything: they must make whole pairs."""
     if iterations < 2 or iterations % 2:
-        raise ValueError(f"--iterations {iterations}: give an even number of at least 2 (whole pairs)")
+        return f"--iterations {iterations}: give an even number of at least 2 (whole pairs)"
+    return None
+
+
+def run(task: str, algo: str, workers: int, iterations: int, overrides: list[str], say=print, first: str = "put") -> dict:
+    if problem := iterations_problem(iterations):
+        raise ValueError(problem)
     a, b = first, next(way for way in WAYS if way != first)
     learner = _learner(task, algo, workers, iterations + 5, overrides, None, say)
     inline_bytes = ray_executor.INLINE_CONTEXT_BYTES
@@ -87,8 +95,8 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE")
     parser.add_argument("-o", "--output", help="write the rows and the summary here (JSON)")
     args = parser.parse_args(argv)
-    if args.iterations < 2 or args.iterations % 2:
-        parser.error(f"--iterations {args.iterations}: give an even number of at least 2 (whole pairs)")
+    if problem := iterations_problem(args.iterations):
+        parser.error(problem)
     result = run(args.task, args.algo, args.workers, args.iterations, args.overrides, first=args.first)
     if args.output:
         with open(args.output, "w") as f:
