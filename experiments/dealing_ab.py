@@ -27,6 +27,7 @@ from pathlib import Path
 
 from meps_dist.engine.checkpoint import restore
 from meps_dist.engine.run import build_learner, resume
+from workers.ray_executor import DEALINGS
 
 
 def order(iterations: int, a: str, b: str) -> list[str]:
@@ -44,14 +45,15 @@ def run(logdir: str, workers: int, iterations: int, a: str, b: str, say=print) -
         before = learner.step()["timesteps"]  # untimed: workers warm, the feed started
         for i, dealing in enumerate(order(iterations, a, b)):
             executor.dealing = dealing
-            fed = executor.jobs_fed
+            fed, given, given_bytes = executor.jobs_fed, executor.jobs_given, executor.bytes_given
             row = learner.step()
             rows.append({"dealing": dealing, "steps": row["timesteps"] - before, "wall_s": row["iteration_s"],
                          "steps_per_s": row["steps_per_s"], "idle": row["idle_fraction"], "fed": executor.jobs_fed - fed,
+                         "given": executor.jobs_given - given, "given_bytes": executor.bytes_given - given_bytes,
                          "train_episode_length": row["train_episode_length"]})
             before = row["timesteps"]
             say(f"{i:3d} {dealing:>6} {row['steps_per_s']:9,.0f} steps/s  idle {row['idle_fraction']:6.1%}  "
-                f"fed {rows[-1]['fed']}")
+                f"fed {rows[-1]['fed']}  given {rows[-1]['given']}")
     return {"logdir": str(logdir), "task": session.run.env_id, "algo": session.run.algo, "workers": workers,
             "a": a, "b": b, "summary": summarise(rows, a, b, say), "rows": rows, "date": time.strftime("%Y-%m-%d %H:%M:%S")}
 
@@ -88,11 +90,11 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--workers", type=int, default=2)
     parser.add_argument("--iterations", type=int, default=40, help="timed iterations, half each (default 40)")
     parser.add_argument("--a", default="static", help="the first dealing (default static)")
-    parser.add_argument("--b", default="feed", help="the second dealing (default feed)")
+    parser.add_argument("--b", default="feed", help="the second dealing (default feed; or steal)")
     parser.add_argument("-o", "--out", type=Path, help="write the rows and the summary here (JSON)")
     args = parser.parse_args(argv)
-    if args.iterations < 2 or args.a == args.b or {args.a, args.b} != {"static", "feed"}:
-        parser.error("--iterations must be >= 2, and --a and --b two different dealings of static and feed")
+    if args.iterations < 2 or args.a == args.b or not {args.a, args.b} <= set(DEALINGS):
+        parser.error(f"--iterations must be >= 2, and --a and --b two different dealings of {', '.join(DEALINGS)}")
     result = run(args.logdir, args.workers, args.iterations, args.a, args.b)
     s = result["summary"]
     for d in (args.a, args.b):

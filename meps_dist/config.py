@@ -116,10 +116,11 @@ class RunConfig:
         "wait on if any is, else stop the run"
     )
     dealing: str = doc_field(
-        "static", "how the Ray executor deals an iteration's episodes: 'static' (one chunk per worker) or 'feed' "
-        "(a first chunk per worker, the last fifth taken by whichever worker has a slot free as episodes end; "
-        "measured on Hopper and Walker2d it did not raise the steps per second: README, Performance); never "
-        "changes a number"
+        "steal", "how the Ray executor deals an iteration's episodes: 'steal' (one chunk per worker, and a worker "
+        "that has finished takes half of the work of a chunk still running on its node, episodes in progress "
+        "with their MuJoCo state included, on the fast path: idle about 1% on Hopper and Walker2d, README, "
+        "Performance), 'static' (one chunk per worker, nothing moved) or 'feed' (a first chunk per worker, the "
+        "last fifth taken by whichever worker has a slot free as episodes end); never changes a number"
     )
     score_on: str = doc_field(
         "workers", "where the Ray executor runs an iteration's evaluation episodes: 'workers', or 'scorer' (a Ray "
@@ -151,7 +152,7 @@ class RunConfig:
         require_choice("executor", self.executor, ("serial", "ray"))
         require(self.workers >= 1, "workers", self.workers, "an integer >= 1")
         require(0 < self.worker_timeout_s < float("inf"), "worker_timeout_s", self.worker_timeout_s, "a finite number of seconds > 0")
-        require_choice("dealing", self.dealing, ("static", "feed"))
+        require_choice("dealing", self.dealing, ("static", "feed", "steal"))
         require_choice("score_on", self.score_on, ("scorer", "workers"))
 
     def budget_spent(self, iterations_done: int, timesteps_done: int) -> bool:

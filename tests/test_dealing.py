@@ -8,7 +8,9 @@ import itertools
 
 import pytest
 
-from workers.ray_executor import MAX_CHUNK_JOBS, RayExecutor, _Call, _ContextArg, _Slot, chunk_sizes
+from workers.ray_executor import (
+    MAX_CHUNK_JOBS, STEAL_AFTER_S, RayExecutor, _Call, _Chunk, _ContextArg, _Give, _Slot, chunk_sizes,
+)
 
 
 class _Method:
@@ -34,8 +36,8 @@ def simulate(jobs: int, workers: int, speeds=None) -> tuple[list[int], list[int]
     executor = RayExecutor.__new__(RayExecutor)
     executor._slots = [_Slot(i, _Handle(i, calls), ready=True) for i in range(workers)]
     executor._pending, executor._flight, executor._feed = {}, {}, None
-    executor._call, executor.bytes_sent = 1, 0
-    call = _Call(executor, context=None, jobs=list(range(jobs)))
+    executor._call, executor.bytes_sent, executor.dealing = 1, 0, "static"
+    call = _Call(executor, context=None, jobs=list(range(jobs)), arg=_ContextArg(None))
     free_at = [0.0] * workers  # when each worker is through the chunks it holds
     done: list = []  # (finish time, seq, ref)
     seq = itertools.count()
@@ -87,3 +89,46 @@ def test_chunk_sizes_are_whole_rounds_of_even_chunks(jobs, workers):
     assert sizes == sorted(sizes)
     rounds = -(-jobs // (workers * MAX_CHUNK_JOBS))
     assert len(sizes) == min(jobs, rounds * workers)
+
+
+class _GiveMethod:
+    def __init__(self, name: str, asked: list):
+        self.name, self.asked = name, asked
+
+    def remote(self, call):
+        self.asked.append(self.name)
+        return ("give", self.name)
+
+
+class _Worker:
+    def __init__(self, name: str, asked: list):
+        self.give = _GiveMethod(name, asked)
+
+
+def test_a_worker_with_nothing_to_do_asks_a_chunk_on_its_own_node_for_work():
+    """dealing = "steal": an idle worker asks the running chunk of its node with the most jobs,
+    never a worker of another node (what is given would cross the network) nor one that cannot
+    give (gymnasium's simulations); each victim is asked by one thief at a time, and not before
+    the call has run STEAL_AFTER_S."""
+    asked: list = []
+    nodes = {"idle-A": "A", "run-A": "A", "busy-A": "A", "gym-A": "A", "idle-B": "B", "run-B": "B"}
+    executor = RayExecutor.__new__(RayExecutor)
+    executor._slots = [_Slot(i, _Worker(name, asked), ready=True, info={"node_id": node, "can_give": name != "gym-A"})
+                       for i, (name, node) in enumerate(nodes.items())]
+    slot = {s.handle.give.name: s for s in executor._slots}
+    executor._pending, executor._flight, executor._call, executor.dealing = {}, {}, 1, "steal"
+    for name, jobs in (("run-A", 3), ("busy-A", 9), ("gym-A", 20), ("run-B", 5)):
+        executor._pending[("run", name)] = _Chunk(slot[name], slot[name].handle, list(range(jobs)), 1)
+        executor._flight[id(slot[name].handle)] = 1
+    call = _Call(executor, context=None, jobs=[], arg=_ContextArg(None))
+    executor._steal(call)
+    assert asked == []  # the call is younger than STEAL_AFTER_S
+    call.started -= STEAL_AFTER_S
+    executor._steal(call)
+    assert asked == ["busy-A", "run-B"]  # idle-A asks busy-A (more jobs than run-A), idle-B asks run-B
+    thieves = {entry.victim.give.name: entry.thief.handle.give.name for entry in executor._pending.values()
+               if isinstance(entry, _Give)}
+    assert thieves == {"busy-A": "idle-A", "run-B": "idle-B"}
+    assert executor._in_flight(slot["idle-A"]) == executor._in_flight(slot["idle-B"]) == 1  # reserved while asked
+    executor._steal(call)
+    assert asked == ["busy-A", "run-B"]  # no idle worker left: nothing more asked

@@ -247,6 +247,57 @@ def test_the_job_feed_gives_the_serial_numbers_at_1_2_and_3_workers():
         learner.executor.close()
 
 
+# Hopper from a random policy with long episodes allowed (some fall early, some last 300 steps)
+STEAL_OVERRIDES = ["N=8", "b=4", "M=2", "entropy_baseline=iteration_mean", "dealing=steal", "max_episode_steps=300",
+                   "env.healthy_angle_range=[-1.0,1.0]", "env.healthy_z_range=[0.3,3.0]"]
+
+
+def test_stealing_running_episodes_gives_the_serial_numbers_at_1_2_and_3_workers(monkeypatch):
+    """dealing = "steal": a worker that has finished its chunk takes half of a running chunk's
+    episodes, MuJoCo state and all, and goes on with them: the rows and mu of the serial executor
+    at every worker count, and episodes were given at 2 and 3 workers."""
+    monkeypatch.setattr(ray_executor, "STEAL_AFTER_S", 0.0)  # (these calls are shorter than it)
+    serial = make_learner("meps", "Hopper-v5", STEAL_OVERRIDES, iterations=3)
+    reference = strip_wall_clock(train_rows(serial))
+    for count in (1, 2, 3):
+        learner = ray_learner("meps", count, "Hopper-v5", STEAL_OVERRIDES, iterations=3)
+        assert strip_wall_clock(train_rows(learner)) == reference, count
+        assert np.array_equal(learner.strategy.mean, serial.strategy.mean), count
+        given = learner.executor.jobs_given
+        assert given == 0 if count == 1 else given > 0, (count, given)
+        learner.executor.close()
+
+
+def test_a_worker_killed_while_it_runs_episodes_it_was_given_changes_nothing(monkeypatch):
+    """dealing = "steal": the worker running episodes another chunk gave it is killed; they run
+    again from their start elsewhere, and the rows and mu are the serial executor's."""
+    monkeypatch.setattr(ray_executor, "STEAL_AFTER_S", 0.0)
+    serial = make_learner("meps", "Hopper-v5", STEAL_OVERRIDES, iterations=6)
+    reference = strip_wall_clock(train_rows(serial))
+    said = []
+    learner = ray_learner("meps", 2, "Hopper-v5", STEAL_OVERRIDES, iterations=6, log=said.append)
+    executor, killed, stop = learner.executor, [], threading.Event()
+
+    def kill_a_thief():
+        while not stop.is_set() and not killed:
+            given = [e for e in list(executor._pending.values()) if getattr(e, "given", False)]
+            if given:
+                os.kill(given[0].slot.info["pid"], signal.SIGKILL)
+                killed.append(given[0].jobs)
+            time.sleep(0.001)
+
+    watcher = threading.Thread(target=kill_a_thief)
+    watcher.start()
+    try:
+        rows = train_rows(learner)
+    finally:
+        stop.set()
+        watcher.join()
+    assert killed and executor.workers_replaced >= 1 and any(") lost" in line for line in said), (killed, said)
+    assert strip_wall_clock(rows) == reference
+    assert np.array_equal(learner.strategy.mean, serial.strategy.mean)
+
+
 @pytest.mark.parametrize("victim", ["worker", "feed"])
 def test_with_the_job_feed_a_lost_worker_or_feed_changes_nothing(victim):
     """A worker killed while it runs jobs it took from the feed: those jobs run again. The feed

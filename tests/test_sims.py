@@ -3,14 +3,17 @@ and truncations step by step, the same job results, the same training run to the
 
 from __future__ import annotations
 
+import queue
+
 import numpy as np
 import pytest
 from conftest import make_learner, strip_wall_clock, train_rows
 
+from meps_dist.core import rollout
 from meps_dist.core.envs import make_env
 from meps_dist.core.messages import RolloutContext, RolloutJob
 from meps_dist.core.noise import NoiseTable
-from meps_dist.core.rollout import run_jobs
+from meps_dist.core.rollout import Giving, run_jobs
 from meps_dist.core.sims import GymSims, MujocoSims, fast_path_for, make_sims
 
 # Every task the presets name, and HumanoidStandup. Tasks without a fast path fall back to gymnasium.
@@ -164,6 +167,92 @@ def test_jobs_taken_from_a_feed_as_slots_free_give_the_same_results(task):
         assert not feed and asked[-1] >= 1  # all taken, the last ask found the feed empty
         assert sorted(_key(r) for r in fed) == [_key(r) for r in at_once]
     assert len({r.steps for r in at_once}) > 1  # episodes of unequal length: slots freed at different times
+
+
+class _AskAt(Giving):
+    """A request for work that a lockstep loop sees at its `tick`-th step (it reads `request`
+    twice then: to see it, and to take it), as a Ray worker's `give` thread would make it."""
+
+    def __init__(self, tick: int):
+        super().__init__()
+        self.tick, self.reads, self.answer = tick, 0, queue.Queue()
+
+    @property
+    def request(self):
+        self.reads += 1
+        return self.answer if self.reads in (self.tick, self.tick + 1) else None
+
+    @request.setter
+    def request(self, value):
+        pass
+
+    def given(self):
+        return None if self.answer.empty() else self.answer.get_nowait()
+
+
+@pytest.mark.parametrize("task", FAST_TASKS)
+def test_episodes_given_away_mid_call_go_on_elsewhere_bit_for_bit(task, monkeypatch):
+    """run_jobs asked for work (dealing = "steal") at its 1st, 6th or 25th step gives half of its
+    jobs not yet started and half of its episodes in progress, MuJoCo state and all, to another
+    Sims of the task, which goes on with them and, asked in turn, gives half again: every job's
+    results as when all run in one call, with none twice and none lost."""
+    monkeypatch.setattr(rollout, "MIN_GIVE_S", 0.0)  # (these episodes are too short to be worth giving)
+    table = NoiseTable(0, 100_000)
+    make = lambda: make_sims(lambda: make_env(task, 60))  # noqa: E731
+    here, there, third = make(), make(), MujocoSims(make_env(task, 60), make().kind, capacity=4)
+    od, ad = here.obs_dim, here.act_dim
+    rng = np.random.default_rng(2)
+    ctx = RolloutContext(1, rng.normal(0, 0.3, (od, ad)), 0.05, np.zeros(od), np.ones(od), reward_shift=1.0, run_seed=3)
+    jobs = [RolloutJob(i, i, 10 * i, 1 if i % 2 else -1, None, 0.01 if i % 3 else 0.0, collect_obs_stats=i < 9)
+            for i in range(12)]
+    at_once = sorted(_key(r) for r in run_jobs(here, table, ctx, jobs))
+    gave = 0
+    for tick, slots in ((1, 64), (6, 64), (25, 5)):
+        few = MujocoSims(make_env(task, 60), here.kind, capacity=slots)  # 5 slots: jobs not yet started to give
+        ask, ask_again = _AskAt(tick), _AskAt(3)
+        kept = run_jobs(few, table, ctx, jobs, give=ask)
+        package = ask.given()
+        if package is None:  # every episode ended before the ask
+            assert sorted(_key(r) for r in kept) == at_once
+            continue
+        took = run_jobs(there, table, ctx, [], give=ask_again, given=package)
+        again = ask_again.given()
+        took_again = run_jobs(third, table, ctx, [], given=again) if again is not None else []
+        assert sorted(_key(r) for r in kept + took + took_again) == at_once, tick
+        gave += len(package["running"]["jobs"]) + len(package["fresh"])
+        assert len(kept) < len(jobs)
+    assert gave > 0
+
+
+def test_an_episode_given_past_1000_steps_goes_on_bit_for_bit(monkeypatch):
+    """The observations of an episode given at step 1,050 (the receiver's buffer, 1,000 steps
+    long at first, grows to take them) and the episode's end at the time limit."""
+    monkeypatch.setattr(rollout, "MIN_GIVE_S", 0.0)
+    table = NoiseTable(0, 100_000)
+    rng = np.random.default_rng(4)
+    ctx = RolloutContext(2, rng.normal(0, 0.1, (8, 2)), 0.03, rng.normal(0, 0.1, 8), np.exp(rng.normal(0, 0.3, 8)), run_seed=5)
+    jobs = [RolloutJob(i, i, 10 * i, 1 if i % 2 else -1, None, 0.01 if i % 2 else 0.0) for i in range(4)]
+    make = lambda: make_sims(lambda: make_env("Swimmer-v5", 1100))  # noqa: E731
+    at_once = run_jobs(make(), table, ctx, jobs)
+    ask = _AskAt(1051)
+    kept = run_jobs(make(), table, ctx, jobs, give=ask)
+    package = ask.given()
+    assert list(package["running"]["steps"]) == [1050, 1050] and len(package["running"]["obs_rows"][0]) == 1050
+    took = run_jobs(make(), table, ctx, [], given=package)
+    assert sorted(_key(r) for r in kept + took) == sorted(_key(r) for r in at_once)
+    assert [r.steps for r in took] == [1100, 1100]
+
+
+def test_gymnasium_simulations_give_nothing():
+    """A gymnasium environment's state is not a value: GymSims export nothing, and run_jobs
+    asked to give on them never takes the request (the worker's chunk end answers it)."""
+    sims = make_sims(lambda: make_env("Hopper-v5", 30), "gymnasium")
+    assert sims.export_slots(np.arange(1)) is None
+    table = NoiseTable(0, 10_000)
+    ctx = RolloutContext(0, np.zeros((sims.obs_dim, sims.act_dim)), 0.03, np.zeros(sims.obs_dim), np.ones(sims.obs_dim))
+    ask = _AskAt(2)
+    out = run_jobs(sims, table, ctx, [RolloutJob(i, i, i, 1, None, 0.0) for i in range(3)], give=ask)
+    assert len(out) == 3 and ask.reads == 0 and ask.given() is None
 
 
 def test_a_call_reads_nothing_a_former_call_left_in_the_kept_buffers():

@@ -9,19 +9,24 @@ from __future__ import annotations
 
 import os
 import pickle
+import queue
 import socket
 import time
 
+import numpy as np
 import ray
 
 from meps_dist.core.machine import cpu_info
 from meps_dist.core.noise import NoiseTable
-from meps_dist.core.rollout import JobFailure, run_jobs
+from meps_dist.core.rollout import Giving, JobFailure, run_jobs
 from workers.ceiling import RecordingSims, raw_ceiling
 
 
 # A take from the job feed that has not answered in this long counts as "the feed is empty".
 FEED_TIMEOUT_S = 60.0
+# What another chunk gave (dealing = "steal"), from this node's object store: if it cannot be
+# had in this long, its jobs run from their start instead.
+GIVEN_TIMEOUT_S = 30.0
 
 
 class RolloutWorker:
@@ -38,18 +43,26 @@ class RolloutWorker:
         self.table = NoiseTable(spec.noise_seed, 1 if scorer else spec.noise_table_size)
         self.sims = spec.make_sims()
         self.busy_s = 0.0
+        self._giving = Giving()
+        self._giving_call = None  # the executor call of the chunk running now, where it may give work away
+        self.can_give = self.sims.export_slots(np.zeros(0, dtype=np.int64)) is not None
 
     def info(self) -> dict:
-        """Who and where this worker is (its pid lets tests kill it), and its CPU."""
-        return {"name": self.name, "pid": os.getpid(), "node_id": ray.get_runtime_context().get_node_id(), "cpu": cpu_info()}
+        """Who and where this worker is (its pid lets tests kill it), its CPU, and whether its
+        chunks can give episodes away (dealing = "steal": on the fast MuJoCo path)."""
+        return {"name": self.name, "pid": os.getpid(), "node_id": ray.get_runtime_context().get_node_id(), "cpu": cpu_info(),
+                "can_give": self.can_give}
 
-    def run(self, context, jobs, feed=None):
+    def run(self, context, jobs, feed=None, given=None, steal=None):
         """(results or a JobFailure, seconds spent computing, the results' pickled size in bytes).
         The size is counted here, on the worker, so that the driver does not serialise every
         result a second time only to count it (experiments/bench_scale.py). `feed`: (the job
         feed's handle, the executor call, this chunk's token, its lanes, whether the feed's jobs
         may collect observation statistics), to take more jobs from whenever slots are free
-        (workers/feed.py). The seconds computing include those waiting on the feed's answers."""
+        (workers/feed.py). The seconds computing include those waiting on the feed's answers.
+        `given`: [the reference of] episodes another worker's chunk gave (`give`), to go on with,
+        `jobs` being those episodes' jobs; `steal`: the executor call's number, where this chunk
+        may give some of its work away while it runs."""
         more, lanes, more_collect = None, 0, False
         if feed is not None:
             handle, call, token, lanes, more_collect = feed
@@ -59,12 +72,51 @@ class RolloutWorker:
                     return ray.get(handle.take.remote(call, token, k), timeout=FEED_TIMEOUT_S)
                 except ray.exceptions.RayError:  # the feed is gone (or hangs): the executor deals what it held
                     return []
+        if given is not None:
+            try:  # `jobs` are those given: run from their start if what they need cannot be had
+                given, jobs = ray.get(given[0], timeout=GIVEN_TIMEOUT_S), []
+            except (ray.exceptions.RayError, ray.exceptions.GetTimeoutError):
+                given = None  # (its giver died with it: the same numbers, from the episodes' start)
+        give = self._giving if steal is not None and feed is None and self.can_give else None
+        if give is not None:
+            with give.lock:
+                self._giving_call = steal
         start = time.perf_counter()
-        out = run_jobs(self.sims, self.table, context, jobs, worker=self.name, more=more, lanes=lanes,
-                       more_collect=more_collect)
+        try:
+            out = run_jobs(self.sims, self.table, context, jobs, worker=self.name, more=more, lanes=lanes,
+                           more_collect=more_collect, give=give, given=given)
+        finally:
+            if give is not None:
+                with give.lock:  # a request the loop did not see: nothing given
+                    self._giving_call, unanswered, give.request = None, give.request, None
+                if unanswered is not None:
+                    unanswered.put(None)
         busy = time.perf_counter() - start
         self.busy_s += busy
         return out, busy, len(pickle.dumps(out, protocol=pickle.HIGHEST_PROTOCOL))
+
+    @ray.method(concurrency_group="give")
+    def give(self, call: int):
+        """(the jobs given, the bytes of their arrays, [the object-store reference of what a chunk
+        elsewhere needs to go on with them: `run`'s `given`]), asked of the chunk of executor call
+        `call` that runs now (its own thread, as `alive`): it answers at its next step
+        (core/rollout.py, `run_jobs`'s `give`); ([], 0, None) where it gives nothing or no such
+        chunk runs. NOTE: what is given is put in this node's object store and only its reference
+        goes back, so that it never passes through the driver: the worker that takes it is on
+        this node (the executor's `_steal`)."""
+        answer: queue.Queue = queue.Queue(maxsize=1)
+        with self._giving.lock:
+            if self._giving_call != call or self._giving.request is not None:
+                return [], 0, None
+            self._giving.request = answer
+        # NOTE: no timeout: the loop answers every request it takes, and the chunk's end answers one it did not
+        out = answer.get()
+        if out is None:
+            return [], 0, None
+        running = out["running"]
+        arrays = [running["steps"], running["total"], running["sum_log_sq"], *running["sim"]["fields"].values(),
+                  *(v for k, v in running["sim"].items() if k != "fields"), *(r for r in running["obs_rows"] if r is not None)]
+        return list(out["fresh"]) + list(running["jobs"]), sum(a.nbytes for a in arrays), [ray.put(out)]
 
     @ray.method(concurrency_group="alive")
     def alive(self) -> bool:
@@ -88,8 +140,9 @@ class RolloutWorker:
                            env_kwargs=self.spec.env_kwargs)
 
 
-# NOTE: the "alive" group is one thread beside the default one, which runs the chunks one at a time
+# NOTE: the "alive" and "give" groups are a thread each beside the default one, which runs the
+# chunks one at a time
 RemoteRolloutWorker = ray.remote(num_cpus=1, max_restarts=0, max_task_retries=0,
-                                 concurrency_groups={"alive": 1})(RolloutWorker)
+                                 concurrency_groups={"alive": 1, "give": 1})(RolloutWorker)
 
 __all__ = ["RolloutWorker", "RemoteRolloutWorker", "JobFailure"]

@@ -64,6 +64,30 @@ class RecordingSims:
             self._steps[slot] = 0
         self._forget_old_ticks()
 
+    def export_slots(self, slots):
+        """The wrapped simulations' (core/rollout.py's `give`); an episode given away is recorded
+        up to here, as if it ended."""
+        out = self.sims.export_slots(slots)
+        if out is not None and self.enabled:
+            for slot in (int(s) for s in slots):
+                if slot in self._open:
+                    self._close_episode(slot)
+            self._forget_old_ticks()
+        return out
+
+    def import_slots(self, slots, exported) -> None:
+        """An episode given from elsewhere is recorded from its state here on, as if it started
+        here (its replay starts from that qpos and qvel, without the warm start MuJoCo's solver had)."""
+        self.sims.import_slots(slots, exported)
+        if not self.enabled:
+            return
+        for slot in (int(s) for s in slots):
+            if slot in self._open:
+                self._close_episode(slot)
+            self._open[slot] = (*self.sims.state(slot), self._base + len(self._ticks))
+            self._steps[slot] = 0
+        self._forget_old_ticks()
+
     def step(self, rows, actions) -> None:
         if self.enabled:
             self._ticks.append(actions.copy())

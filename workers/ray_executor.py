@@ -25,6 +25,18 @@ the episodes are. A worker's jobs from the feed are known by its chunk's token, 
 again when it dies; a feed that dies has the jobs it held dealt directly, and the run goes on
 with static dealing.
 
+With `dealing = "steal"` a call is dealt as with static dealing, and once its jobs are all
+dealt, a worker with nothing to do asks a chunk still running on another worker of its node for
+half of its work (`_steal`): at its next lockstep step that chunk gives half of its jobs not yet
+started and half of its episodes in progress, each with its MuJoCo state, step count, sums and
+observations so far (core/rollout.py), and the idle worker goes on with them, bit for bit, and
+may be asked in turn. So the workers run out of work within a step or so of each other, however
+unequal the episodes and the cores' speeds, and each lockstep stays as wide as static dealing's
+until the end. What is given is put in the giver's node's object store and fetched from there
+by the receiver, a worker of the same node: it never crosses the network, and only its reference
+passes through the driver. It works on the fast MuJoCo path (a gymnasium environment's state is
+not a value: there a chunk gives nothing). A call shorter than STEAL_AFTER_S steals nothing.
+
 With `score_on = "scorer"` a call's evaluation episodes (the mean policy, no noise) run on the
 scorer, a Ray actor of their own on the driver's node that takes no CPU from the cluster's
 count, while the workers run the training episodes, when they are at most a worker's share of
@@ -55,7 +67,7 @@ import math
 import pickle
 import time
 from collections import deque
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from typing import Any, Callable, Sequence
 
 import ray
@@ -95,7 +107,7 @@ ALIVE_TIMEOUT_S = 10.0
 # dealing = "feed": the share of a call's jobs held back in the job feed, taken by the workers as
 # their slots free (the rest is dealt as one first chunk per worker)
 FEED_SHARE = 0.2
-DEALINGS = ("static", "feed")
+DEALINGS = ("static", "feed", "steal")
 # A call's context goes inline with each of its chunks (and the scorer's) while the copies of its
 # first dealing come to at most this many bytes, and into the object store once otherwise: a put
 # and its reference cost about 4 ms more per call than the same context inline (2 workers,
@@ -106,6 +118,11 @@ DEALINGS = ("static", "feed")
 # past 384 jobs a call (8 chunks), and from 8 workers on Ant's always.
 INLINE_CONTEXT_BYTES = 64 * 1024
 SCORE_ON = ("scorer", "workers")
+# dealing = "steal": a worker with nothing to do asks for work only once the call has run this
+# long. A give that finds nothing worth giving still costs a round trip or two (1-3 ms), which
+# on InvertedPendulum's 40-60 ms calls from scratch cost 10% of the steps per second
+# (experiments/results/bench/issue16/steal/); what a call of 0.2 s can leave idle is 10-20 ms.
+STEAL_AFTER_S = 0.2
 
 
 def chunk_sizes(jobs: int, workers: int) -> list[int]:
@@ -162,6 +179,18 @@ class _Chunk:
     jobs: list
     call: int
     token: int | None = None
+    given: bool = False  # (dealing = "steal") it goes on with what another chunk gave
+
+
+@dataclass(frozen=True)
+class _Give:
+    """A pending `give` call (dealing = "steal"): the chunk running on `victim` asked for some of
+    its work for `thief`, a worker with nothing to do (reserved for it meanwhile)."""
+
+    thief: _Slot
+    handle: Any  # the thief's handle when asked; None once its call is over (`_release_gives`)
+    victim: Any
+    call: int
 
 
 class RayExecutor(Executor):
@@ -172,7 +201,7 @@ class RayExecutor(Executor):
         address: str | None = None,
         worker_timeout_s: float = 120.0,
         log: Callable[[str], None] = print,
-        dealing: str = "static",
+        dealing: str = "steal",
         score_on: str = "workers",
     ):
         if dealing not in DEALINGS:
@@ -190,6 +219,11 @@ class RayExecutor(Executor):
         self._feed = None
         self._tokens = 0
         self.jobs_fed = 0  # jobs put in the job feed so far
+        self.jobs_given = 0  # jobs one worker's chunk gave another's (dealing = "steal") so far
+        # the bytes of the arrays they took with them (states, observations so far): worker to
+        # worker through their node's object store, never by way of the driver
+        self.bytes_given = 0
+        self._current: _Call | None = None  # the evaluate() call in progress
         self.jobs_reclaimed = 0  # of those, taken by a worker that died
         self._slots: list[_Slot] = []
         self._pending: dict[Any, _Ping | _Chunk] = {}
@@ -269,7 +303,7 @@ class RayExecutor(Executor):
     def _took(self, ref) -> _Ping | _Chunk:
         """The pending call of `ref`, no longer pending."""
         entry = self._pending.pop(ref)
-        if isinstance(entry, _Chunk):
+        if isinstance(entry, _Chunk) or (isinstance(entry, _Give) and entry.handle is not None):
             self._flight[id(entry.handle)] -= 1  # (its pending calls keep the handle, and so its id, alive)
         return entry
 
@@ -294,6 +328,8 @@ class RayExecutor(Executor):
     def _handle(self, ref, on_chunk) -> bool:
         """One finished call; True if a worker answered (False: it was lost)."""
         entry = self._took(ref)
+        if isinstance(entry, _Give):
+            return self._given(entry, ref)
         current = isinstance(entry, _Chunk) and on_chunk is not None and entry.call == self._call
         try:
             value = ray.get(ref)
@@ -430,13 +466,15 @@ class RayExecutor(Executor):
 
     def _evaluate_on_workers(self, context: RolloutContext, jobs: Sequence[RolloutJob], arg: _ContextArg) -> list[RolloutResult]:
         self._call += 1
-        call = _Call(self, context, jobs)
+        call = self._current = _Call(self, context, jobs, arg)
         if self.dealing == "feed" and self._feed is not None:  # (experiments/dealing_ab.py switches dealing per call)
             self._fill_feed(call)
         last_answer = time.monotonic()
         while len(call.results) < len(jobs):
             call.raise_failure()
             self._dispatch(call, arg)
+            if self.dealing == "steal":
+                self._steal(call)
             if self._collect(timeout_s=1.0, on_chunk=call.on_chunk):
                 last_answer = time.monotonic()
             elif time.monotonic() - last_answer > self.worker_timeout_s:
@@ -455,7 +493,17 @@ class RayExecutor(Executor):
                     f"cluster (`ray status`); raise the limit with --set worker_timeout_s=..."
                 )
         call.raise_failure()
+        self._release_gives()
         return [call.results[job.job_id] for job in jobs]
+
+    def _release_gives(self) -> None:
+        """The call's `give`s still pending once its results are all in (their chunks have ended,
+        so each answers nothing): their thieves are free for the next call at once, and the
+        answers, when they come, are dropped (`_given`)."""
+        for ref, entry in list(self._pending.items()):
+            if isinstance(entry, _Give) and entry.handle is not None:
+                self._flight[id(entry.handle)] -= 1
+                self._pending[ref] = replace(entry, handle=None)
 
     def _busy_and_alive(self, timeout_s: float = ALIVE_TIMEOUT_S) -> int:
         """How many of the workers running a chunk of this call answer `alive` (a method with a
@@ -545,8 +593,69 @@ class RayExecutor(Executor):
                 if call.feeding() and not alone:
                     self._feed_run(call, slot, chunk, arg)
                     continue
-                self._pending[self._run(slot.handle, arg, chunk)] = _Chunk(slot, slot.handle, chunk, self._call)
+                steal = (None, None, self._call) if self.dealing == "steal" else ()
+                self._pending[self._run(slot.handle, arg, chunk, *steal)] = _Chunk(slot, slot.handle, chunk, self._call)
                 self._flight[id(slot.handle)] = self._flight.get(id(slot.handle), 0) + 1
+
+    def _steal(self, call: "_Call") -> None:
+        """dealing = "steal": once a call's jobs are all dealt, a worker with nothing to do asks a
+        chunk of the call still running on another worker of its node (the one with the most
+        jobs) for half of its work (workers/actor.py, `give`); what it gives goes on in a chunk on
+        the idle worker (`_given`). A chunk that gave nothing is not asked again in the call, nor
+        is a worker that cannot give (gymnasium's simulations).
+        NOTE: of its node only: what is given (MuJoCo states, the observations so far) goes
+        through the node's object store, and never over the network, where only seeds and
+        scalars travel."""
+        if call.waiting() or time.monotonic() - call.started < STEAL_AFTER_S:
+            return
+        idle = [s for s in self._slots if s.ready and self._in_flight(s) == 0]
+        if not idle:
+            return
+        running: dict[int, list] = {}
+        for entry in self._pending.values():
+            if (isinstance(entry, _Chunk) and entry.call == self._call and id(entry.handle) not in call.asked
+                    and entry.slot.info.get("can_give")):
+                node = entry.slot.info.get("node_id")
+                running.setdefault(id(entry.handle), [entry.handle, 0, node])[1] += len(entry.jobs)
+        victims = sorted(running.values(), key=lambda v: -v[1])
+        for thief in idle:
+            mine = [v for v in victims if v[2] == thief.info.get("node_id")]
+            if not mine:
+                continue
+            victim = mine[0][0]
+            victims.remove(mine[0])
+            call.asked.add(id(victim))
+            self._pending[victim.give.remote(self._call)] = _Give(thief, thief.handle, victim, self._call)
+            self._flight[id(thief.handle)] = self._flight.get(id(thief.handle), 0) + 1
+
+    def _given(self, entry: _Give, ref) -> bool:
+        """A `give` answered: what was given runs on the thief (or, if it is gone, again on any
+        worker, each job alone), and is no longer its victim's chunk's to answer for."""
+        call = self._current
+        try:
+            jobs, size, boxed = ray.get(ref)
+        except ray_errors.RayError:  # the victim is gone: its chunk's jobs run again (on_chunk)
+            jobs, size, boxed = [], 0, None
+        if call is None or entry.call != self._call or entry.handle is None or not jobs:
+            return True
+        self.jobs_given += len(jobs)
+        self.bytes_given += size
+        ids = {job.job_id for job in jobs}
+        for other in self._pending.values():
+            if isinstance(other, _Chunk) and other.handle is entry.victim and other.call == self._call:
+                other.jobs[:] = [job for job in other.jobs if job.job_id not in ids]
+        call.asked.discard(id(entry.victim))  # (it may give again: it gave now)
+        thief = entry.thief
+        if not thief.ready or thief.handle is not entry.handle:
+            call.suspects.extend(jobs)
+            return True
+        chunk = _Chunk(thief, thief.handle, list(jobs), self._call, given=True)
+        self.bytes_sent += len(pickle.dumps(jobs, protocol=pickle.HIGHEST_PROTOCOL))
+        # (the reference, in a list so that Ray does not resolve it: the thief fetches it from its
+        # node's object store itself, and runs the jobs from their start if it cannot)
+        self._pending[self._run(thief.handle, call.arg, list(jobs), None, boxed, self._call)] = chunk
+        self._flight[id(thief.handle)] = self._flight.get(id(thief.handle), 0) + 1
+        return True
 
     def _reclaim(self, token: int) -> list:
         """The jobs chunk `token` took from the feed (its worker died); none if the feed is gone
@@ -583,10 +692,15 @@ class RayExecutor(Executor):
 class _Call:
     """The state of one evaluate() call: the jobs still queued, the results, a failure."""
 
-    def __init__(self, executor: RayExecutor, context: RolloutContext, jobs: Sequence[RolloutJob]):
+    def __init__(self, executor: RayExecutor, context: RolloutContext, jobs: Sequence[RolloutJob], arg: _ContextArg):
         self.executor = executor
         self.context = context
+        self.arg = arg
         self.jobs = jobs
+        # (dealing = "steal") the workers asked to give, by id of handle, less those that gave: one
+        # that answered nothing is not asked again in this call
+        self.asked: set[int] = set()
+        self.started = time.monotonic()
         self.queue = deque(jobs)
         # the sizes of its chunks still to deal (chunk_sizes), planned at its first dispatch, and
         # the largest; jobs dealt again (a worker lost, a feed gone) go in chunks of at most that
@@ -626,7 +740,7 @@ class _Call:
         if value is None:  # the worker died: its jobs run again, each alone
             if entry.token is not None:  # with those it took from the feed
                 chunk = chunk + self.executor._reclaim(entry.token)
-            elif len(chunk) == 1:  # only a death alone counts against a job
+            elif len(chunk) == 1 and not entry.given:  # only a death alone counts against a job
                 job = chunk[0]
                 self.attempts[job.job_id] = self.attempts.get(job.job_id, 0) + 1
                 if self.attempts[job.job_id] >= MAX_ATTEMPTS_PER_JOB:

@@ -10,8 +10,11 @@ or on the backend (tests/test_sims.py). It returns only scalars and observation-
 
 from __future__ import annotations
 
+import queue
+import threading
 import traceback
 from dataclasses import dataclass
+from time import perf_counter
 from typing import Callable, Sequence
 
 import numpy as np
@@ -95,9 +98,26 @@ class _Slots:
         self.obs_buf[:, : old.shape[1]] = old
 
 
+# A running call gives episodes away only where they are worth the round trips: where the given
+# episodes' steps left (up to the time limit), at this call's seconds per episode step so far,
+# come to at least this long.
+MIN_GIVE_S = 0.01
+
+
+class Giving:
+    """Where another thread (a Ray worker's `give`, workers/actor.py) asks a running `run_jobs`
+    for some of its episodes: `request` is a queue that the lockstep loop, which reads it once a
+    step, answers with what it gives (`run_jobs`'s `give`), or with None."""
+
+    def __init__(self):
+        self.lock = threading.Lock()
+        self.request: queue.Queue | None = None
+
+
 def run_jobs(
     sims: Sims, table: NoiseTable, context: RolloutContext, jobs: Sequence[RolloutJob], worker: str = "the serial executor",
     more: Callable[[int], Sequence[RolloutJob]] | None = None, lanes: int = 0, more_collect: bool = True,
+    give: Giving | None = None, given: dict | None = None,
 ) -> list[RolloutResult] | JobFailure:
     """Run `jobs` on `sims`, results in job order; an exception becomes a JobFailure naming the
     job and the worker, with the original traceback, instead of an opaque remote error.
@@ -107,6 +127,13 @@ def run_jobs(
     results follow, in the order taken. `lanes`: the slots to use when `jobs` is empty;
     `more_collect`: whether any job `more` may give collects observation statistics.
 
+    `give`: where another thread may ask for some of this call's work while it runs (the Ray
+    executor's `dealing = "steal"`): at the next step the loop gives half of its jobs not yet
+    started and half of its episodes in progress, their simulations' state (`Sims.export_slots`),
+    step counts, sums and observations so far, and leaves them out of its results. `given`: what
+    another call gave, to go on with here: each episode goes on exactly as it would have where it
+    started (tests/test_sims.py), so results never depend on what was given where.
+
     NOTE: this is the one function longer than 60 lines, on purpose: the lockstep step loop is
     the trainer's hot path, and its state lives in locals and in-place numpy calls (no method
     call or attribute lookup per step that it can avoid), which is what keeps rollouts at about
@@ -114,8 +141,13 @@ def run_jobs(
     jobs = list(jobs)
     if not jobs and more is not None and lanes > 0:
         jobs = list(more(min(lanes, sims.capacity)))
+    running = given["running"] if given is not None else None
+    if given is not None:
+        jobs = list(running["jobs"]) + list(given["fresh"]) + jobs
     if not jobs:
         return []
+    if give is not None and (more is not None or sims.export_slots(np.zeros(0, dtype=np.int64)) is None):
+        give = None  # (a feed balances by itself; gymnasium's simulations cannot be moved)
     obs_dim, act_dim = context.mu.shape
     n = min(len(jobs), sims.capacity)
     # NOTE: the buffer is for all slots, allocated when any job may collect (the feed's are not known yet)
@@ -127,6 +159,8 @@ def run_jobs(
     results: list[RolloutResult | None] = [None] * len(jobs)
     next_job = 0
     current = -1  # the job being started or finished, for error reports
+    gave: set[int] = set()  # the indices of the jobs given away while in progress
+    began = perf_counter()
 
     def start(slots: np.ndarray) -> None:
         nonlocal next_job, current
@@ -143,6 +177,50 @@ def run_jobs(
             seeds.append(env_seed)
             next_job += 1
         sims.reset(slots, seeds)
+
+    def adopt(slots: np.ndarray) -> None:
+        """Go on with the episodes in progress of `given` on `slots` (its first jobs)."""
+        nonlocal next_job, current
+        for i, slot in enumerate(slots):
+            current = next_job
+            job = jobs[next_job]
+            b.job[slot] = next_job
+            b.theta[slot] = job_theta(table, context, job, job.seeds(context.run_seed, context.iteration)[1])
+            b.stochastic[slot] = job.param_std > 0
+            b.total[slot], b.steps[slot], b.sum_log_sq[slot] = running["total"][i], running["steps"][i], running["sum_log_sq"][i]
+            rows = running["obs_rows"][i]
+            if rows is not None and len(rows):
+                while b.obs_buf.shape[1] < len(rows):
+                    b.grow()
+                b.obs_buf[slot, : len(rows)] = rows
+            next_job += 1
+        sims.import_slots(slots, running["sim"])
+
+    def package(rate: float) -> dict | None:
+        """What this call gives when asked (see `give`): half of its jobs not started, and half
+        of its episodes in progress where their steps left to the time limit, at `rate` seconds
+        a step, come to at least MIN_GIVE_S (those furthest from the limit); None if nothing."""
+        fresh_n = (len(jobs) - next_job) // 2
+        alive = np.flatnonzero(b.job >= 0)
+        order = alive[np.argsort(b.steps[alive], kind="stable")][: len(alive) // 2]
+        if limit is not None:
+            left = np.maximum(limit - b.steps[order], 0)
+            if float(left.sum()) * rate < MIN_GIVE_S:
+                order = order[:0]
+        if not fresh_n and not len(order):
+            return None
+        # (everything is read before anything changes: a failure here leaves the call as it was)
+        fresh = jobs[len(jobs) - fresh_n:]
+        moved = [jobs[int(b.job[slot])] for slot in order]
+        out = {"fresh": fresh, "running": {
+            "jobs": moved, "steps": b.steps[order].copy(), "total": b.total[order].copy(),
+            "sum_log_sq": b.sum_log_sq[order].copy(), "sim": sims.export_slots(order),
+            "obs_rows": [b.obs_buf[slot, : b.steps[slot]].copy() if collect and job.collect_obs_stats else None
+                         for slot, job in zip(order, moved)]}}
+        del jobs[len(jobs) - fresh_n:], results[len(results) - fresh_n:]
+        gave.update(int(b.job[slot]) for slot in order)
+        b.job[order] = -1
+        return out
 
     def finish(slot: int) -> None:
         nonlocal current
@@ -172,19 +250,44 @@ def run_jobs(
         b.job[slot] = -1
 
     try:
-        start(b.ids)
+        adopted = min(len(running["jobs"]), n) if running is not None else 0
+        if adopted:
+            adopt(b.ids[:adopted])
+        if adopted < n:
+            start(b.ids[adopted:])
         all_active, active, rows = True, b.job >= 0, slice(0, n)
         entropy_rows = b.stochastic.copy()
         any_stochastic = bool(entropy_rows.any())
-        # the tick at which the next slot reaches the time limit; `synced`: every slot is at step `tick`
-        tick, synced = 0, True
+        # `synced`: every slot is at step `tick`; `tick` is never below a slot's step (a call that
+        # goes on with given episodes starts at the furthest one's)
+        tick, synced = int(b.steps.max()), not adopted
         # a feed's take came back short of the free slots: ask again at every step until it fills
         # them or runs dry (its fair-share cap frees jobs as other workers take theirs)
         feed_short = False
+        # the tick at which the next slot reaches the time limit
         next_limit = limit if limit is not None else -1
         obs = sims.obs[:n]
         with np.errstate(invalid="ignore", divide="ignore", over="ignore"):
             while True:
+                if give is not None and give.request is not None:
+                    with give.lock:
+                        answer, give.request = give.request, None
+                    out = None
+                    try:  # (every request taken is answered, with None if the package fails)
+                        if answer is not None:
+                            done_steps = sum(r.steps for r in results if r is not None) + int(b.steps[b.job >= 0].sum())
+                            out = package((perf_counter() - began) / max(done_steps, 1))
+                    finally:
+                        if answer is not None:
+                            answer.put(out)
+                    if out is not None:
+                        active = b.job >= 0
+                        all_active = bool(active.all())
+                        rows = slice(0, n) if all_active else np.flatnonzero(active)
+                        entropy_rows = active & b.stochastic
+                        any_stochastic = bool(entropy_rows.any())
+                        if limit is not None:
+                            next_limit = tick + int(limit - b.steps[active].max())
                 if collect:
                     if tick >= b.obs_buf.shape[1] and int(b.steps.max()) >= b.obs_buf.shape[1]:
                         b.grow()
@@ -268,5 +371,7 @@ def run_jobs(
     except Exception as exc:  # noqa: BLE001 - reported whole to the learner
         index = current if current >= 0 else int(np.flatnonzero(b.job >= 0)[0]) if (b.job >= 0).any() else 0
         return JobFailure(jobs[index].job_id, worker, f"{type(exc).__name__}: {exc}", traceback.format_exc())
+    if gave:
+        return [r for i, r in enumerate(results) if i not in gave]  # type: ignore[misc]
     return results  # type: ignore[return-value]
 

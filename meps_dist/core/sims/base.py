@@ -40,6 +40,16 @@ class Sims:
         """(qpos, qvel) of a slot's simulation, where there is one."""
         return None
 
+    def export_slots(self, slots: np.ndarray) -> dict | None:
+        """Everything the slots' episodes in progress need to go on elsewhere (another worker's
+        `import_slots`) exactly as they would have here; None where these simulations cannot
+        (GymSims: a gymnasium environment's state is not a value). See core/rollout.py, `give`."""
+        return None
+
+    def import_slots(self, slots: np.ndarray, exported: dict) -> None:
+        """Take on, in `slots`, the episodes that `export_slots` gave (of simulations of the same task)."""
+        raise NotImplementedError(f"{type(self).__name__} cannot take episodes from elsewhere")
+
     def _init_buffers(self) -> None:
         self.obs = np.zeros((self.capacity, self.obs_dim))
         self.reward = np.zeros(self.capacity)

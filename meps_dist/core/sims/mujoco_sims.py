@@ -207,6 +207,39 @@ class MujocoSims(OwnFormulas, Sims):
     def state(self, slot):
         return self.qpos[slot].copy(), self.qvel[slot].copy()
 
+    def export_slots(self, slots: np.ndarray) -> dict:
+        """The slots' whole MuJoCo integration state (a mujoco.batch's state rows, or
+        mj_getState's mjSTATE_INTEGRATION of each MjData: qpos, qvel, act, warm start, ctrl, ...,
+        what MuJoCo documents as enough to go on bit for bit), with the copies the next step
+        reads (the observation, the forward reward's x, the gathered fields)."""
+        slots = np.asarray(slots, dtype=np.int64)
+        out = {"obs": self.obs[slots].copy(), "x": self._x[slots].copy(),
+               "fields": {name: buf[slots].copy() for name, buf in self.fields.items()}}
+        if self.use_batch:
+            out["state"] = self.batch.state[slots].copy()
+        else:
+            spec = mujoco.mjtState.mjSTATE_INTEGRATION
+            state = np.empty((len(slots), mujoco.mj_stateSize(self.model, spec)))
+            for row, slot in zip(state, slots):
+                mujoco.mj_getState(self.model, self.datas[slot], row, spec)
+            out["state"], out["qpos"], out["qvel"] = state, self.qpos[slots].copy(), self.qvel[slots].copy()
+        return out
+
+    def import_slots(self, slots: np.ndarray, exported: dict) -> None:
+        slots = np.asarray(slots, dtype=np.int64)
+        if self.use_batch:
+            self.batch.state[slots] = exported["state"]
+        else:
+            spec = mujoco.mjtState.mjSTATE_INTEGRATION
+            for row, slot in zip(exported["state"], slots):
+                mujoco.mj_setState(self.model, self.datas[slot], row, spec)
+            self.qpos[slots], self.qvel[slots] = exported["qpos"], exported["qvel"]
+            self._x[slots] = exported["x"]  # (with a batch, a view of the state's qpos)
+        for name, rows in exported["fields"].items():
+            self.fields[name][slots] = rows
+        self.obs[slots] = exported["obs"]
+        self.terminated[slots] = False
+
     def _gather(self, slot: int, data: mujoco.MjData) -> None:
         self.qpos[slot] = data.qpos
         self.qvel[slot] = data.qvel
