@@ -132,3 +132,29 @@ def test_a_worker_with_nothing_to_do_asks_a_chunk_on_its_own_node_for_work():
     assert executor._in_flight(slot["idle-A"]) == executor._in_flight(slot["idle-B"]) == 1  # reserved while asked
     executor._steal(call)
     assert asked == ["busy-A", "run-B"]  # no idle worker left: nothing more asked
+
+
+def test_jobs_a_lost_answer_carried_away_are_dealt_again():
+    """dealing = "steal": a chunk leaves the jobs it gave out of its results, so if the answer
+    that carried them is lost (its worker died just after it), nothing else would run them: once
+    no chunk or give of the call is pending, the jobs neither done nor waiting are queued again."""
+    said: list = []
+    executor = RayExecutor.__new__(RayExecutor)
+    executor._pending, executor._flight, executor._call, executor.log = {}, {}, 1, said.append
+    call = _Call(executor, context=None, jobs=[_Job(i) for i in range(6)], arg=_ContextArg(None))
+    call.queue.clear()  # all dealt
+    call.results = {i: object() for i in (0, 1, 2, 5)}
+    slot = _Slot(0, _Worker("w", []), ready=True)
+    executor._pending[("run", "w")] = _Chunk(slot, slot.handle, [call.jobs[2]], 1)
+    executor._deal_missing(call)
+    assert not call.queue and not said  # a chunk of the call is still pending: wait for it
+    executor._pending.clear()
+    executor._deal_missing(call)
+    assert [job.job_id for job in call.queue] == [3, 4] and "2 jobs" in said[0]
+    executor._deal_missing(call)
+    assert len(call.queue) == 2 and len(said) == 1  # queued once
+
+
+class _Job:
+    def __init__(self, job_id: int):
+        self.job_id = job_id

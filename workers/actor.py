@@ -72,6 +72,7 @@ class RolloutWorker:
                     return ray.get(handle.take.remote(call, token, k), timeout=FEED_TIMEOUT_S)
                 except ray.exceptions.RayError:  # the feed is gone (or hangs): the executor deals what it held
                     return []
+        given_jobs = jobs if given is not None else None
         if given is not None:
             try:  # `jobs` are those given: run from their start if what they need cannot be had
                 given, jobs = ray.get(given[0], timeout=GIVEN_TIMEOUT_S), []
@@ -91,6 +92,10 @@ class RolloutWorker:
                     self._giving_call, unanswered, give.request = None, give.request, None
                 if unanswered is not None:
                     unanswered.put(None)
+        if given is not None and isinstance(out, JobFailure):
+            # NOTE: going on with what was given failed: the same jobs once more from their start,
+            # where a failure is the jobs' own (and is reported as such), not the hand-over's
+            out = run_jobs(self.sims, self.table, context, given_jobs, worker=self.name)
         busy = time.perf_counter() - start
         self.busy_s += busy
         return out, busy, len(pickle.dumps(out, protocol=pickle.HIGHEST_PROTOCOL))
@@ -100,23 +105,29 @@ class RolloutWorker:
         """(the jobs given, the bytes of their arrays, [the object-store reference of what a chunk
         elsewhere needs to go on with them: `run`'s `given`]), asked of the chunk of executor call
         `call` that runs now (its own thread, as `alive`): it answers at its next step
-        (core/rollout.py, `run_jobs`'s `give`); ([], 0, None) where it gives nothing or no such
-        chunk runs. NOTE: what is given is put in this node's object store and only its reference
-        goes back, so that it never passes through the driver: the worker that takes it is on
-        this node (the executor's `_steal`)."""
+        (core/rollout.py, `run_jobs`'s `give`); ([], 0, None) where it gives nothing, None where
+        no such chunk runs (yet). NOTE: what is given is put in this node's object store and only
+        its reference goes back, so that it never passes through the driver: the worker that
+        takes it is on this node (the executor's `_steal`). Without the reference (the store
+        failed) the jobs are to run from their start."""
         answer: queue.Queue = queue.Queue(maxsize=1)
         with self._giving.lock:
             if self._giving_call != call or self._giving.request is not None:
-                return [], 0, None
+                return None  # (no chunk of the call runs here yet, or another worker asks now: ask again later)
             self._giving.request = answer
         # NOTE: no timeout: the loop answers every request it takes, and the chunk's end answers one it did not
         out = answer.get()
         if out is None:
             return [], 0, None
         running = out["running"]
+        jobs = list(out["fresh"]) + list(running["jobs"])
         arrays = [running["steps"], running["total"], running["sum_log_sq"], *running["sim"]["fields"].values(),
                   *(v for k, v in running["sim"].items() if k != "fields"), *(r for r in running["obs_rows"] if r is not None)]
-        return list(out["fresh"]) + list(running["jobs"]), sum(a.nbytes for a in arrays), [ray.put(out)]
+        try:
+            boxed = [ray.put(out)]
+        except Exception:  # noqa: BLE001 - the object store failed: the jobs go, to be run from their start
+            return jobs, 0, None
+        return jobs, sum(a.nbytes for a in arrays), boxed
 
     @ray.method(concurrency_group="alive")
     def alive(self) -> bool:

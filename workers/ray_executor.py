@@ -30,9 +30,11 @@ dealt, a worker with nothing to do asks a chunk still running on another worker 
 half of its work (`_steal`): at its next lockstep step that chunk gives half of its jobs not yet
 started and half of its episodes in progress, each with its MuJoCo state, step count, sums and
 observations so far (core/rollout.py), and the idle worker goes on with them, bit for bit, and
-may be asked in turn. So the workers run out of work within a step or so of each other, however
-unequal the episodes and the cores' speeds, and each lockstep stays as wide as static dealing's
-until the end. What is given is put in the giver's node's object store and fetched from there
+may be asked in turn. So the workers run out of work close together, however unequal the
+episodes and the cores' speeds (what is left when nothing more is worth giving: under MIN_GIVE_S
+of work, or a last episode), and each lockstep stays as wide as static dealing's until the end. A
+job a chunk gave away is in no chunk's results but the receiver's: if the answer carrying it is
+lost, `_deal_missing` deals it again. What is given is put in the giver's node's object store and fetched from there
 by the receiver, a worker of the same node: it never crosses the network, and only its reference
 passes through the driver. It works on the fast MuJoCo path (a gymnasium environment's state is
 not a value: there a chunk gives nothing). A call shorter than STEAL_AFTER_S steals nothing.
@@ -472,10 +474,15 @@ class RayExecutor(Executor):
         last_answer = time.monotonic()
         while len(call.results) < len(jobs):
             call.raise_failure()
+            stealing = self.dealing == "steal"
+            if stealing:
+                self._deal_missing(call)
             self._dispatch(call, arg)
-            if self.dealing == "steal":
+            if stealing:
                 self._steal(call)
-            if self._collect(timeout_s=1.0, on_chunk=call.on_chunk):
+            # (a call that may steal soon looks again when it may)
+            young = STEAL_AFTER_S - (time.monotonic() - call.started) if stealing else 0.0
+            if self._collect(timeout_s=min(1.0, young) if young > 0 else 1.0, on_chunk=call.on_chunk):
                 last_answer = time.monotonic()
             elif time.monotonic() - last_answer > self.worker_timeout_s:
                 busy = self._busy_and_alive()
@@ -628,15 +635,35 @@ class RayExecutor(Executor):
             self._pending[victim.give.remote(self._call)] = _Give(thief, thief.handle, victim, self._call)
             self._flight[id(thief.handle)] = self._flight.get(id(thief.handle), 0) + 1
 
+    def _deal_missing(self, call: "_Call") -> None:
+        """dealing = "steal": jobs neither done, waiting nor running, once no chunk or `give` of
+        the call is pending, are dealt again: those a chunk gave away when the answer that
+        carried them was lost (its worker died just after, say). They run from their start, to
+        the same numbers."""
+        if call.waiting() or len(call.results) >= len(call.jobs) or any(
+            isinstance(e, (_Chunk, _Give)) and e.call == self._call for e in self._pending.values()
+        ):
+            return
+        missing = [job for job in call.jobs if job.job_id not in call.results]
+        self.log(f"meps-dist: {len(missing)} jobs given from one worker to another were not run (the answer that "
+                 f"carried them was lost); dealing them again")
+        call.queue.extend(missing)
+
     def _given(self, entry: _Give, ref) -> bool:
         """A `give` answered: what was given runs on the thief (or, if it is gone, again on any
         worker, each job alone), and is no longer its victim's chunk's to answer for."""
         call = self._current
         try:
-            jobs, size, boxed = ray.get(ref)
-        except ray_errors.RayError:  # the victim is gone: its chunk's jobs run again (on_chunk)
-            jobs, size, boxed = [], 0, None
-        if call is None or entry.call != self._call or entry.handle is None or not jobs:
+            value = ray.get(ref)
+        except ray_errors.RayError:  # the victim is gone: its chunk's jobs run again (on_chunk), or
+            value = ([], 0, None)  # those it gave do if the answer is what was lost (_deal_missing)
+        if call is None or entry.call != self._call or entry.handle is None:
+            return True
+        if value is None:  # no chunk of the call ran there yet: it may be asked again
+            call.asked.discard(id(entry.victim))
+            return True
+        jobs, size, boxed = value
+        if not jobs:
             return True
         self.jobs_given += len(jobs)
         self.bytes_given += size
@@ -652,7 +679,8 @@ class RayExecutor(Executor):
         chunk = _Chunk(thief, thief.handle, list(jobs), self._call, given=True)
         self.bytes_sent += len(pickle.dumps(jobs, protocol=pickle.HIGHEST_PROTOCOL))
         # (the reference, in a list so that Ray does not resolve it: the thief fetches it from its
-        # node's object store itself, and runs the jobs from their start if it cannot)
+        # node's object store itself, and runs the jobs from their start if it cannot, or if there
+        # is none)
         self._pending[self._run(thief.handle, call.arg, list(jobs), None, boxed, self._call)] = chunk
         self._flight[id(thief.handle)] = self._flight.get(id(thief.handle), 0) + 1
         return True

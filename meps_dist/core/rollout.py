@@ -222,6 +222,17 @@ def run_jobs(
         b.job[order] = -1
         return out
 
+    def masks(active: np.ndarray, tick: int, next_limit: int) -> tuple:
+        """What the loop keeps of the slots with a job (`active`, some) once slots have changed
+        hands: whether all have one, the rows to step, those whose entropy term counts, whether
+        any does, and the tick at which the next reaches the time limit."""
+        all_active = bool(active.all())
+        entropy_rows = active & b.stochastic
+        if limit is not None:
+            next_limit = tick + int(limit - b.steps[active].max())
+        return (all_active, slice(0, n) if all_active else np.flatnonzero(active), entropy_rows,
+                bool(entropy_rows.any()), next_limit)
+
     def finish(slot: int) -> None:
         nonlocal current
         index = current = int(b.job[slot])
@@ -282,12 +293,7 @@ def run_jobs(
                             answer.put(out)
                     if out is not None:
                         active = b.job >= 0
-                        all_active = bool(active.all())
-                        rows = slice(0, n) if all_active else np.flatnonzero(active)
-                        entropy_rows = active & b.stochastic
-                        any_stochastic = bool(entropy_rows.any())
-                        if limit is not None:
-                            next_limit = tick + int(limit - b.steps[active].max())
+                        all_active, rows, entropy_rows, any_stochastic, next_limit = masks(active, tick, next_limit)
                 if collect:
                     if tick >= b.obs_buf.shape[1] and int(b.steps.max()) >= b.obs_buf.shape[1]:
                         b.grow()
@@ -358,12 +364,7 @@ def run_jobs(
                     active = b.job >= 0
                     if not active.any():
                         break
-                    all_active = bool(active.all())
-                    rows = slice(0, n) if all_active else np.flatnonzero(active)
-                    entropy_rows = active & b.stochastic
-                    any_stochastic = bool(entropy_rows.any())
-                    if limit is not None:
-                        next_limit = tick + int(limit - b.steps[active].max())
+                    all_active, rows, entropy_rows, any_stochastic, next_limit = masks(active, tick, next_limit)
     except SimStepError as exc:
         index = int(b.job[exc.slot]) if exc.slot < n and b.job[exc.slot] >= 0 else max(current, 0)
         cause = exc.__cause__ or exc
