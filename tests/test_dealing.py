@@ -8,8 +8,9 @@ import itertools
 
 import pytest
 
+from workers import ray_executor
 from workers.ray_executor import (
-    MAX_CHUNK_JOBS, STEAL_AFTER_S, RayExecutor, _Call, _Chunk, _ContextArg, _Give, _Slot, chunk_sizes,
+    MAX_CHUNK_JOBS, MAX_REASKS, STEAL_AFTER_S, RayExecutor, _Call, _Chunk, _ContextArg, _Give, _Slot, chunk_sizes,
 )
 
 
@@ -158,3 +159,23 @@ def test_jobs_a_lost_answer_carried_away_are_dealt_again():
 class _Job:
     def __init__(self, job_id: int):
         self.job_id = job_id
+
+
+def test_a_worker_whose_chunk_was_not_running_is_asked_again_a_bounded_number_of_times(monkeypatch):
+    """`give` answers None where no chunk of the call runs at that moment (it had just ended, or
+    not begun): the worker may be asked again, up to MAX_REASKS times in the call, so the driver
+    cannot spin on it; an answer of nothing given ([]) is final for the call."""
+    monkeypatch.setattr(ray_executor.ray, "get", lambda ref: ref[1])
+    executor = RayExecutor.__new__(RayExecutor)
+    executor._pending, executor._flight, executor._call = {}, {}, 1
+    call = executor._current = _Call(executor, context=None, jobs=[], arg=_ContextArg(None))
+    thief, victim = _Slot(0, _Worker("idle", []), ready=True), _Worker("busy", [])
+    give = _Give(thief, thief.handle, victim, 1)
+    for _ in range(MAX_REASKS + 2):
+        call.asked.add(id(victim))
+        executor._given(give, ("answer", None))
+    assert id(victim) in call.asked and call.reasks[id(victim)] == MAX_REASKS + 2
+    call.asked.clear()
+    call.asked.add(id(victim))
+    executor._given(give, ("answer", ([], 0, None)))
+    assert id(victim) in call.asked  # gave nothing: not asked again

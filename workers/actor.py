@@ -72,30 +72,30 @@ class RolloutWorker:
                     return ray.get(handle.take.remote(call, token, k), timeout=FEED_TIMEOUT_S)
                 except ray.exceptions.RayError:  # the feed is gone (or hangs): the executor deals what it held
                     return []
-        given_jobs = jobs if given is not None else None
-        if given is not None:
-            try:  # `jobs` are those given: run from their start if what they need cannot be had
-                given, jobs = ray.get(given[0], timeout=GIVEN_TIMEOUT_S), []
-            except (ray.exceptions.RayError, ray.exceptions.GetTimeoutError):
-                given = None  # (its giver died with it: the same numbers, from the episodes' start)
         give = self._giving if steal is not None and feed is None and self.can_give else None
-        if give is not None:
+        if give is not None:  # (from here on a request waits for the loop, which answers it)
             with give.lock:
                 self._giving_call = steal
         start = time.perf_counter()
         try:
+            given_jobs = jobs
+            if given is not None:
+                try:  # `jobs` are those given: run from their start if what they need cannot be had
+                    given, jobs = ray.get(given[0], timeout=GIVEN_TIMEOUT_S), []
+                except (ray.exceptions.RayError, ray.exceptions.GetTimeoutError):
+                    given = None  # (its giver died with it: the same numbers, from the episodes' start)
             out = run_jobs(self.sims, self.table, context, jobs, worker=self.name, more=more, lanes=lanes,
                            more_collect=more_collect, give=give, given=given)
+            if given is not None and isinstance(out, JobFailure):
+                # NOTE: going on with what was given failed: the same jobs once more from their
+                # start, where a failure is the jobs' own (and is reported as such), not the hand-over's
+                out = run_jobs(self.sims, self.table, context, given_jobs, worker=self.name, give=give)
         finally:
             if give is not None:
                 with give.lock:  # a request the loop did not see: nothing given
                     self._giving_call, unanswered, give.request = None, give.request, None
                 if unanswered is not None:
                     unanswered.put(None)
-        if given is not None and isinstance(out, JobFailure):
-            # NOTE: going on with what was given failed: the same jobs once more from their start,
-            # where a failure is the jobs' own (and is reported as such), not the hand-over's
-            out = run_jobs(self.sims, self.table, context, given_jobs, worker=self.name)
         busy = time.perf_counter() - start
         self.busy_s += busy
         return out, busy, len(pickle.dumps(out, protocol=pickle.HIGHEST_PROTOCOL))

@@ -125,6 +125,9 @@ SCORE_ON = ("scorer", "workers")
 # on InvertedPendulum's 40-60 ms calls from scratch cost 10% of the steps per second
 # (experiments/results/bench/issue16/steal/); what a call of 0.2 s can leave idle is 10-20 ms.
 STEAL_AFTER_S = 0.2
+# dealing = "steal": how many times in a call a worker whose chunk was not running when asked (it
+# had just ended, or not begun) is asked again; a bound, so that the driver cannot spin on it.
+MAX_REASKS = 8
 
 
 def chunk_sizes(jobs: int, workers: int) -> list[int]:
@@ -608,8 +611,8 @@ class RayExecutor(Executor):
         """dealing = "steal": once a call's jobs are all dealt, a worker with nothing to do asks a
         chunk of the call still running on another worker of its node (the one with the most
         jobs) for half of its work (workers/actor.py, `give`); what it gives goes on in a chunk on
-        the idle worker (`_given`). A chunk that gave nothing is not asked again in the call, nor
-        is a worker that cannot give (gymnasium's simulations).
+        the idle worker (`_given`). A chunk that answered that it gives nothing is not asked again
+        in the call, nor is a worker that cannot give (gymnasium's simulations).
         NOTE: of its node only: what is given (MuJoCo states, the observations so far) goes
         through the node's object store, and never over the network, where only seeds and
         scalars travel."""
@@ -659,8 +662,10 @@ class RayExecutor(Executor):
             value = ([], 0, None)  # those it gave do if the answer is what was lost (_deal_missing)
         if call is None or entry.call != self._call or entry.handle is None:
             return True
-        if value is None:  # no chunk of the call ran there yet: it may be asked again
-            call.asked.discard(id(entry.victim))
+        if value is None:  # no chunk of the call ran there at that moment: it may be asked again, a few times
+            call.reasks[id(entry.victim)] = call.reasks.get(id(entry.victim), 0) + 1
+            if call.reasks[id(entry.victim)] <= MAX_REASKS:
+                call.asked.discard(id(entry.victim))
             return True
         jobs, size, boxed = value
         if not jobs:
@@ -725,9 +730,11 @@ class _Call:
         self.context = context
         self.arg = arg
         self.jobs = jobs
-        # (dealing = "steal") the workers asked to give, by id of handle, less those that gave: one
-        # that answered nothing is not asked again in this call
+        # (dealing = "steal") the workers asked to give, by id of handle, less those that gave (and
+        # those whose chunk was not running then, up to MAX_REASKS times): one whose chunk answered
+        # that it gives nothing is not asked again in this call
         self.asked: set[int] = set()
+        self.reasks: dict[int, int] = {}
         self.started = time.monotonic()
         self.queue = deque(jobs)
         # the sizes of its chunks still to deal (chunk_sizes), planned at its first dispatch, and
