@@ -119,15 +119,12 @@ class RolloutWorker:
         out = answer.get()
         if out is None:
             return [], 0, None
-        running = out["running"]
-        jobs = list(out["fresh"]) + list(running["jobs"])
-        arrays = [running["steps"], running["total"], running["sum_log_sq"], *running["sim"]["fields"].values(),
-                  *(v for k, v in running["sim"].items() if k != "fields"), *(r for r in running["obs_rows"] if r is not None)]
+        jobs = list(out["fresh"]) + list(out["running"]["jobs"])
         try:
             boxed = [ray.put(out)]
         except Exception:  # noqa: BLE001 - the object store failed: the jobs go, to be run from their start
             return jobs, 0, None
-        return jobs, sum(a.nbytes for a in arrays), boxed
+        return jobs, out["nbytes"], boxed
 
     @ray.method(concurrency_group="alive")
     def alive(self) -> bool:

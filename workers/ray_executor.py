@@ -34,9 +34,9 @@ may be asked in turn. So the workers run out of work close together, however une
 episodes and the cores' speeds (what is left when nothing more is worth giving: under MIN_GIVE_S
 of work, or a last episode), and each lockstep stays as wide as static dealing's until the end. A
 job a chunk gave away is in no chunk's results but the receiver's: if the answer carrying it is
-lost, `_deal_missing` deals it again. What is given is put in the giver's node's object store and fetched from there
-by the receiver, a worker of the same node: it never crosses the network, and only its reference
-passes through the driver. It works on the fast MuJoCo path (a gymnasium environment's state is
+lost, `_deal_missing` deals it again. What is given is put in the giver's node's object store and
+fetched from there by the receiver, a worker of the same node: it never crosses the network, and
+only its reference passes through the driver. It works on the fast MuJoCo path (a gymnasium environment's state is
 not a value: there a chunk gives nothing). A call shorter than STEAL_AFTER_S steals nothing.
 
 With `score_on = "scorer"` a call's evaluation episodes (the mean policy, no noise) run on the
@@ -305,7 +305,13 @@ class RayExecutor(Executor):
     def _in_flight(self, slot: _Slot) -> int:
         return self._flight.get(id(slot.handle), 0)
 
-    def _took(self, ref) -> _Ping | _Chunk:
+    def _pend(self, ref, entry: "_Chunk | _Give") -> None:
+        """`entry`, a call on a worker (a chunk, or a `give` asked for it), pending under `ref`:
+        the worker counts one more call in flight."""
+        self._pending[ref] = entry
+        self._flight[id(entry.handle)] = self._flight.get(id(entry.handle), 0) + 1
+
+    def _took(self, ref) -> _Ping | _Chunk | _Give:
         """The pending call of `ref`, no longer pending."""
         entry = self._pending.pop(ref)
         if isinstance(entry, _Chunk) or (isinstance(entry, _Give) and entry.handle is not None):
@@ -560,8 +566,7 @@ class RayExecutor(Executor):
         """A chunk on `slot` that takes more jobs from the feed as its slots free."""
         self._tokens += 1
         feed = (self._feed, self._call, self._tokens, call.lanes, call.feed_collects)
-        self._pending[self._run(slot.handle, arg, chunk, feed)] = _Chunk(slot, slot.handle, chunk, self._call, self._tokens)
-        self._flight[id(slot.handle)] = self._flight.get(id(slot.handle), 0) + 1
+        self._pend(self._run(slot.handle, arg, chunk, feed), _Chunk(slot, slot.handle, chunk, self._call, self._tokens))
 
     def _dispatch_feed(self, call: "_Call", arg: _ContextArg) -> None:
         """The call's queue is dealt; while the feed may hold jobs, an idle worker (a replacement,
@@ -604,8 +609,7 @@ class RayExecutor(Executor):
                     self._feed_run(call, slot, chunk, arg)
                     continue
                 steal = (None, None, self._call) if self.dealing == "steal" else ()
-                self._pending[self._run(slot.handle, arg, chunk, *steal)] = _Chunk(slot, slot.handle, chunk, self._call)
-                self._flight[id(slot.handle)] = self._flight.get(id(slot.handle), 0) + 1
+                self._pend(self._run(slot.handle, arg, chunk, *steal), _Chunk(slot, slot.handle, chunk, self._call))
 
     def _steal(self, call: "_Call") -> None:
         """dealing = "steal": once a call's jobs are all dealt, a worker with nothing to do asks a
@@ -635,8 +639,7 @@ class RayExecutor(Executor):
             victim = mine[0][0]
             victims.remove(mine[0])
             call.asked.add(id(victim))
-            self._pending[victim.give.remote(self._call)] = _Give(thief, thief.handle, victim, self._call)
-            self._flight[id(thief.handle)] = self._flight.get(id(thief.handle), 0) + 1
+            self._pend(victim.give.remote(self._call), _Give(thief, thief.handle, victim, self._call))
 
     def _deal_missing(self, call: "_Call") -> None:
         """dealing = "steal": jobs neither done, waiting nor running, once no chunk or `give` of
@@ -686,8 +689,7 @@ class RayExecutor(Executor):
         # (the reference, in a list so that Ray does not resolve it: the thief fetches it from its
         # node's object store itself, and runs the jobs from their start if it cannot, or if there
         # is none)
-        self._pending[self._run(thief.handle, call.arg, list(jobs), None, boxed, self._call)] = chunk
-        self._flight[id(thief.handle)] = self._flight.get(id(thief.handle), 0) + 1
+        self._pend(self._run(thief.handle, call.arg, list(jobs), None, boxed, self._call), chunk)
         return True
 
     def _reclaim(self, token: int) -> list:

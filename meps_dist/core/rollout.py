@@ -114,6 +114,14 @@ class Giving:
         self.request: queue.Queue | None = None
 
 
+def _nbytes(value) -> int:
+    """The bytes of the numpy arrays in `value`, a dict or list of them (what a give hands over)."""
+    if isinstance(value, np.ndarray):
+        return value.nbytes
+    items = value.values() if isinstance(value, dict) else value if isinstance(value, (list, tuple)) else ()
+    return sum(_nbytes(item) for item in items)
+
+
 def run_jobs(
     sims: Sims, table: NoiseTable, context: RolloutContext, jobs: Sequence[RolloutJob], worker: str = "the serial executor",
     more: Callable[[int], Sequence[RolloutJob]] | None = None, lanes: int = 0, more_collect: bool = True,
@@ -199,7 +207,8 @@ def run_jobs(
     def package(rate: float) -> dict | None:
         """What this call gives when asked (see `give`): half of its jobs not started, and half
         of its episodes in progress where their steps left to the time limit, at `rate` seconds
-        a step, come to at least MIN_GIVE_S (those furthest from the limit); None if nothing."""
+        a step, come to at least MIN_GIVE_S (those furthest from the limit), with `nbytes`, the
+        bytes of the arrays that go with them; None if nothing."""
         fresh_n = (len(jobs) - next_job) // 2
         alive = np.flatnonzero(b.job >= 0)
         order = alive[np.argsort(b.steps[alive], kind="stable")][: len(alive) // 2]
@@ -217,6 +226,7 @@ def run_jobs(
             "sum_log_sq": b.sum_log_sq[order].copy(), "sim": sims.export_slots(order),
             "obs_rows": [b.obs_buf[slot, : b.steps[slot]].copy() if collect and job.collect_obs_stats else None
                          for slot, job in zip(order, moved)]}}
+        out["nbytes"] = _nbytes(out["running"])
         del jobs[len(jobs) - fresh_n:], results[len(results) - fresh_n:]
         gave.update(int(b.job[slot]) for slot in order)
         b.job[order] = -1
