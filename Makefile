@@ -21,7 +21,7 @@ install: $(STAMP)
 train: install
 	$(BIN)/meps-dist train --algo meps --env HalfCheetah-v5 --preset paper --timesteps $(TRAIN_TIMESTEPS) --executor ray --workers $(TRAIN_WORKERS) $(TRAIN_ARGS)
 
-## The test suite (about 12 minutes on 2 cores, real Ray clusters included).
+## The test suite (about 13 minutes on 2 cores, real Ray clusters included).
 test: install
 	$(BIN)/python -m pytest -q
 
