@@ -247,7 +247,8 @@ def test_gymnasium_simulations_give_nothing():
     """A gymnasium environment's state is not a value: GymSims export nothing, and run_jobs
     asked to give on them never takes the request (the worker's chunk end answers it)."""
     sims = make_sims(lambda: make_env("Hopper-v5", 30), "gymnasium")
-    assert sims.export_slots(np.arange(1)) is None
+    assert sims.export_slots(np.arange(1)) is None and not sims.can_export
+    assert make_sims(lambda: make_env("Hopper-v5", 30)).can_export
     table = NoiseTable(0, 10_000)
     ctx = RolloutContext(0, np.zeros((sims.obs_dim, sims.act_dim)), 0.03, np.zeros(sims.obs_dim), np.ones(sims.obs_dim))
     ask = _AskAt(2)

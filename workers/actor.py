@@ -13,7 +13,6 @@ import queue
 import socket
 import time
 
-import numpy as np
 import ray
 
 from meps_dist.core.machine import cpu_info
@@ -45,7 +44,7 @@ class RolloutWorker:
         self.busy_s = 0.0
         self._giving = Giving()
         self._giving_call = None  # the executor call of the chunk running now, where it may give work away
-        self.can_give = self.sims.export_slots(np.zeros(0, dtype=np.int64)) is not None
+        self.can_give = self.sims.can_export
 
     def info(self) -> dict:
         """Who and where this worker is (its pid lets tests kill it), its CPU, and whether its

@@ -36,8 +36,9 @@ of work, or a last episode), and each lockstep stays as wide as static dealing's
 job a chunk gave away is in no chunk's results but the receiver's: if the answer carrying it is
 lost, `_deal_missing` deals it again. What is given is put in the giver's node's object store and
 fetched from there by the receiver, a worker of the same node: it never crosses the network, and
-only its reference passes through the driver. It works on the fast MuJoCo path (a gymnasium environment's state is
-not a value: there a chunk gives nothing). A call shorter than STEAL_AFTER_S steals nothing.
+only its reference passes through the driver. It works on the fast MuJoCo path (a gymnasium
+environment's state is not a value: there a chunk gives nothing). A call shorter than
+STEAL_AFTER_S steals nothing.
 
 With `score_on = "scorer"` a call's evaluation episodes (the mean policy, no noise) run on the
 scorer, a Ray actor of their own on the driver's node that takes no CPU from the cluster's
@@ -122,7 +123,7 @@ INLINE_CONTEXT_BYTES = 64 * 1024
 SCORE_ON = ("scorer", "workers")
 # dealing = "steal": a worker with nothing to do asks for work only once the call has run this
 # long. A give that finds nothing worth giving still costs a round trip or two (1-3 ms), which
-# on InvertedPendulum's 40-60 ms calls from scratch cost 10% of the steps per second
+# on InvertedPendulum's 40-60 ms calls from scratch cost 13% of the steps per second
 # (experiments/results/bench/issue16/steal/); what a call of 0.2 s can leave idle is 10-20 ms.
 STEAL_AFTER_S = 0.2
 # dealing = "steal": how many times in a call a worker whose chunk was not running when asked (it

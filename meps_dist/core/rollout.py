@@ -154,7 +154,7 @@ def run_jobs(
         jobs = list(running["jobs"]) + list(given["fresh"]) + jobs
     if not jobs:
         return []
-    if give is not None and (more is not None or sims.export_slots(np.zeros(0, dtype=np.int64)) is None):
+    if give is not None and (more is not None or not sims.can_export):
         give = None  # (a feed balances by itself; gymnasium's simulations cannot be moved)
     obs_dim, act_dim = context.mu.shape
     n = min(len(jobs), sims.capacity)

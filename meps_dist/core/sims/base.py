@@ -35,6 +35,8 @@ class Sims:
     # seconds inside the simulator's step: mj_step (and mj_rnePostConstraint) for MujocoSims,
     # gymnasium's whole env.step for GymSims
     physics_s: float = 0.0
+    # whether `export_slots` can hand episodes in progress to other simulations (MujocoSims)
+    can_export: bool = False
 
     def state(self, slot: int) -> tuple[np.ndarray, np.ndarray] | None:
         """(qpos, qvel) of a slot's simulation, where there is one."""

@@ -32,6 +32,7 @@ class MujocoSims(OwnFormulas, Sims):
     and the Humanoids' contact forces, InvertedDoublePendulum's and Reacher's positions)."""
 
     backend = "mujoco"
+    can_export = True
 
     def __init__(self, env: gym.Env, kind: str, capacity: int = MAX_SLOTS, use_batch: bool | None = None):
         u, task, s = env.unwrapped, TASKS[kind], settings(env)
