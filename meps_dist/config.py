@@ -82,6 +82,18 @@ class RunConfig:
         "counted, so it changes no row"
     )
     eval_every: int = doc_field(1, "evaluate every this many iterations (the final mean is always scored)")
+    eval_every_steps: int | None = doc_field(
+        None, "evaluate whenever this many more training steps are behind the run: the first iteration that starts at "
+        "or past each multiple scores the mean it starts from (iteration 0 too); in place of eval_every"
+    )
+    eval_seeds: str = doc_field(
+        "fixed", "the evaluation episodes' environment seeds: 'fixed' (every evaluation plays the run's same seeds) or "
+        "'per_evaluation' (each evaluation, the final mean's included, plays seeds of its own, keyed by its iteration)"
+    )
+    budget_steps: str = doc_field(
+        "all", "what --timesteps counts: 'all' environment steps (training and evaluation) or 'training' steps only, "
+        "so that how often a run evaluates does not change how long it learns"
+    )
     noise_table_size: int = doc_field(25_000_000, "float32 entries in the shared noise table (100 MB)")
     noise_seed: int = doc_field(12345, "seed of the shared noise table (independent of the run seed)")
     env_kwargs: dict = field(
@@ -138,6 +150,12 @@ class RunConfig:
         require(self.eval_episodes >= 1, "eval_episodes", self.eval_episodes, "an integer >= 1")
         require(self.final_eval_episodes >= 1, "final_eval_episodes", self.final_eval_episodes, "an integer >= 1")
         require(self.eval_every >= 1, "eval_every", self.eval_every, "an integer >= 1")
+        if self.eval_every_steps is not None:
+            require(self.eval_every_steps >= 1, "eval_every_steps", self.eval_every_steps, "an integer >= 1")
+            require(self.eval_every == 1, "eval_every", self.eval_every,
+                    "1 (the default) when eval_every_steps is set: the run evaluates by steps or by iterations, not both")
+        require_choice("eval_seeds", self.eval_seeds, ("fixed", "per_evaluation"))
+        require_choice("budget_steps", self.budget_steps, ("all", "training"))
         require(self.noise_table_size >= 1, "noise_table_size", self.noise_table_size, "an integer >= 1")
         require(self.noise_seed >= 0, "noise_seed", self.noise_seed, "an integer >= 0")
         require(0 < self.obs_std_floor < float("inf"), "obs_std_floor", self.obs_std_floor, "a finite number > 0")
@@ -155,10 +173,11 @@ class RunConfig:
         require_choice("dealing", self.dealing, ("static", "feed", "steal"))
         require_choice("score_on", self.score_on, ("scorer", "workers"))
 
-    def budget_spent(self, iterations_done: int, timesteps_done: int) -> bool:
-        """Whether a run with this many iterations and environment steps behind it is at its budget."""
-        return (self.iterations is not None and iterations_done >= self.iterations) or (
-            self.timesteps is not None and timesteps_done >= self.timesteps
+    def budget_spent(self, counters: dict[str, int]) -> bool:
+        """Whether a run with these counters (iteration, timesteps, train_timesteps) is at its budget."""
+        steps = counters["train_timesteps"] if self.budget_steps == "training" else counters["timesteps"]
+        return (self.iterations is not None and counters["iteration"] >= self.iterations) or (
+            self.timesteps is not None and steps >= self.timesteps
         )
 
 
@@ -167,6 +186,9 @@ RUN_SETTABLE = (
     "eval_episodes",
     "final_eval_episodes",
     "eval_every",
+    "eval_every_steps",
+    "eval_seeds",
+    "budget_steps",
     "noise_table_size",
     "noise_seed",
     "clip_actions",

@@ -68,8 +68,8 @@ def cmd_eval(args: argparse.Namespace) -> int:
         if value is not None and value < 1:
             raise MepsError(f"--{name.replace('_', '-')} must be >= 1, got {value}")
     policy = load_policy(args.path)
-    # A run's logdir brings its own seed, time limit, action clipping and final_eval_episodes, so that eval repeats
-    # the run's final evaluation.
+    # A run's logdir brings its own seed, time limit, action clipping, final_eval_episodes and evaluation seeds, so
+    # that eval repeats the run's final evaluation.
     run_settings = policy.run_settings
     seed = args.seed if args.seed is not None else run_settings.get("seed", 0)
     max_steps = args.max_episode_steps or run_settings.get("max_episode_steps")
@@ -79,7 +79,8 @@ def cmd_eval(args: argparse.Namespace) -> int:
                               Path(args.video) if args.video else None, args.width, args.height,
                               clip_actions=run_settings.get("clip_actions", True),
                               # another task than the policy's own does not take its run's task arguments
-                              env_kwargs=None if args.env not in (None, policy.env_id) else run_settings.get("env_kwargs"))
+                              env_kwargs=None if args.env not in (None, policy.env_id) else run_settings.get("env_kwargs"),
+                              iteration=run_settings.get("eval_iteration"))
     returns = np.array([r for r, _ in results])
     lengths = np.array([n for _, n in results])
     print(f"episodes: {len(results)}  return: {returns.mean():.1f} +/- {returns.std():.1f} "

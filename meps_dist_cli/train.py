@@ -54,7 +54,7 @@ def add_parser(sub) -> None:
     train.add_argument("--seed", type=int, default=None, help=f"run seed (default {run['seed'][0]}); fixes the whole run")
     budget = train.add_argument_group(f"budget (default: --timesteps {DEFAULT_TIMESTEPS})")
     budget.add_argument("--iterations", type=int, default=None, metavar="K", help="stop after K iterations")
-    budget.add_argument("--timesteps", type=int, default=None, metavar="T", help="stop once T environment steps are done (evaluation included)")
+    budget.add_argument("--timesteps", type=int, default=None, metavar="T", help="stop once T environment steps are done (evaluation included; training steps only with --set budget_steps=training)")
     train.add_argument("--logdir", default=None, metavar="DIR", help="where results go (default runs/{env}__{algo}__{seed}__{time})")
     train.add_argument("--overwrite", action="store_true", help="replace a run already in --logdir")
     train.add_argument("--executor", default=run["executor"][0], choices=["serial", "ray"], help=f"where rollouts run (default {run['executor'][0]})")

@@ -77,7 +77,11 @@ def test_config_json_records_the_cpus_and_a_mixed_cluster_is_warned_of(tmp_path,
     from meps_dist.engine import run as run_module
 
     result = meps_dist.train("ars", TOY, iterations=1, logdir=str(tmp_path / "one"), noise_table_size=200_000)
-    machine = json.loads((result.logdir / "config.json").read_text())["machine"]
+    config = json.loads((result.logdir / "config.json").read_text())
+    machine = config["machine"]
+    # and the code: the commit of the checkout the tests run from (a reproduction's runs name theirs)
+    head = subprocess.run(["git", "rev-parse", "HEAD"], capture_output=True, text=True, cwd=ROOT, check=True).stdout.strip()
+    assert config["source"]["commit"] == head and isinstance(config["source"]["dirty"], bool)
     assert machine["learner"] == cpu_info() and machine["workers"] == [{"name": "the serial executor", "cpu": cpu_info()}]
     assert cpu_info()["model"] and cpu_info()["signature"].startswith(cpu_info()["model"])
     assert mixed_cpus([cpu_info(), cpu_info()]) is None

@@ -98,6 +98,9 @@ BAD_INPUTS = [
     (["--set", "entropy_baseline=running"], "entropy_baseline = 'running' is out of range: choose one of none, iteration_mean"),
     (["--set", "obs_std_floor=0"], "obs_std_floor = 0.0 is out of range: a finite number > 0"),
     (["--set", "final_eval_episodes=0"], "final_eval_episodes = 0 is out of range: an integer >= 1"),
+    (["--set", "eval_every_steps=1000", "--set", "eval_every=2"], "the run evaluates by steps or by iterations, not both"),
+    (["--set", "eval_seeds=random"], "eval_seeds = 'random' is out of range: choose one of fixed, per_evaluation"),
+    (["--set", "budget_steps=eval"], "budget_steps = 'eval' is out of range: choose one of all, training"),
 ]
 
 

@@ -50,6 +50,44 @@ def test_eval_every_scores_every_kth_iteration():
     assert [r["eval_return"] is not None for r in rows] == [True, False, False, True, False]
 
 
+def test_eval_every_steps_scores_the_first_iteration_at_or_past_each_multiple_of_training_steps():
+    # ARS with N = 2 on the toy task: 4 training episodes of 50 steps, 200 training steps an iteration
+    rows = train_rows(make_learner("ars", overrides=["N=2", "b=1", "eval_every_steps=500"], iterations=10))
+    starts = [r["train_timesteps"] - 200 for r in rows]  # the training steps behind each iteration's start
+    assert [s for s, r in zip(starts, rows) if r["eval_return"] is not None] == [0, 600, 1000, 1600]
+
+
+def test_budget_steps_training_leaves_the_evaluation_out_of_the_budget():
+    overrides = ["N=2", "b=1", "eval_episodes=3"]
+    counted = train_rows(make_learner("ars", overrides=overrides, timesteps=1000))
+    training = train_rows(make_learner("ars", overrides=[*overrides, "budget_steps=training"], timesteps=1000))
+    assert counted[-1]["timesteps"] == 1050 and counted[-1]["train_timesteps"] == 600  # 3 x (200 + 150)
+    assert training[-1]["train_timesteps"] == 1000 and training[-1]["eval_timesteps"] == 5 * 150
+    assert strip_wall_clock(training[:3]) == strip_wall_clock(counted)  # the same iterations, only the stop moves
+
+
+def test_per_evaluation_seeds_differ_between_evaluations_and_fixed_ones_do_not():
+    from meps_dist.engine.learner import eval_jobs
+
+    fixed = [[j.env_seed for j in eval_jobs(7, 3)] for _ in range(2)]
+    each = [[j.env_seed for j in eval_jobs(7, 3, iteration=i)] for i in (0, 1)]
+    assert fixed[0] == fixed[1] and len(set(fixed[0])) == 3
+    assert len(set(each[0] + each[1] + fixed[0])) == 9
+    assert each[0] == [j.env_seed for j in eval_jobs(7, 3, iteration=0)]  # a pure function of its keys
+    # the run's evaluation and its final evaluation play the seeds of the iteration they score
+    learner = make_learner("ars", overrides=["N=2", "b=1", "eval_seeds=per_evaluation"], iterations=2)
+    calls, inner = [], learner.executor.evaluate
+
+    def recording(context, jobs):
+        calls.append([j.env_seed for j in jobs if j.candidate_id == -1])
+        return inner(context, jobs)
+
+    learner.executor.evaluate = recording
+    learner.train()
+    learner.final_evaluation()
+    assert calls == [[j.env_seed for j in eval_jobs(learner.run.seed, n, iteration=i)] for i, n in ((0, 1), (1, 1), (2, 10))]
+
+
 class RecordingExecutor:
     """Wraps an executor: records every call's context, and can fail a chosen call."""
 

@@ -115,6 +115,22 @@ def test_resume_extends_a_finished_run_exactly(tmp_path):
     assert strip(read_metrics(short)) == strip(read_metrics(long))
 
 
+def test_resume_extends_a_run_that_evaluates_by_steps_exactly(tmp_path):
+    """The held-out protocol's settings: an evaluation due by training steps (its schedule is in the
+    checkpoint), seeds per evaluation, the budget in training steps."""
+    short, long = tmp_path / "short", tmp_path / "long"
+    protocol = ["--set", "eval_every_steps=30000", "--set", "eval_seeds=per_evaluation", "--set", "budget_steps=training",
+                "--set", "eval_episodes=2", "--set", "final_eval_episodes=3", "--quiet"]
+    assert main(train_args("ars", short, 3, *protocol)) == 0
+    assert main(["train", "--resume", str(short), "--iterations", "6", "--quiet"]) == 0
+    assert main(train_args("ars", long, 6, *protocol)) == 0
+    rows = strip(read_metrics(long))
+    scored = [r["eval_return"] is not None for r in rows]
+    assert True in scored[3:] and False in scored  # the resumed part evaluates, and not every iteration does
+    assert strip(read_metrics(short)) == rows
+    assert json.loads((short / "final_eval.json").read_text()) == json.loads((long / "final_eval.json").read_text())
+
+
 def test_a_corrupt_latest_checkpoint_falls_back_to_the_previous_one(tmp_path, capsys):
     logdir = tmp_path / "run"
     assert main(train_args("ars", logdir, 4, "--quiet", "--set", "checkpoint_every=2")) == 0

@@ -34,6 +34,24 @@ def test_eval_reproduces_the_runs_own_evaluation(cheetah_run, capsys):
     assert "length: 1000" in out
 
 
+def test_eval_reproduces_a_final_evaluation_on_seeds_of_its_own(tmp_path, capsys):
+    """eval_seeds = per_evaluation: the final mean's episodes are keyed by the iteration after the
+    last, and `meps-dist eval LOGDIR` plays those, not the fixed evaluation seeds."""
+    logdir = tmp_path / "run"
+    assert main(["train", "--algo", "ars", "--env", "Swimmer-v5", "--iterations", "2", "--logdir", str(logdir), "--quiet",
+                 "--set", "max_episode_steps=20", "--set", "N=2", "--set", "b=1", "--set", "noise_table_size=100000",
+                 "--set", "final_eval_episodes=4", "--set", "eval_seeds=per_evaluation"]) == 0
+    final = json.loads((logdir / "final_eval.json").read_text())
+    capsys.readouterr()
+    assert main(["eval", str(logdir)]) == 0
+    assert f"episodes: 4  return: {final['eval_return']:.1f} +/- {final['eval_return_std']:.1f}" in capsys.readouterr().out
+    from meps_dist.engine.evaluation import evaluate_policy, load_policy
+
+    policy = load_policy(logdir)
+    assert [r for r, _ in evaluate_policy(policy, 4, 1, max_episode_steps=20, iteration=2)] == final["eval_returns"]
+    assert [r for r, _ in evaluate_policy(policy, 4, 1, max_episode_steps=20)] != final["eval_returns"]
+
+
 def test_final_eval_episodes_is_settable_on_resume_and_eval_plays_them(tmp_path, capsys):
     """final_eval.json holds final_eval_episodes episodes, a resume may change how many, and
     `meps-dist eval LOGDIR` plays that many by default, with the same returns."""

@@ -13,6 +13,7 @@ import numpy as np
 STREAM_ASK = 0  # the strategy's own sampling: noise offsets, CMA-ES candidates
 STREAM_ROLLOUT = 1  # per training job: environment reset seed and parameter-draw seed
 STREAM_EVAL = 2  # per evaluation episode: environment reset seed (the same every iteration)
+STREAM_EVAL_EACH = 3  # per (iteration, evaluation episode): eval_seeds = "per_evaluation"
 
 
 def seed_sequence(run_seed: int, *keys: int) -> np.random.SeedSequence:
@@ -35,3 +36,11 @@ def eval_seed(run_seed: int, episode: int) -> int:
     """Environment seed of evaluation episode `episode`: fixed for the whole run, so successive
     evaluations of mu differ only because mu (and the normaliser) changed."""
     return int(seed_sequence(run_seed, STREAM_EVAL, episode).generate_state(1)[0])
+
+
+def evaluation_seed(run_seed: int, iteration: int, episode: int) -> int:
+    """Environment seed of episode `episode` of the evaluation of the mean that iteration
+    `iteration` starts from (the final mean's: the iteration after the last), under
+    eval_seeds = "per_evaluation": each evaluation plays episodes of its own, so the mean of many
+    evaluations estimates the policy's return, not its return on a few fixed starts."""
+    return int(seed_sequence(run_seed, STREAM_EVAL_EACH, iteration, episode).generate_state(1)[0])

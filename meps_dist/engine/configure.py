@@ -6,6 +6,8 @@ from __future__ import annotations
 
 import dataclasses
 import platform
+import subprocess
+from pathlib import Path
 from importlib import metadata
 from typing import Any, Sequence
 
@@ -92,6 +94,23 @@ def _version(package: str) -> str | None:
         return None
 
 
+def source_commit() -> dict[str, Any] | None:
+    """The git commit of the meps-dist checkout this code runs from, and whether its tracked files
+    differ from it (an editable install: what a reproduction's runs record), or None elsewhere."""
+    top = Path(__file__).resolve().parents[2]
+
+    def git(*args: str) -> str:
+        return subprocess.run(["git", "-C", str(top), *args], capture_output=True, text=True, timeout=10,
+                              check=True).stdout.strip()
+
+    try:
+        if not (top / ".git").exists():
+            return None
+        return {"commit": git("rev-parse", "HEAD"), "dirty": bool(git("status", "--porcelain", "--untracked-files=no"))}
+    except (OSError, subprocess.SubprocessError):
+        return None
+
+
 def run_json(run: RunConfig) -> dict[str, Any]:
     """config.json's `run` block (the task's keyword arguments in their JSON form)."""
     return {**dataclasses.asdict(run), "env_kwargs": env_kwargs_to_json(run.env_kwargs)}
@@ -112,4 +131,5 @@ def resolved_config(run: RunConfig, algo_config: Any, task: TaskInfo) -> dict[st
             name: _version(name) for name in ("meps-dist", "gymnasium", "mujoco", "numpy", "cma", "ray")
         }
         | {"python": platform.python_version()},
+        "source": source_commit(),
     }

@@ -12,7 +12,7 @@ import numpy as np
 from meps_dist.core.envs import make_env
 from meps_dist.core.messages import RolloutContext
 from meps_dist.core.policy import act, normalise
-from meps_dist.core.seeding import eval_seed
+from meps_dist.core.seeding import eval_seed, evaluation_seed
 from meps_dist.engine.run_dir import CONFIG, POLICY_FINAL, POLICY_LAST, RunDir
 from meps_dist.errors import LogdirError, RolloutError, TaskError
 
@@ -78,6 +78,11 @@ def _run_settings(logdir: Path) -> dict:
     settings = {k: run[k] for k in ("seed", "max_episode_steps", "clip_actions", "env_kwargs", "final_eval_episodes") if k in run}
     if "env_kwargs" in settings:
         settings["env_kwargs"] = env_kwargs_from_json(settings["env_kwargs"])
+    if run.get("eval_seeds") == "per_evaluation":
+        # the final mean is the one the iteration after the last starts from: its evaluation's seeds
+        final = RunDir(logdir).final_eval()
+        rows = RunDir(logdir).metrics() if final is None else []
+        settings["eval_iteration"] = final["iteration"] if final else (rows[-1]["iteration"] if rows else 0)
     return settings
 
 
@@ -115,10 +120,12 @@ def evaluate_policy(
     height: int = 240,
     clip_actions: bool = True,
     env_kwargs: dict | None = None,
+    iteration: int | None = None,
 ) -> list[tuple[float, int]]:
-    """(return, length) of `episodes` episodes from env seeds eval_seed(seed, k), the mean
-    policy without noise, run by the rollout engine (core/rollout.py) as a run's own evaluation
-    is; with `video`, the first episode is rendered offscreen to MP4 (or GIF)."""
+    """(return, length) of `episodes` episodes from env seeds eval_seed(seed, k) (with
+    `iteration`, evaluation_seed(seed, iteration, k): a run with eval_seeds = "per_evaluation"),
+    the mean policy without noise, run by the rollout engine (core/rollout.py) as a run's own
+    evaluation is; with `video`, the first episode is rendered offscreen to MP4 (or GIF)."""
     from meps_dist.core.noise import NoiseTable
     from meps_dist.core.rollout import JobFailure, run_jobs
     from meps_dist.core.sims import make_sims
@@ -130,14 +137,16 @@ def evaluate_policy(
         _check_shape(policy, env_id, sims.obs_dim, sims.act_dim)
         context = RolloutContext(iteration=0, mu=policy.mu, sigma=0.0, obs_mean=policy.obs_mean, obs_std=policy.obs_std,
                                  clip_actions=clip_actions, run_seed=seed)
-        results = run_jobs(sims, NoiseTable(0, 1), context, eval_jobs(seed, episodes), worker="this process")
+        results = run_jobs(sims, NoiseTable(0, 1), context, eval_jobs(seed, episodes, iteration=iteration),
+                           worker="this process")
     finally:
         sims.close()
     if isinstance(results, JobFailure):
         raise RolloutError(results.message(0))
     out = [(r.env_return, r.steps) for r in results]
     if video is not None:
-        _record_video(policy, env_id, max_episode_steps, env_kwargs, eval_seed(seed, 0), clip_actions, Path(video), width, height)
+        first_seed = eval_seed(seed, 0) if iteration is None else evaluation_seed(seed, iteration, 0)
+        _record_video(policy, env_id, max_episode_steps, env_kwargs, first_seed, clip_actions, Path(video), width, height)
     return out
 
 

@@ -18,7 +18,7 @@ from meps_dist.core.envs import TaskInfo
 from meps_dist.core.messages import NO_OFFSET, Candidate, CandidateResult, RolloutContext, RolloutJob, RolloutResult
 from meps_dist.core.noise import NoiseTable
 from meps_dist.core.running_stats import ObsStats, merge_all
-from meps_dist.core.seeding import eval_seed
+from meps_dist.core.seeding import eval_seed, evaluation_seed
 from meps_dist.core.threads import one_blas_thread
 from meps_dist.engine.executor import Executor
 from meps_dist.errors import NonFiniteReturnError
@@ -45,6 +45,7 @@ class Counters:
     episodes: int = 0
     train_episodes: int = 0
     wall_time_s: float = 0.0
+    next_eval_step: int = 0  # eval_every_steps: the training steps at or past which the next evaluation is due
 
 
 def expand_jobs(candidates: Sequence[Candidate], needs: RolloutNeeds) -> list[RolloutJob]:
@@ -112,8 +113,10 @@ def describe_nonfinite(iteration: int, job: RolloutJob, result: RolloutResult, r
     )
 
 
-def eval_jobs(run_seed: int, episodes: int, first_job_id: int = 0) -> list[RolloutJob]:
-    """Episodes of the mean policy without noise, from the run's fixed evaluation seeds."""
+def eval_jobs(run_seed: int, episodes: int, first_job_id: int = 0, iteration: int | None = None) -> list[RolloutJob]:
+    """Episodes of the mean policy without noise: from the run's fixed evaluation seeds, or with
+    `iteration`, from the seeds of the evaluation of the mean that iteration starts from
+    (eval_seeds = "per_evaluation")."""
     return [
         RolloutJob(
             job_id=first_job_id + k,
@@ -123,7 +126,7 @@ def eval_jobs(run_seed: int, episodes: int, first_job_id: int = 0) -> list[Rollo
             params=None,
             param_std=0.0,
             draw_seed=0,
-            env_seed=eval_seed(run_seed, k),
+            env_seed=eval_seed(run_seed, k) if iteration is None else evaluation_seed(run_seed, iteration, k),
             collect_obs_stats=False,
         )
         for k in range(episodes)
@@ -157,7 +160,13 @@ class Learner:
         return self.obs_stats.normaliser(self.run.obs_std_floor)
 
     def done(self) -> bool:
-        return self.run.budget_spent(self.counters.iteration, self.counters.timesteps)
+        return self.run.budget_spent(dataclasses.asdict(self.counters))
+
+    def _scoring(self, iteration: int) -> bool:
+        """Whether this iteration scores the mean it starts from (eval_every, or eval_every_steps)."""
+        if self.run.eval_every_steps is None:
+            return iteration % self.run.eval_every == 0
+        return self.counters.train_timesteps >= self.counters.next_eval_step
 
     def _context(self, needs: RolloutNeeds) -> RolloutContext:
         obs_mean, obs_std = self.normaliser()
@@ -197,7 +206,7 @@ class Learner:
         # NOTE: the mean this iteration starts from is scored in the same executor call as the
         # training rollouts (they share mu and the normaliser), so no worker idles through a
         # separate evaluation call. The final mean is scored by final_evaluation().
-        scoring = iteration % self.run.eval_every == 0
+        scoring = self._scoring(iteration)
         eval_jobs = self._eval_jobs(self.run.eval_episodes, first_job_id=len(jobs)) if scoring else []
         context = self._context(needs)
         t_ask = time.perf_counter()
@@ -211,7 +220,7 @@ class Learner:
         tell_metrics = strategy.tell(iteration, candidates, aggregate(len(candidates), jobs, results), finite)
         if needs.normalize_obs:
             self.obs_stats = merge_all(self.obs_stats, (r.obs_stats for r in finite if r.obs_stats is not None))
-        self._count(results, eval_results)
+        self._count(results, eval_results, scoring)
         t_end = time.perf_counter()
         row = self._row(finite, results, eval_results, len(bad))
         row.update(tell_metrics)
@@ -231,10 +240,12 @@ class Learner:
             )
         return bad
 
-    def _count(self, results, eval_results) -> None:
+    def _count(self, results, eval_results, scored: bool) -> None:
         train_steps = sum(r.steps for r in results)
         eval_steps = int(sum(r.steps for r in eval_results))
         c = self.counters
+        if scored and self.run.eval_every_steps is not None:  # due again at the next multiple past this one
+            c.next_eval_step = (c.train_timesteps // self.run.eval_every_steps + 1) * self.run.eval_every_steps
         c.train_timesteps += train_steps
         c.train_episodes += len(results)
         c.iteration += 1
@@ -289,10 +300,12 @@ class Learner:
         }
 
     def _eval_jobs(self, episodes: int, first_job_id: int = 0) -> list[RolloutJob]:
-        return eval_jobs(self.run.seed, episodes, first_job_id)
+        """The evaluation of the mean the current iteration starts from, on the run's eval_seeds."""
+        iteration = self.counters.iteration if self.run.eval_seeds == "per_evaluation" else None
+        return eval_jobs(self.run.seed, episodes, first_job_id, iteration)
 
     def evaluate(self, episodes: int) -> tuple[list[float], list[int]]:
-        """Score mu without parameter noise on the run's fixed evaluation seeds (environment return only)."""
+        """Score mu without parameter noise on the run's evaluation seeds (environment return only)."""
         needs = self.strategy.rollout_needs()
         context = self._context(RolloutNeeds(normalize_obs=needs.normalize_obs, entropy=needs.entropy))  # mu itself
         with one_blas_thread():
@@ -301,7 +314,8 @@ class Learner:
 
     def final_evaluation(self) -> dict[str, Any]:
         """Score the mean the run ends with (what policy_final.npz holds) on the first
-        final_eval_episodes evaluation seeds. Its steps are not in the counters: a run extended
+        final_eval_episodes evaluation seeds (under eval_seeds = "per_evaluation", those of the
+        iteration after the last, which no row has scored). Its steps are not in the counters: a run extended
         later has the same rows as one that ran longer from the start."""
         returns, lengths = self.evaluate(self.run.final_eval_episodes)
         c = self.counters

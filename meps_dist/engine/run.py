@@ -103,7 +103,7 @@ def resume(logdir: str | Path, algo: str | None = None, env_id: str | None = Non
         raise LogdirError(f"checkpoint {path.name} is of a {state['algo']} run on {state['env_id']}, but config.json is "
                           f"{run.algo} on {run.env_id}; the run directory is inconsistent")
     counters = state["counters"]
-    if run.budget_spent(counters["iteration"], counters["timesteps"]):
+    if run.budget_spent(counters):
         what = "finished" if run_dir.finished() else "at its budget"
         raise MepsError(
             f"the run in {str(run_dir.path)!r} is {what} (iteration {counters['iteration']}, {counters['timesteps']:,} steps); "

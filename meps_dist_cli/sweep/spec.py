@@ -5,6 +5,7 @@ A spec is a small TOML file (experiments/specs/*.toml):
     name = "fig2"                       # runs go to ROOT/NAME/<run name>
     seeds = [1, 2, 3, 4, 5]
     preset = "paper"                    # optional
+    set = { eval_episodes = 10 }        # optional: --set overrides of every run (an entry's `set` wins)
     [budget]                            # environment steps per task, in the order to run them
     "Swimmer-v5" = 1_000_000
     [[runs]]                            # one entry per algorithm setting
@@ -44,7 +45,7 @@ from typing import Any
 
 from meps_dist.errors import ConfigError, MepsError
 
-SPEC_KEYS = {"name", "description", "seeds", "preset", "budget", "runs", "include", "plot", "root", "search", "tune"}
+SPEC_KEYS = {"name", "description", "seeds", "preset", "set", "budget", "runs", "include", "plot", "root", "search", "tune"}
 SEARCH_KINDS = {"log_uniform", "uniform", "integer", "choice"}
 TUNE_KEYS = {"samples", "grace_timesteps", "reduction_factor"}
 INCLUDE_KEYS = {"spec", "only"}
@@ -116,6 +117,7 @@ class Spec:
     includes: list[tuple["Spec", list[str]]] = field(default_factory=list)  # (spec, name globs)
     search: dict[str, dict[str, list]] = field(default_factory=dict)  # key -> {kind: values}, for `meps-dist tune`
     tune: dict[str, int] = field(default_factory=dict)
+    settings: dict[str, Any] = field(default_factory=dict)  # the spec's own `set`, for every run
 
     def runs(self, root: Path) -> list[RunSpec]:
         """Every run: its own (tasks in the budget's order, then entries, grid values and seeds),
@@ -141,7 +143,7 @@ class Spec:
                 if env_id not in entry.get("tasks", [env_id]):
                     continue
                 preset = entry.get("preset", self.preset)
-                fixed = _set_overrides(entry.get("set", {}))
+                fixed = _set_overrides({**self.settings, **entry.get("set", {})})
                 grid = entry.get("grid", {})
                 keys = list(grid)
                 for values in itertools.product(*(grid[k] for k in keys)) if keys else [()]:
@@ -209,6 +211,8 @@ def _check_top(path: Path, data: dict[str, Any]) -> None:
     if not isinstance(entries, list) or not entries:
         raise _bad(path, "a spec needs at least one [[runs]] entry with an `algo`")
     _check_entries(path, budget, entries)
+    if not isinstance(data.get("set", {}), dict):
+        raise _bad(path, f"`set` maps --set keys to values, e.g. set = {{ eval_episodes = 10 }}; got {data['set']!r}")
     plot = data.get("plot", {})
     if not isinstance(plot, dict) or set(plot) - PLOT_KEYS:
         raise _bad(path, f"[plot] takes {sorted(PLOT_KEYS)}; got {sorted(plot) if isinstance(plot, dict) else plot!r}")
@@ -286,7 +290,7 @@ def load_spec(path: str | Path, _including: bool = True) -> Spec:
         name=name, path=path, description=str(data.get("description", "")),
         seeds=data["seeds"], preset=data.get("preset"), budget=dict(data["budget"]), entries=data["runs"],
         plot=dict(data.get("plot", {})), includes=includes, search=dict(data.get("search", {})),
-        tune=dict(data.get("tune", {})),
+        tune=dict(data.get("tune", {})), settings=dict(data.get("set", {})),
     )
     names = [r.name for r in spec.own_runs(Path("."))]
     twice = sorted({n for n in names if names.count(n) > 1})
