@@ -72,6 +72,45 @@ def test_the_shipped_specs_load_and_name_their_runs(name):
         assert len(runs) == 3 * (2 * (2 + 1 + 2 + 1) + 2)
 
 
+PROTOCOL = ("eval_every_steps=50000", "eval_episodes=10", "eval_seeds=per_evaluation", "final_eval_episodes=100",
+            "budget_steps=training")
+
+
+@pytest.mark.parametrize("name", sorted(path.stem for path in (SPECS / "heldout").glob("*.toml")))
+def test_the_held_out_specs_run_the_registered_protocol_on_seeds_6_to_10(name):
+    """experiments/specs/heldout/PROTOCOL.md: seeds no choice has seen, the registered evaluation
+    settings on every run, fig2's budgets, pycma's own mean step for CMA-ES."""
+    from meps_dist.engine.configure import resolve
+
+    spec = load_spec(SPECS / "heldout" / f"{name}.toml")
+    runs = spec.runs(Path("root"))
+    assert spec.seeds == [6, 7, 8, 9, 10] and len({r.name for r in runs}) == len(runs)
+    for run in runs:
+        assert run.overrides[:len(PROTOCOL)] == PROTOCOL and run.seed in range(6, 11)
+        run_config, algo_config = resolve(run.algo, run.env_id, run.preset, run.overrides, timesteps=run.timesteps)
+        assert (run_config.eval_seeds, run_config.budget_steps, run_config.final_eval_episodes) == ("per_evaluation", "training", 100)
+        if run.algo == "cmaes":
+            assert algo_config.mean_lr == 1.0 and algo_config.population == resolve("cmaes", run.env_id, "paper")[1].population
+        elif run.algo == "meps" and not run.grid:  # the paper preset as it is, nothing else
+            assert algo_config == resolve("meps", run.env_id, "paper")[1]
+    budgets = {"heldout-fig2": {"Swimmer-v5": 1_000_000, "HalfCheetah-v5": 5_000_000, "Hopper-v5": 3_000_000, "Ant-v5": 3_000_000},
+               "heldout-ant10m": {"Ant-v5": 10_000_000}}
+    counts = {"heldout-fig2": 4 * 5 * 5, "heldout-ant10m": 2 * 5, "heldout-fig3-alpha": 3 * 5 + 2 * 5, "heldout-fig3-v": 3 * 5 + 5}
+    assert len(runs) == counts[spec.name] and spec.budget == budgets.get(spec.name, {"HalfCheetah-v5": 5_000_000})
+    assert all(r.logdir.parent == Path("root") / ("heldout-fig2" if r.included else spec.name) for r in runs)
+
+
+def test_a_specs_own_set_reaches_every_run_and_an_entrys_set_wins(tmp_path):
+    spec = tmp_path / "s.toml"
+    spec.write_text('seeds = [1]\nset = { eval_episodes = 3, N = 9 }\n[budget]\n"HalfCheetah-v5" = 1000\n'
+                    '[[runs]]\nalgo = "ars"\n[[runs]]\nalgo = "meps"\nset = { N = 10 }\n')
+    ars, meps = load_spec(spec).runs(Path("root"))
+    assert ars.overrides == ("eval_episodes=3", "N=9") and meps.overrides == ("eval_episodes=3", "N=10")
+    spec.write_text('seeds = [1]\nset = 3\n[budget]\n"HalfCheetah-v5" = 1000\n[[runs]]\nalgo = "ars"\n')
+    with pytest.raises(ConfigError, match="`set` maps --set keys to values"):
+        load_spec(spec)
+
+
 def test_a_bad_spec_is_refused_before_anything_runs(tmp_path):
     bad = tmp_path / "bad.toml"
     bad.write_text('seeds = [1]\n[budget]\n"HalfCheetah-v5" = 1000\n[[runs]]\nalgo = "meps"\nset = { top_b = 99 }\n')
