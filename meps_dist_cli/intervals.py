@@ -72,25 +72,33 @@ def mean_and_iqm(scores: np.ndarray, reps: int = REPS, seed: int = SEED) -> dict
             "iqm": iqm(x), "iqm_lo": iqm_lo, "iqm_hi": iqm_hi}
 
 
-def probability_of_improvement(x: np.ndarray, y: np.ndarray) -> float:
-    """P(X > Y) + P(X = Y) / 2 over all pairs of a seed of x and a seed of y (Mann-Whitney's U / (n m))."""
-    x, y = np.asarray(x, dtype=np.float64)[:, None], np.asarray(y, dtype=np.float64)[None, :]
-    return float(np.mean((x > y) + 0.5 * (x == y)))
+def _scalar(value):
+    return float(value) if np.ndim(value) == 0 else value
+
+
+def probability_of_improvement(x, y):
+    """P(X > Y) + P(X = Y) / 2 over all pairs of a seed of x and a seed of y (Mann-Whitney's U / (n m));
+    along the last axis, so that a batch of resamples (one per row) is one call."""
+    x, y = np.asarray(x, dtype=np.float64)[..., :, None], np.asarray(y, dtype=np.float64)[..., None, :]
+    return _scalar(np.mean((x > y) + 0.5 * (x == y), axis=(-2, -1)))
 
 
 def two_sample_interval(x: np.ndarray, y: np.ndarray, statistic, reps: int = REPS, seed: int = SEED) -> tuple[float, float, float]:
-    """(point, low, high): `statistic(x, y)` and its 95% percentile interval, x and y resampled independently."""
+    """(point, low, high): `statistic(x, y)` and its 95% percentile interval, x and y resampled
+    independently; `statistic` reduces the last axis, and gets all the resamples in one call."""
     rng = np.random.default_rng(seed)
     x, y = np.sort(np.asarray(x, dtype=np.float64)), np.sort(np.asarray(y, dtype=np.float64))  # order-free, as above
     xs = x[rng.integers(0, len(x), size=(reps, len(x)))]
     ys = y[rng.integers(0, len(y), size=(reps, len(y)))]
-    low, high = _percentiles(np.array([statistic(a, b) for a, b in zip(xs, ys)]))
+    low, high = _percentiles(np.asarray(statistic(xs, ys), dtype=np.float64))
     return float(statistic(x, y)), low, high
 
 
-def std_ratio(x: np.ndarray, y: np.ndarray) -> float:
-    sy = np.std(y)
-    return float(np.std(x) / sy) if sy > 0 else float("nan")
+def std_ratio(x, y, ddof: int = 0):
+    """std(x) / std(y) along the last axis (NaN where std(y) is 0); ddof=1 for sample stds."""
+    sx, sy = np.std(x, axis=-1, ddof=ddof), np.std(y, axis=-1, ddof=ddof)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        return _scalar(np.where(sy > 0, sx / np.where(sy > 0, sy, 1.0), np.nan))
 
 
 def interval_rows(results) -> list[dict[str, Any]]:

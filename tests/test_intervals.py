@@ -38,11 +38,23 @@ def test_a_two_sample_interval_resamples_each_side_on_its_own():
     x, y = np.array([5.0, 6.0, 7.0]), np.array([1.0, 2.0, 3.0, 4.0])
     point, low, high = intervals.two_sample_interval(x, y, intervals.probability_of_improvement, reps=5000)
     assert point == low == high == 1.0  # every resample of x lies above every resample of y
-    point, low, high = intervals.two_sample_interval(x, y, lambda a, b: a.mean() - b.mean(), reps=20_000)
+    point, low, high = intervals.two_sample_interval(x, y, lambda a, b: a.mean(-1) - b.mean(-1), reps=20_000)
     rng = np.random.default_rng(3)
     diffs = x[rng.integers(0, 3, (20_000, 3))].mean(1) - y[rng.integers(0, 4, (20_000, 4))].mean(1)
     assert point == pytest.approx(3.5)
     assert (low, high) == pytest.approx(tuple(np.percentile(diffs, [2.5, 97.5])), abs=0.1)
+
+
+@pytest.mark.parametrize("statistic", [intervals.probability_of_improvement, intervals.std_ratio,
+                                       lambda a, b: intervals.std_ratio(a, b, ddof=1)])
+def test_a_batch_of_resamples_gives_what_one_call_per_resample_gives(statistic):
+    x, y = np.array([3.0, 1.0, 4.0, 1.0, 5.0]), np.array([9.0, 2.0, 6.0, 5.0, 3.0])
+    point, low, high = intervals.two_sample_interval(x, y, statistic, reps=2000)
+    rng = np.random.default_rng(intervals.SEED)
+    xs, ys = np.sort(x)[rng.integers(0, 5, (2000, 5))], np.sort(y)[rng.integers(0, 5, (2000, 5))]
+    one_by_one = np.array([statistic(a, b) for a, b in zip(xs, ys)])
+    assert (low, high) == pytest.approx(tuple(np.percentile(one_by_one[np.isfinite(one_by_one)], [2.5, 97.5])), rel=1e-12)
+    assert point == pytest.approx(statistic(x, y), rel=1e-12) and isinstance(point, float)
 
 
 def test_the_iqm_is_scipys_trimmed_mean_and_the_profile_counts_runs_above_tau():
