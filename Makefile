@@ -7,7 +7,7 @@ TRAIN_TIMESTEPS ?= 1000000
 TRAIN_WORKERS ?= 2
 TRAIN_ARGS ?=
 
-.PHONY: install train test learning bench reproduce report clean
+.PHONY: install train lint test learning bench reproduce report clean
 
 $(STAMP): pyproject.toml
 	$(PYTHON) -m venv $(VENV)
@@ -21,8 +21,13 @@ install: $(STAMP)
 train: install
 	$(BIN)/meps-dist train --algo meps --env HalfCheetah-v5 --preset paper --timesteps $(TRAIN_TIMESTEPS) --executor ray --workers $(TRAIN_WORKERS) $(TRAIN_ARGS)
 
-## The test suite (about 13 minutes on 2 cores, real Ray clusters included).
-test: install
+## ruff's checks and its formatting, on the whole repository (line length: pyproject.toml).
+lint: install
+	$(BIN)/ruff check .
+	$(BIN)/ruff format --check .
+
+## The lint, then the test suite (about 8 minutes on 2 cores, real Ray clusters included).
+test: install lint
 	$(BIN)/python -m pytest -q
 
 ## The learning benchmark of experiments/learning.py (about an hour on 2 cores).

@@ -50,8 +50,12 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--filter", default="MeanStdFilter")
     parser.add_argument("--rollout-length", type=int, default=1000)
     parser.add_argument("--seed", type=int, default=237, help="their default")
-    parser.add_argument("--workers", type=int, default=48, help="their workers, restated in this one process "
-                        "(48: the ARS paper's Humanoid runs)")
+    parser.add_argument(
+        "--workers",
+        type=int,
+        default=48,
+        help="their workers, restated in this one process (48: the ARS paper's Humanoid runs)",
+    )
     parser.add_argument("--timesteps", type=int, default=4_500_000, help="stop after this many training steps")
     parser.add_argument("--noise-count", type=int, default=250_000_000, help="their table's size (2 GB of float64)")
     parser.add_argument("-o", "--output", type=Path, required=True, help="CSV of the evaluations")
@@ -72,8 +76,12 @@ def main(argv: list[str] | None = None) -> int:
     # their Worker: its own env (seeded once), policy and filter, and its own stream of noise offsets
     noise = np.random.RandomState(12345).randn(args.noise_count).astype(np.float64)  # their create_shared_noise()
     envs = [gym.make(args.env) for _ in range(args.workers)]
-    params = {"type": "linear", "ob_filter": args.filter, "ob_dim": envs[0].observation_space.shape[0],
-              "ac_dim": envs[0].action_space.shape[0]}
+    params = {
+        "type": "linear",
+        "ob_filter": args.filter,
+        "ob_dim": envs[0].observation_space.shape[0],
+        "ac_dim": envs[0].action_space.shape[0],
+    }
     workers = []
     for i, env in enumerate(envs):  # their Worker(seed + 7 * i, ...)
         env.reset(seed=args.seed + 7 * i)
@@ -126,15 +134,27 @@ def main(argv: list[str] | None = None) -> int:
         """Their aggregate_rollouts' dealing: int(num_deltas / W) to every worker, then one more
         to each of the first num_deltas % W, the results in that order."""
         share = int(num_deltas / len(workers))
-        return ([do_rollouts(w, share, evaluate) for w in workers]
-                + [do_rollouts(w, 1, evaluate) for w in workers[:num_deltas % len(workers)]])
+        return [do_rollouts(w, share, evaluate) for w in workers] + [
+            do_rollouts(w, 1, evaluate) for w in workers[: num_deltas % len(workers)]
+        ]
 
     timesteps, start = 0, time.time()
     with args.output.open("w", newline="") as f:
         out = csv.writer(f)
         # (the column names of this package's curves, for experiments/compare_at_steps.py)
-        out.writerow(["iteration", "timesteps", "episodes", "wall_s", "eval_return", "eval_return_std",
-                      "eval_episode_length", "train_episode_length", "eval_episodes"])
+        out.writerow(
+            [
+                "iteration",
+                "timesteps",
+                "episodes",
+                "wall_s",
+                "eval_return",
+                "eval_return_std",
+                "eval_episode_length",
+                "train_episode_length",
+                "eval_episodes",
+            ]
+        )
         i, train_lengths = 0, []
         while timesteps < args.timesteps:
             results = gather(args.n_directions, evaluate=False)
@@ -144,13 +164,16 @@ def main(argv: list[str] | None = None) -> int:
             train_lengths += [n for r in results for n in r["lengths"]]
             # ARSLearner.aggregate_rollouts
             max_rewards = np.max(rollout_rewards, axis=1)
-            keep = np.arange(max_rewards.size)[max_rewards >= np.percentile(
-                max_rewards, 100 * (1 - (args.deltas_used / args.n_directions)))]
+            keep = np.arange(max_rewards.size)[
+                max_rewards >= np.percentile(max_rewards, 100 * (1 - (args.deltas_used / args.n_directions)))
+            ]
             deltas_idx, rollout_rewards = deltas_idx[keep], rollout_rewards[keep, :]
             rollout_rewards /= np.std(rollout_rewards)
-            g_hat, _ = utils.batched_weighted_sum(rollout_rewards[:, 0] - rollout_rewards[:, 1],
-                                                  (learner_deltas.get(j, w_policy.size) for j in deltas_idx),
-                                                  batch_size=500)
+            g_hat, _ = utils.batched_weighted_sum(
+                rollout_rewards[:, 0] - rollout_rewards[:, 1],
+                (learner_deltas.get(j, w_policy.size) for j in deltas_idx),
+                batch_size=500,
+            )
             g_hat /= deltas_idx.size
             # ARSLearner.train_step
             w_policy -= optimizer._compute_step(g_hat).reshape(w_policy.shape)
@@ -159,14 +182,25 @@ def main(argv: list[str] | None = None) -> int:
                 evals = gather(100, evaluate=True)
                 returns = np.array([x for r in evals for x in r["rollout_rewards"]])
                 lengths = [n for r in evals for n in r["lengths"]]
-                row = [i, timesteps, i * 2 * args.n_directions, round(time.time() - start, 1),
-                       float(returns.mean()), float(returns.std()), float(np.mean(lengths)),
-                       float(np.mean(train_lengths)), len(returns)]
+                row = [
+                    i,
+                    timesteps,
+                    i * 2 * args.n_directions,
+                    round(time.time() - start, 1),
+                    float(returns.mean()),
+                    float(returns.std()),
+                    float(np.mean(lengths)),
+                    float(np.mean(train_lengths)),
+                    len(returns),
+                ]
                 out.writerow(row)
                 f.flush()
                 train_lengths = []
-                print(f"iteration {i}: {timesteps:,} steps, evaluation {returns.mean():.1f} "
-                      f"(length {row[6]:.0f}), {row[3]:.0f} s", flush=True)
+                print(
+                    f"iteration {i}: {timesteps:,} steps, evaluation {returns.mean():.1f} "
+                    f"(length {row[6]:.0f}), {row[3]:.0f} s",
+                    flush=True,
+                )
             # ARSLearner.train: every worker's filter buffer into the master's, then synced back
             for _, policy, _ in workers:
                 master.observation_filter.update(policy.get_observation_filter())

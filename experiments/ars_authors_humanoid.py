@@ -12,7 +12,8 @@ so they normalised to 0 on v1): this script drops those columns of W, and keeps 
 constant on v1 (each body's mass in cinert, whose value differs on v5) at 0 as it was there.
 
     git clone https://github.com/modestyachts/ARS /tmp/ARS
-    python experiments/ars_authors_humanoid.py /tmp/ARS/trained_policies/Humanoid-v1 --episodes 3 -o experiments/results/humanoid/ars_authors_policies.md
+    python experiments/ars_authors_humanoid.py /tmp/ARS/trained_policies/Humanoid-v1 --episodes 3 \\
+        -o experiments/results/humanoid/ars_authors_policies.md
 """
 
 from __future__ import annotations
@@ -84,12 +85,15 @@ def main(argv: list[str] | None = None) -> int:
             runs = [episode(env, W, mean, std, seed, clip) for seed in range(args.episodes)]
             row.append((np.mean([r[0] for r in runs]), np.mean([r[1] for r in runs]), max(r[2] for r in runs)))
         name = str(path.parent.relative_to(args.policies))
-        lines.append(f"| {name} | {row[0][0]:,.0f} | {row[0][1]:.0f} | {row[1][0]:,.0f} | {row[1][1]:.0f} | {row[0][2]:.1f} |")
+        lines.append(
+            f"| {name} | {row[0][0]:,.0f} | {row[0][1]:.0f} | {row[1][0]:,.0f} | {row[1][1]:.0f} | {row[0][2]:.1f} |"
+        )
         print(lines[-1], flush=True)
     text = "\n".join(lines) + (
         f"\n\nMeans over {args.episodes} episodes (reset seeds 0-{args.episodes - 1}) on gymnasium {gym.__version__}'s "
         f"Humanoid-v5, {time.strftime('%Y-%m-%d')}. Command: `python experiments/ars_authors_humanoid.py "
-        f"{args.policies} --episodes {args.episodes}`\n")
+        f"{args.policies} --episodes {args.episodes}`\n"
+    )
     if args.out is not None:
         args.out.parent.mkdir(parents=True, exist_ok=True)
         args.out.write_text(text)

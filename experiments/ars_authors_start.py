@@ -46,17 +46,28 @@ def load(path: Path, obs_dim: int, act_dim: int) -> tuple[np.ndarray, np.ndarray
     except OSError:
         raise
     except Exception as exc:  # noqa: BLE001 - not a zip, not a pickle, not three arrays
-        raise MepsError(f"{path}: not an ARS policy file ([W, mean, std] in an .npz): {type(exc).__name__}: {exc}") from None
+        raise MepsError(
+            f"{path}: not an ARS policy file ([W, mean, std] in an .npz): {type(exc).__name__}: {exc}"
+        ) from None
     if mean.ndim == 0 and std.ndim == 0:
         mean, std = np.full(obs_dim, float(mean)), np.full(obs_dim, float(std))
     if W.shape != (act_dim, obs_dim) or mean.shape != (obs_dim,) or std.shape != (obs_dim,):
-        raise MepsError(f"{path}: W is {W.shape} and the filter {mean.shape}; the task needs W of "
-                        f"({act_dim}, {obs_dim}): a policy of another task")
+        raise MepsError(
+            f"{path}: W is {W.shape} and the filter {mean.shape}; the task needs W of "
+            f"({act_dim}, {obs_dim}): a policy of another task"
+        )
     return W, mean, std
 
 
-def start(path: Path, env_id: str, logdir: Path, count: int, overwrite: bool = False,
-          overrides: list[str] = (), command: list[str] | None = None) -> Path:
+def start(
+    path: Path,
+    env_id: str,
+    logdir: Path,
+    count: int,
+    overwrite: bool = False,
+    overrides: list[str] = (),
+    command: list[str] | None = None,
+) -> Path:
     """Write the run directory; its path."""
     if count < 2:
         raise MepsError(f"--count must be >= 2 (the states behind the filter's statistics), got {count}")
@@ -65,10 +76,21 @@ def start(path: Path, env_id: str, logdir: Path, count: int, overwrite: bool = F
     task = task_info(run.env_id, run.max_episode_steps, run.env_kwargs)
     W, mean, std = load(path, task.obs_dim, task.act_dim)
     if algo_config.variant.startswith("V1") and not (np.all(mean == 0) and np.all(std == 1)):
-        raise MepsError(f"ARS {algo_config.variant} (the paper preset's on {env_id}) does not normalise its "
-                        f"observations, but {path.name} has a filter; add --set variant=V2-t (or V2)")
-    session = create("ars", env_id, preset="paper", overrides=overrides, logdir=logdir, overwrite=overwrite,
-                     iterations=1, executor="serial", command=command)
+        raise MepsError(
+            f"ARS {algo_config.variant} (the paper preset's on {env_id}) does not normalise its "
+            f"observations, but {path.name} has a filter; add --set variant=V2-t (or V2)"
+        )
+    session = create(
+        "ars",
+        env_id,
+        preset="paper",
+        overrides=overrides,
+        logdir=logdir,
+        overwrite=overwrite,
+        iterations=1,
+        executor="serial",
+        command=command,
+    )
     learner = build_learner(session.run, session.algo_config, session.task)
     with learner.executor:
         learner.strategy.load_state_dict({"mean": W.T})
@@ -95,10 +117,20 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("policy", type=Path, help="an ARS authors' policy file (trained_policies/TASK-v1/*.npz)")
     parser.add_argument("--env", required=True, metavar="ENV_ID", help="the task, e.g. Walker2d-v5")
     parser.add_argument("--logdir", required=True, type=Path)
-    parser.add_argument("--count", type=int, default=10_000_000,
-                        help="the states taken to be behind the filter's statistics (default 10,000,000)")
-    parser.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE",
-                        help="override one of the run's settings, as `meps-dist train --set` does (repeatable)")
+    parser.add_argument(
+        "--count",
+        type=int,
+        default=10_000_000,
+        help="the states taken to be behind the filter's statistics (default 10,000,000)",
+    )
+    parser.add_argument(
+        "--set",
+        dest="overrides",
+        action="append",
+        default=[],
+        metavar="KEY=VALUE",
+        help="override one of the run's settings, as `meps-dist train --set` does (repeatable)",
+    )
     parser.add_argument("--overwrite", action="store_true")
     args = parser.parse_args(argv)
     try:

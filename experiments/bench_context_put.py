@@ -34,7 +34,9 @@ class Echo:
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("--calls", type=int, default=200)
-    parser.add_argument("--jobs", type=int, default=33, help="job ids per call (the jobs' own size is not the question)")
+    parser.add_argument(
+        "--jobs", type=int, default=33, help="job ids per call (the jobs' own size is not the question)"
+    )
     args = parser.parse_args(argv)
     ray.init(num_cpus=2, include_dashboard=False, log_to_driver=False, configure_logging=False)
     try:
@@ -52,9 +54,11 @@ def main(argv: list[str] | None = None) -> int:
                     ray.get([w.run.remote(arg, jobs) for w in workers])
                     seconds.append(time.perf_counter() - t0)
                 seconds.sort()
-                print(f"policy {shape[0]} x {shape[1]}: {way:>6}  median {1e3 * statistics.median(seconds):5.2f} ms  "
-                      f"p10 {1e3 * seconds[len(seconds) // 10]:5.2f}  p90 {1e3 * seconds[9 * len(seconds) // 10]:5.2f}",
-                      flush=True)
+                print(
+                    f"policy {shape[0]} x {shape[1]}: {way:>6}  median {1e3 * statistics.median(seconds):5.2f} ms  "
+                    f"p10 {1e3 * seconds[len(seconds) // 10]:5.2f}  p90 {1e3 * seconds[9 * len(seconds) // 10]:5.2f}",
+                    flush=True,
+                )
     finally:
         ray.shutdown()
     return 0

@@ -42,8 +42,14 @@ class InstantExecutor(Executor):
 
     def evaluate(self, context, jobs):
         return [
-            RolloutResult(job.job_id, float(job.job_id % 1000), float(job.job_id % 997), -1.0, 1000,
-                          self.stats if job.collect_obs_stats else None)
+            RolloutResult(
+                job.job_id,
+                float(job.job_id % 1000),
+                float(job.job_id % 997),
+                -1.0,
+                1000,
+                self.stats if job.collect_obs_stats else None,
+            )
             for job in jobs
         ]
 
@@ -65,7 +71,13 @@ def time_learner(algo: str, env_id: str, n: int, iterations: int = 5) -> dict:
         row = learner.step()
         times.append(time.perf_counter() - start)
         learner_s.append(row["learner_s"])
-    return {"algo": algo, "env": env_id, "n": n, "step_ms": 1e3 * float(np.median(times)), "learner_ms": 1e3 * float(np.median(learner_s))}
+    return {
+        "algo": algo,
+        "env": env_id,
+        "n": n,
+        "step_ms": 1e3 * float(np.median(times)),
+        "learner_ms": 1e3 * float(np.median(learner_s)),
+    }
 
 
 def main() -> int:

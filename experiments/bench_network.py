@@ -41,8 +41,13 @@ CASES = [
 
 def measure(env_id, algo, overrides, iterations=3):
     run, algo_config = resolve(
-        algo, env_id, None, [*overrides, "max_episode_steps=10", "noise_table_size=2000000"], iterations=iterations,
-        executor="ray", workers=2,
+        algo,
+        env_id,
+        None,
+        [*overrides, "max_episode_steps=10", "noise_table_size=2000000"],
+        iterations=iterations,
+        executor="ray",
+        workers=2,
     )
     task = task_info(env_id, run.max_episode_steps)
     learner = build_learner(run, algo_config, task)
@@ -57,7 +62,8 @@ def measure(env_id, algo, overrides, iterations=3):
 
 def main() -> int:
     lines = [
-        "| task | algorithm | N (CMA-ES: population 2N) | rollouts / iteration | mu (float64) | context, per copy | sent / iteration | received / iteration | sent per rollout | received per rollout |",
+        "| task | algorithm | N (CMA-ES: population 2N) | rollouts / iteration | mu (float64) | context, per copy | "
+        "sent / iteration | received / iteration | sent per rollout | received per rollout |",
         "|---|---|---:|---:|---:|---:|---:|---:|---:|---:|",
     ]
     for env_id, algo, n, overrides in CASES:
@@ -65,7 +71,8 @@ def main() -> int:
         mu_bytes = task.obs_dim * task.act_dim * 8
         rollouts = jobs + 1  # + the evaluation episode
         lines.append(
-            f"| {env_id} | {algo} | {n} | {jobs} + 1 eval | {mu_bytes:,} B | {context:,} B | {sent:,} B | {received:,} B | "
+            f"| {env_id} | {algo} | {n} | {jobs} + 1 eval | {mu_bytes:,} B | {context:,} B | {sent:,} B | {received:,} "
+            "B | "
             f"{sent / rollouts:,.0f} B | {received / rollouts:,.0f} B |"
         )
         print(lines[-1], flush=True)

@@ -42,7 +42,10 @@ def main() -> None:
     start = time.perf_counter()
     ref = ray.put(in_driver.table)
     print(f"put into the object store: {time.perf_counter() - start:.2f} s")
-    for name, task in (("rebuild in each worker", lambda: rebuild.remote()), ("fetch in each worker", lambda: fetch.remote([ref]))):
+    for name, task in (
+        ("rebuild in each worker", lambda: rebuild.remote()),
+        ("fetch in each worker", lambda: fetch.remote([ref])),
+    ):
         times = ray.get([task() for _ in range(2)])
         print(f"{name}: " + ", ".join(f"{t:.2f} s" for t in times))
     ray.shutdown()

@@ -85,8 +85,17 @@ class Killer(threading.Thread):
 
 def one_run(args, logdir: Path, chaos: bool) -> dict:
     overrides = [f"N={args.n}", f"b={args.b}", f"noise_table_size={args.noise_table_size}", "checkpoint_every=10"]
-    session = run_module.create(args.algo, args.env, None, overrides, logdir=str(logdir), seed=args.seed,
-                                iterations=args.iterations, executor="ray", workers=args.workers)
+    session = run_module.create(
+        args.algo,
+        args.env,
+        None,
+        overrides,
+        logdir=str(logdir),
+        seed=args.seed,
+        iterations=args.iterations,
+        executor="ray",
+        workers=args.workers,
+    )
     said: list[str] = []
     killer = Killer(args.kill_every, args.seed) if chaos else None
     t0 = time.perf_counter()
@@ -99,9 +108,14 @@ def one_run(args, logdir: Path, chaos: bool) -> dict:
             killer.stop.set()
             killer.join()
     wall = time.perf_counter() - t0
-    return {"wall_s": wall, "rows": result.rows, "iterations": result.iterations, "kills": killer.kills if killer else 0,
-            "lost_messages": sum(" lost (" in line for line in said),
-            "mu": np.load(logdir / "policy_final.npz")["mu"]}
+    return {
+        "wall_s": wall,
+        "rows": result.rows,
+        "iterations": result.iterations,
+        "kills": killer.kills if killer else 0,
+        "lost_messages": sum(" lost (" in line for line in said),
+        "mu": np.load(logdir / "policy_final.npz")["mu"],
+    }
 
 
 def main(argv=None) -> int:
@@ -129,27 +143,41 @@ def main(argv=None) -> int:
     summary = {
         "command": ("python experiments/chaos_soak.py " + " ".join(sys.argv[1:] if argv is None else argv)).strip(),
         "machine": {"cpu": cpu_info().get("model"), "cores": os.cpu_count(), "python": platform.python_version()},
-        "algo": args.algo, "env": args.env, "workers": args.workers, "N": args.n, "b": args.b,
-        "iterations_planned": args.iterations, "kill_every_s": args.kill_every,
-        "kills": chaos["kills"], "workers_lost_reported": chaos["lost_messages"],
-        "iterations_done": chaos["iterations"], "iterations_lost": args.iterations - chaos["iterations"],
-        "rows_identical": same_rows, "mu_identical": same_mu,
-        "wall_s_undisturbed": round(calm["wall_s"], 1), "wall_s_chaos": round(chaos["wall_s"], 1),
+        "algo": args.algo,
+        "env": args.env,
+        "workers": args.workers,
+        "N": args.n,
+        "b": args.b,
+        "iterations_planned": args.iterations,
+        "kill_every_s": args.kill_every,
+        "kills": chaos["kills"],
+        "workers_lost_reported": chaos["lost_messages"],
+        "iterations_done": chaos["iterations"],
+        "iterations_lost": args.iterations - chaos["iterations"],
+        "rows_identical": same_rows,
+        "mu_identical": same_mu,
+        "wall_s_undisturbed": round(calm["wall_s"], 1),
+        "wall_s_chaos": round(chaos["wall_s"], 1),
         "slowdown": round(chaos["wall_s"] / calm["wall_s"], 3),
     }
     args.out.mkdir(parents=True, exist_ok=True)
     (args.out / "chaos_soak.json").write_text(json.dumps(summary, indent=2) + "\n")
     (args.out / "chaos_soak.md").write_text(
-        f"# Chaos soak\n\n`{summary['command']}` on {summary['machine']['cpu']} ({summary['machine']['cores']} cores).\n\n"
+        f"# Chaos soak\n\n`{summary['command']}` on {summary['machine']['cpu']} ({summary['machine']['cores']} "
+        "cores).\n\n"
         f"{args.algo} on {args.env}, N = {args.n}, b = {args.b}, {args.workers} Ray workers, {args.iterations} "
-        f"iterations; a random rollout worker SIGKILLed every {args.kill_every:g} s, against the same run undisturbed.\n\n"
-        "| kills | losses reported | iterations lost | metrics rows identical | mu identical | wall undisturbed | wall with kills | slowdown |\n"
+        f"iterations; a random rollout worker SIGKILLed every {args.kill_every:g} s, against the same run "
+        "undisturbed.\n\n"
+        "| kills | losses reported | iterations lost | metrics rows identical | mu identical | wall undisturbed | wall "
+        "with kills | slowdown |\n"
         "|---|---|---|---|---|---|---|---|\n"
-        f"| {summary['kills']} | {summary['workers_lost_reported']} | {summary['iterations_lost']} | {same_rows} | {same_mu} "
+        f"| {summary['kills']} | {summary['workers_lost_reported']} | {summary['iterations_lost']} | {same_rows} | "
+        f"{same_mu} "
         f"| {summary['wall_s_undisturbed']} s | {summary['wall_s_chaos']} s | {summary['slowdown']:.2f} |\n\n"
         "A kill that lands between iterations (the worker idle) is noticed at the next call; every lost "
         "worker's unfinished jobs run again elsewhere and a replacement starts, so each iteration is "
-        "applied exactly once, with the numbers of the undisturbed run.\n")
+        "applied exactly once, with the numbers of the undisturbed run.\n"
+    )
     print(json.dumps(summary, indent=2))
     return 0 if same_rows and same_mu and summary["iterations_lost"] == 0 else 1
 

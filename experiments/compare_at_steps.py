@@ -54,8 +54,11 @@ def at(rows: list[dict], steps: int, episodes: int = 10) -> tuple[float, float, 
             break
         last.append(row)
         weights.append(int(row.get("eval_episodes", 1)))
-    return (sum(w * r["eval_return"] for w, r in zip(weights, last)) / sum(weights),
-            sum(r["train_episode_length"] for r in last) / len(last), int(kept[-1]["timesteps"]))
+    return (
+        sum(w * r["eval_return"] for w, r in zip(weights, last)) / sum(weights),
+        sum(r["train_episode_length"] for r in last) / len(last),
+        int(kept[-1]["timesteps"]),
+    )
 
 
 def main(argv=None) -> int:
@@ -63,18 +66,25 @@ def main(argv=None) -> int:
     parser.add_argument("runs", nargs="+", type=Path, help="run directories or curve CSVs")
     parser.add_argument("--steps", type=int, action="append", required=True, help="a step count (repeatable)")
     parser.add_argument("-o", "--out", type=Path, required=True, help="the markdown file to write")
-    parser.add_argument("--png", type=Path, help="also plot each run's curve up to the largest step count: "
-                        "at each evaluation, the mean return of the last 10 evaluation episodes, as in the table")
+    parser.add_argument(
+        "--png",
+        type=Path,
+        help="also plot each run's curve up to the largest step count: "
+        "at each evaluation, the mean return of the last 10 evaluation episodes, as in the table",
+    )
     args = parser.parse_args(argv)
     command = "python experiments/compare_at_steps.py " + " ".join(sys.argv[1:] if argv is None else argv)
-    lines = [f"# Runs at the same step counts\n\nWritten by `{command}`.\n",
-             "Per run and step count: the mean evaluation return of the last 10 evaluation episodes up to it "
-             "(a run of this package: its last 10 iterations, one episode each; a CSV row of 100 episodes: that "
-             "row), the mean training-episode length over the same rows, and the last of those rows' step "
-             "count; '-' where the run had not got there.\n",
-             "| run | " + " | ".join(f"at {s:,} steps: return / episode length (last row's steps)" for s in args.steps)
-             + " | run so far |",
-             "|---|" + "---:|" * (len(args.steps) + 1)]
+    lines = [
+        f"# Runs at the same step counts\n\nWritten by `{command}`.\n",
+        "Per run and step count: the mean evaluation return of the last 10 evaluation episodes up to it "
+        "(a run of this package: its last 10 iterations, one episode each; a CSV row of 100 episodes: that "
+        "row), the mean training-episode length over the same rows, and the last of those rows' step "
+        "count; '-' where the run had not got there.\n",
+        "| run | "
+        + " | ".join(f"at {s:,} steps: return / episode length (last row's steps)" for s in args.steps)
+        + " | run so far |",
+        "|---|" + "---:|" * (len(args.steps) + 1),
+    ]
     curves = {}
     for run in sorted(args.runs, key=lambda p: (p.parent.name, p.name)):
         if run.suffix != ".csv" and not (run / "metrics.jsonl").exists():
@@ -85,7 +95,9 @@ def main(argv=None) -> int:
         for s in args.steps:
             got = at(rows, s)
             cells.append("-" if got is None else f"{got[0]:,.1f} / {got[1]:,.0f} ({got[2] / 1e6:.2f}M)")
-        lines.append(f"| {run.parent.name}/{run.name} | " + " | ".join(cells) + f" | {int(rows[-1]['timesteps']):,} steps |")
+        lines.append(
+            f"| {run.parent.name}/{run.name} | " + " | ".join(cells) + f" | {int(rows[-1]['timesteps']):,} steps |"
+        )
     args.out.parent.mkdir(parents=True, exist_ok=True)
     args.out.write_text("\n".join(lines) + "\n")
     print(args.out.read_text())

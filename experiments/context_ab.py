@@ -38,7 +38,9 @@ def iterations_problem(iterations: int) -> str | None:
     return None
 
 
-def run(task: str, algo: str, workers: int, iterations: int, overrides: list[str], say=print, first: str = "put") -> dict:
+def run(
+    task: str, algo: str, workers: int, iterations: int, overrides: list[str], say=print, first: str = "put"
+) -> dict:
     if problem := iterations_problem(iterations):
         raise ValueError(problem)
     a, b = first, next(way for way in WAYS if way != first)
@@ -52,15 +54,30 @@ def run(task: str, algo: str, workers: int, iterations: int, overrides: list[str
             way = (a, b, b, a)[i % 4]
             ray_executor.INLINE_CONTEXT_BYTES = 0 if way == "put" else inline_bytes
             row = learner.step()
-            rows.append({"way": way, "iteration_s": row["iteration_s"], "idle": row["idle_fraction"],
-                         "steps": row["timesteps"] - before, "bytes_sent": row["bytes_sent"]})
+            rows.append(
+                {
+                    "way": way,
+                    "iteration_s": row["iteration_s"],
+                    "idle": row["idle_fraction"],
+                    "steps": row["timesteps"] - before,
+                    "bytes_sent": row["bytes_sent"],
+                }
+            )
             before = row["timesteps"]
     finally:
         ray_executor.INLINE_CONTEXT_BYTES = inline_bytes
         learner.executor.close()
-    return {"task": task, "algo": algo, "workers": workers, "overrides": overrides, "first": first,
-            "summary": summarise(rows, say), "rows": rows, "date": time.strftime("%Y-%m-%d %H:%M:%S"),
-            "machine": {"cpu": cpu_info().get("model"), "cores": os.cpu_count()}}
+    return {
+        "task": task,
+        "algo": algo,
+        "workers": workers,
+        "overrides": overrides,
+        "first": first,
+        "summary": summarise(rows, say),
+        "rows": rows,
+        "date": time.strftime("%Y-%m-%d %H:%M:%S"),
+        "machine": {"cpu": cpu_info().get("model"), "cores": os.cpu_count()},
+    }
 
 
 def summarise(rows: list[dict], say=print) -> dict:
@@ -70,18 +87,28 @@ def summarise(rows: list[dict], say=print) -> dict:
         ratios.append((inline["iteration_s"] / inline["steps"]) / (put["iteration_s"] / put["steps"]))
     q = statistics.quantiles(ratios, n=4) if len(ratios) > 1 else ratios * 3
     out = {
-        "pairs": len(ratios), "inline_won": sum(r < 1 for r in ratios),
-        "pair_ratio_median": statistics.median(ratios), "pair_ratio_quartiles": [q[0], q[2]],
-        **{f"{way}_steps_per_s": sum(r["steps"] for r in rows if r["way"] == way)
-           / sum(r["iteration_s"] for r in rows if r["way"] == way) for way in WAYS},
+        "pairs": len(ratios),
+        "inline_won": sum(r < 1 for r in ratios),
+        "pair_ratio_median": statistics.median(ratios),
+        "pair_ratio_quartiles": [q[0], q[2]],
+        **{
+            f"{way}_steps_per_s": sum(r["steps"] for r in rows if r["way"] == way)
+            / sum(r["iteration_s"] for r in rows if r["way"] == way)
+            for way in WAYS
+        },
         **{f"{way}_median_idle": statistics.median(r["idle"] for r in rows if r["way"] == way) for way in WAYS},
-        **{f"{way}_median_iteration_s": statistics.median(r["iteration_s"] for r in rows if r["way"] == way) for way in WAYS},
+        **{
+            f"{way}_median_iteration_s": statistics.median(r["iteration_s"] for r in rows if r["way"] == way)
+            for way in WAYS
+        },
     }
-    say(f"inline / put, seconds per step over {out['pairs']} pairs: median {out['pair_ratio_median']:.3f} "
+    say(
+        f"inline / put, seconds per step over {out['pairs']} pairs: median {out['pair_ratio_median']:.3f} "
         f"({q[0]:.3f}-{q[2]:.3f}), inline won {out['inline_won']}; steps/s {out['put_steps_per_s']:,.0f} put, "
         f"{out['inline_steps_per_s']:,.0f} inline ({out['inline_steps_per_s'] / out['put_steps_per_s'] - 1:+.1%}); "
         f"median idle {out['put_median_idle']:.1%} put, {out['inline_median_idle']:.1%} inline; median iteration "
-        f"{1e3 * out['put_median_iteration_s']:.1f} ms put, {1e3 * out['inline_median_iteration_s']:.1f} ms inline")
+        f"{1e3 * out['put_median_iteration_s']:.1f} ms put, {1e3 * out['inline_median_iteration_s']:.1f} ms inline"
+    )
     return out
 
 

@@ -47,15 +47,35 @@ def run(logdir: str, workers: int, iterations: int, a: str, b: str, say=print) -
             executor.dealing = dealing
             fed, given, given_bytes = executor.jobs_fed, executor.jobs_given, executor.bytes_given
             row = learner.step()
-            rows.append({"dealing": dealing, "steps": row["timesteps"] - before, "wall_s": row["iteration_s"],
-                         "steps_per_s": row["steps_per_s"], "idle": row["idle_fraction"], "fed": executor.jobs_fed - fed,
-                         "given": executor.jobs_given - given, "given_bytes": executor.bytes_given - given_bytes,
-                         "train_episode_length": row["train_episode_length"]})
+            rows.append(
+                {
+                    "dealing": dealing,
+                    "steps": row["timesteps"] - before,
+                    "wall_s": row["iteration_s"],
+                    "steps_per_s": row["steps_per_s"],
+                    "idle": row["idle_fraction"],
+                    "fed": executor.jobs_fed - fed,
+                    "given": executor.jobs_given - given,
+                    "given_bytes": executor.bytes_given - given_bytes,
+                    "train_episode_length": row["train_episode_length"],
+                }
+            )
             before = row["timesteps"]
-            say(f"{i:3d} {dealing:>6} {row['steps_per_s']:9,.0f} steps/s  idle {row['idle_fraction']:6.1%}  "
-                f"fed {rows[-1]['fed']}  given {rows[-1]['given']}")
-    return {"logdir": str(logdir), "task": session.run.env_id, "algo": session.run.algo, "workers": workers,
-            "a": a, "b": b, "summary": summarise(rows, a, b, say), "rows": rows, "date": time.strftime("%Y-%m-%d %H:%M:%S")}
+            say(
+                f"{i:3d} {dealing:>6} {row['steps_per_s']:9,.0f} steps/s  idle {row['idle_fraction']:6.1%}  "
+                f"fed {rows[-1]['fed']}  given {rows[-1]['given']}"
+            )
+    return {
+        "logdir": str(logdir),
+        "task": session.run.env_id,
+        "algo": session.run.algo,
+        "workers": workers,
+        "a": a,
+        "b": b,
+        "summary": summarise(rows, a, b, say),
+        "rows": rows,
+        "date": time.strftime("%Y-%m-%d %H:%M:%S"),
+    }
 
 
 def summarise(rows: list[dict], a: str, b: str, say=print) -> dict:
@@ -65,14 +85,20 @@ def summarise(rows: list[dict], a: str, b: str, say=print) -> dict:
     too small, a feed lost) is no feed iteration: its pair is left out, with a warning."""
     unfed = [i for i, r in enumerate(rows) if r["dealing"] == "feed" and r["fed"] == 0]
     if unfed:
-        say(f"dealing_ab: warning: iteration(s) {unfed} were to use the feed but took nothing from it; their pairs are left out")
+        say(
+            f"dealing_ab: warning: iteration(s) {unfed} were to use the feed but took nothing from it; their pairs are "
+            "left out"
+        )
     pairs = [(rows[i], rows[i + 1]) for i in range(0, len(rows) - 1, 2) if i not in unfed and i + 1 not in unfed]
     kept = [r for pair in pairs for r in pair]
     summary: dict = {}
     for d in (a, b):
         mine = [r for r in kept if r["dealing"] == d]
-        summary[d] = {"iterations": len(mine), "median_idle": statistics.median(r["idle"] for r in mine),
-                      "steps_per_s": sum(r["steps"] for r in mine) / sum(r["wall_s"] for r in mine)}
+        summary[d] = {
+            "iterations": len(mine),
+            "median_idle": statistics.median(r["idle"] for r in mine),
+            "steps_per_s": sum(r["steps"] for r in mine) / sum(r["wall_s"] for r in mine),
+        }
     ratios = []
     for first, second in pairs:
         by = {first["dealing"]: first, second["dealing"]: second}
@@ -98,10 +124,19 @@ def main(argv: list[str] | None = None) -> int:
     result = run(args.logdir, args.workers, args.iterations, args.a, args.b)
     s = result["summary"]
     for d in (args.a, args.b):
-        print(f"{d:>6}: {s[d]['iterations']} iterations, {s[d]['steps_per_s']:,.0f} steps/s, median idle {s[d]['median_idle']:.1%}")
-    print(f"{args.b} / {args.a}, steps/s of neighbouring iterations: median {s['median_pair_ratio']:.3f}"
-          + (f" (quartiles {s['pair_ratio_quartiles'][0]:.3f}-{s['pair_ratio_quartiles'][2]:.3f})" if s["pair_ratio_quartiles"] else "")
-          + f"; {args.b} faster in {s['pairs_b_faster']} of {s['pairs']} pairs")
+        print(
+            f"{d:>6}: {s[d]['iterations']} iterations, {s[d]['steps_per_s']:,.0f} steps/s, median idle "
+            f"{s[d]['median_idle']:.1%}"
+        )
+    print(
+        f"{args.b} / {args.a}, steps/s of neighbouring iterations: median {s['median_pair_ratio']:.3f}"
+        + (
+            f" (quartiles {s['pair_ratio_quartiles'][0]:.3f}-{s['pair_ratio_quartiles'][2]:.3f})"
+            if s["pair_ratio_quartiles"]
+            else ""
+        )
+        + f"; {args.b} faster in {s['pairs_b_faster']} of {s['pairs']} pairs"
+    )
     if args.out:
         args.out.parent.mkdir(parents=True, exist_ok=True)
         args.out.write_text(json.dumps(result, indent=2) + "\n")

@@ -23,7 +23,7 @@ from pathlib import Path
 import gymnasium as gym
 import numpy as np
 
-from meps_dist.core.entropy import MIN_SQ_NORM, gaussian_policy_entropy
+from meps_dist.core.entropy import gaussian_policy_entropy
 
 
 def rollouts(run: Path, episodes: int, sigma: float, v: float, seed: int) -> tuple[list[dict], dict]:
@@ -59,19 +59,24 @@ def table(run: Path, rows: list[dict], settings: dict, sigma: float, v: float) -
     h_bar = sum(r["h_sum"] for r in rows) / sum(r["steps"] for r in rows)
     for r in rows:
         r["bonus"] = alpha * (r["h_sum"] - h_bar * r["steps"])
-    lines = [f"**{run.name}** ({settings['env_id']}, entropy={settings['mode']}, alpha={alpha:g}; noise sigma={sigma:g}, "
-             f"v={v:g}; h_bar={h_bar:.3f} a step over {len(rows)} rollouts, std of the returns "
-             f"{np.std([r['return'] for r in rows]):,.1f}, of the bonuses {np.std([r['bonus'] for r in rows]):,.1f})", "",
-             "| rollouts | n | length | return | h per step | bonus per rollout | bonus per step |",
-             "|---|---:|---:|---:|---:|---:|---:|"]
+    lines = [
+        f"**{run.name}** ({settings['env_id']}, entropy={settings['mode']}, alpha={alpha:g}; noise sigma={sigma:g}, "
+        f"v={v:g}; h_bar={h_bar:.3f} a step over {len(rows)} rollouts, std of the returns "
+        f"{np.std([r['return'] for r in rows]):,.1f}, of the bonuses {np.std([r['bonus'] for r in rows]):,.1f})",
+        "",
+        "| rollouts | n | length | return | h per step | bonus per rollout | bonus per step |",
+        "|---|---:|---:|---:|---:|---:|---:|",
+    ]
     for name, group in (("fell", [r for r in rows if r["fell"]]), ("lasted", [r for r in rows if not r["fell"]])):
         if not group:
             lines.append(f"| {name} | 0 | | | | | |")
             continue
         steps = sum(r["steps"] for r in group)
-        lines.append(f"| {name} | {len(group)} | {steps / len(group):,.0f} | {np.mean([r['return'] for r in group]):,.1f} | "
-                     f"{sum(r['h_sum'] for r in group) / steps:.3f} | {np.mean([r['bonus'] for r in group]):+,.2f} | "
-                     f"{sum(r['bonus'] for r in group) / steps:+.4f} |")
+        lines.append(
+            f"| {name} | {len(group)} | {steps / len(group):,.0f} | {np.mean([r['return'] for r in group]):,.1f} | "
+            f"{sum(r['h_sum'] for r in group) / steps:.3f} | {np.mean([r['bonus'] for r in group]):+,.2f} | "
+            f"{sum(r['bonus'] for r in group) / steps:+.4f} |"
+        )
     return lines + [""]
 
 
@@ -79,20 +84,31 @@ def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("runs", nargs="+", type=Path, help="run directories with policy_final.npz")
     parser.add_argument("--episodes", type=int, default=40)
-    parser.add_argument("--noise", action="append", default=[], metavar="SIGMA,V",
-                        help="the directions' scale and the parameter draws' std to run each policy with "
-                             "(repeatable; default: the run's own sigma and policy_std, v = 0 for ARS)")
+    parser.add_argument(
+        "--noise",
+        action="append",
+        default=[],
+        metavar="SIGMA,V",
+        help="the directions' scale and the parameter draws' std to run each policy with "
+        "(repeatable; default: the run's own sigma and policy_std, v = 0 for ARS)",
+    )
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("-o", "--output", type=Path)
     args = parser.parse_args(argv)
-    lines = ["# The length-neutral entropy bonus against the return, by outcome", "",
-             f"Written by `python experiments/entropy_by_outcome.py {' '.join(sys.argv[1:])}`. Each rollout runs the "
-             "run's final mean plus the noise its block names (sigma * delta + v * xi); *fell*: terminated before the time limit. *bonus*: "
-             "alpha * sum_t (h(s_t) - h_bar), what the rollout's G_e gains from the entropy term.", ""]
+    lines = [
+        "# The length-neutral entropy bonus against the return, by outcome",
+        "",
+        f"Written by `python experiments/entropy_by_outcome.py {' '.join(sys.argv[1:])}`. Each rollout runs the "
+        "run's final mean plus the noise its block names (sigma * delta + v * xi); *fell*: terminated before the time "
+        "limit. *bonus*: "
+        "alpha * sum_t (h(s_t) - h_bar), what the rollout's G_e gains from the entropy term.",
+        "",
+    ]
     for run in args.runs:
         algo = json.loads((run / "config.json").read_text())["algo"]
         noises = [tuple(float(x) for x in pair.split(",")) for pair in args.noise] or [
-            (float(algo["sigma"]), float(algo.get("policy_std", 0.0)))]
+            (float(algo["sigma"]), float(algo.get("policy_std", 0.0)))
+        ]
         for sigma, v in noises:
             rows, settings = rollouts(run, args.episodes, sigma, v, args.seed)
             lines += table(run, rows, settings, sigma, v)

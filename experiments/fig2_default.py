@@ -57,7 +57,8 @@ def table(entropy: list[dict], fig2: list[dict]) -> str:
                 lines.append(
                     f"| {task} | {label} | {r['seeds_finished']} / {r['seeds']} | {_fmt(r['final_mean'])} | "
                     f"{_fmt(r['final_std'])} | {_fmt(r['final_min'])} .. {_fmt(r['final_max'])} | {_fmt(r['best'])} | "
-                    f"{r['seeds_reaching_threshold']}/{r['seeds_finished']} | {_fmt(r['median_episodes_to_threshold'], 0)} |"
+                    f"{r['seeds_reaching_threshold']}/{r['seeds_finished']} | "
+                    f"{_fmt(r['median_episodes_to_threshold'], 0)} |"
                 )
     return "\n".join(lines) + "\n"
 
@@ -75,8 +76,11 @@ def interval_table(entropy: list[dict], fig2: list[dict]) -> str:
         return {k: np.array(v) for k, v in groups.items()}
 
     f = lambda v, d=1: f"{v:,.{d}f}"  # noqa: E731
-    lines = ["| task | run | seeds | mean [95% CI] | IQM [95% CI] | P(MEPS paper > it) [95% CI] | std ratio MEPS / it [95% CI] |",
-             "|---|---|---:|---|---|---|---|"]
+    lines = [
+        "| task | run | seeds | mean [95% CI] | IQM [95% CI] | P(MEPS paper > it) [95% CI] | std ratio MEPS / it [95% "
+        "CI] |",
+        "|---|---|---:|---|---|---|---|",
+    ]
     for task in TASKS:
         groups = {**finals(entropy, task), **finals(fig2, task)}
         meps = next((v for k, v in groups.items() if k.startswith("meps (paper")), None)
@@ -86,9 +90,14 @@ def interval_table(entropy: list[dict], fig2: list[dict]) -> str:
             if meps is not None and not label.startswith("meps (paper"):
                 p = two_sample_interval(meps, x, probability_of_improvement)
                 ratio = two_sample_interval(meps, x, std_ratio)
-                versus = (f"{f(p[0], 2)} [{f(p[1], 2)}, {f(p[2], 2)}]", f"{f(ratio[0], 2)} [{f(ratio[1], 2)}, {f(ratio[2], 2)}]")
-            lines.append(f"| {task} | {label} | {len(x)} | {f(m['mean'])} [{f(m['mean_lo'])}, {f(m['mean_hi'])}] | "
-                         f"{f(m['iqm'])} [{f(m['iqm_lo'])}, {f(m['iqm_hi'])}] | {versus[0]} | {versus[1]} |")
+                versus = (
+                    f"{f(p[0], 2)} [{f(p[1], 2)}, {f(p[2], 2)}]",
+                    f"{f(ratio[0], 2)} [{f(ratio[1], 2)}, {f(ratio[2], 2)}]",
+                )
+            lines.append(
+                f"| {task} | {label} | {len(x)} | {f(m['mean'])} [{f(m['mean_lo'])}, {f(m['mean_hi'])}] | "
+                f"{f(m['iqm'])} [{f(m['iqm_lo'])}, {f(m['iqm_hi'])}] | {versus[0]} | {versus[1]} |"
+            )
     return "\n".join(lines) + "\n"
 
 
@@ -109,8 +118,9 @@ def figure(entropy: list[dict], fig2: list[dict], out: Path) -> None:
                 default = label.startswith("meps (paper")
                 color = "tab:blue" if default else "tab:orange" if label == LITERAL else COLORS[label]
                 ax.plot(x, mean, label=label, color=color, linewidth=2.2 if default else 1.2)
-                ax.fill_between(x, [m - s for m, s in zip(mean, std)], [m + s for m, s in zip(mean, std)],
-                                color=color, alpha=0.15)
+                ax.fill_between(
+                    x, [m - s for m, s in zip(mean, std)], [m + s for m, s in zip(mean, std)], color=color, alpha=0.15
+                )
                 ends.append(x[-1])
         if ends and max(ends) > 8 * min(ends):
             ax.set_xscale("log")
@@ -120,8 +130,10 @@ def figure(entropy: list[dict], fig2: list[dict], out: Path) -> None:
     axes[0].set_ylabel("eval return")
     handles, labels = axes[2].get_legend_handles_labels()
     fig.legend(handles, labels, loc="lower center", ncol=5, fontsize=9, frameon=False)
-    fig.suptitle("Fig. 2 with MEPS under the paper preset's entropy reading (results/entropy), the baselines of results/fig2: "
-                 "mean over 5 seeds, band = 1 std, moving average 50 it.")
+    fig.suptitle(
+        "Fig. 2 with MEPS under the paper preset's entropy reading (results/entropy), the baselines of results/fig2: "
+        "mean over 5 seeds, band = 1 std, moving average 50 it."
+    )
     fig.tight_layout(rect=(0, 0.08, 1, 0.95))
     fig.savefig(out, dpi=110)
     plt.close(fig)
@@ -134,9 +146,11 @@ def main() -> None:
         "# Fig. 2 with MEPS under the `paper` preset's entropy reading\n\n"
         "Written by `python experiments/fig2_default.py` from results/entropy/summary.csv (MEPS under today's "
         "`paper` preset) and results/fig2/summary.csv (the baselines, and MEPS with Table II read literally). "
-        "*final*: a seed's mean eval return over its last 10 iterations, then mean and std over seeds.\n\n" + table_md
+        "*final*: a seed's mean eval return over its last 10 iterations, then mean and std over seeds.\n\n"
+        + table_md
         + "\n## With intervals\n\nThe same finals (finished seeds) with 95% bootstrap intervals (20,000 replications, "
-        "meps_dist_cli/intervals.py): mean and IQM per run; P(MEPS paper > it), the chance that a seed of MEPS under the "
+        "meps_dist_cli/intervals.py): mean and IQM per run; P(MEPS paper > it), the chance that a seed of MEPS under "
+        "the "
         "paper preset ends above a seed of the other (0.5: level); the ratio of their stds over seeds (below 1: MEPS "
         "steadier). MEPS's seeds ran on an Intel Xeon, fig2's on an AMD EPYC: two samples, not seed pairs.\n\n"
         + interval_table(_rows(entropy_dir / "per_seed.csv"), _rows(fig2_dir / "per_seed.csv"))

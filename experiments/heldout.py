@@ -37,7 +37,12 @@ from meps_dist_cli.intervals import (
 HERE = Path(__file__).resolve().parent
 DATA = HERE / "results" / "heldout" / "runs"
 OUT = HERE / "results" / "heldout"
-SPECS = {"heldout-fig2": "fig2", "heldout-ant10m": "ant10m", "heldout-fig3-alpha": "fig3-alpha", "heldout-fig3-v": "fig3-v"}
+SPECS = {
+    "heldout-fig2": "fig2",
+    "heldout-ant10m": "ant10m",
+    "heldout-fig3-alpha": "fig3-alpha",
+    "heldout-fig3-v": "fig3-v",
+}
 SEEDS = (6, 7, 8, 9, 10)
 EVAL_EVERY = 50_000
 THRESHOLDS = {"Swimmer-v5": 325.0, "HalfCheetah-v5": 3430.0, "Hopper-v5": 3120.0, "Ant-v5": 3580.0}
@@ -51,10 +56,16 @@ GROUPS: dict[tuple[str, str, str], tuple[str, str]] = {
     **{("fig2", task, label): ("heldout-fig2", label) for task in FIG2_TASKS for label in FIG2_RUNS},
     ("ant10m", "Ant-v5", "meps"): ("heldout-ant10m", "meps"),
     ("ant10m", "Ant-v5", "ars"): ("heldout-ant10m", "ars"),
-    **{("fig3-alpha", "HalfCheetah-v5", f"alpha={a}"): ("heldout-fig3-alpha", f"meps__alpha={a}") for a in ("0", "0.001", "1")},
+    **{
+        ("fig3-alpha", "HalfCheetah-v5", f"alpha={a}"): ("heldout-fig3-alpha", f"meps__alpha={a}")
+        for a in ("0", "0.001", "1")
+    },
     ("fig3-alpha", "HalfCheetah-v5", "alpha=0.1"): ("heldout-fig2", "meps"),
     ("fig3-alpha", "HalfCheetah-v5", "ars"): ("heldout-fig2", "ars"),
-    **{("fig3-v", "HalfCheetah-v5", f"v={v}"): ("heldout-fig3-v", f"meps__policy_std={v}") for v in ("0.001", "0.1", "1")},
+    **{
+        ("fig3-v", "HalfCheetah-v5", f"v={v}"): ("heldout-fig3-v", f"meps__policy_std={v}")
+        for v in ("0.001", "0.1", "1")
+    },
     ("fig3-v", "HalfCheetah-v5", "v=0.01"): ("heldout-fig2", "meps"),
 }
 
@@ -63,8 +74,13 @@ GROUPS: dict[tuple[str, str, str], tuple[str, str]] = {
 def run_record(logdir: Path, spec: str) -> dict[str, Any]:
     """What a finished run decides with, as one JSON-able record."""
     rows = [json.loads(line) for line in (logdir / "metrics.jsonl").read_text().splitlines() if line.strip()]
-    return {"spec": spec, "name": logdir.name, "config": json.loads((logdir / "config.json").read_text()),
-            "final_eval": json.loads((logdir / "final_eval.json").read_text()), "rows": rows}
+    return {
+        "spec": spec,
+        "name": logdir.name,
+        "config": json.loads((logdir / "config.json").read_text()),
+        "final_eval": json.loads((logdir / "final_eval.json").read_text()),
+        "rows": rows,
+    }
 
 
 def admissible(record: dict[str, Any], commit: str | None, cpu: str | None) -> str | None:
@@ -81,8 +97,13 @@ def admissible(record: dict[str, Any], commit: str | None, cpu: str | None) -> s
     signature = config.get("machine", {}).get("learner", {}).get("model")
     if cpu is not None and signature != cpu:
         return f"it ran on {signature!r}, the others on {cpu!r}"
-    if (run["eval_every_steps"], run["eval_episodes"], run["eval_seeds"], run["final_eval_episodes"], run["budget_steps"]) != (
-            EVAL_EVERY, 10, "per_evaluation", 100, "training"):
+    if (
+        run["eval_every_steps"],
+        run["eval_episodes"],
+        run["eval_seeds"],
+        run["final_eval_episodes"],
+        run["budget_steps"],
+    ) != (EVAL_EVERY, 10, "per_evaluation", 100, "training"):
         return "its evaluation settings are not the protocol's"
     if record["rows"][-1]["train_timesteps"] < run["timesteps"]:
         return "it did not finish its budget"
@@ -112,7 +133,9 @@ def export(root: Path, out: Path = DATA) -> list[str]:
             commit = commit or record["config"]["source"]["commit"]
             cpu = cpu or record["config"]["machine"]["learner"]["model"]
             why = admissible(record, commit, cpu)
-            lines.append(f"{spec}/{logdir.name}: " + (f"not admitted: {why}" if why else str(write_record(record, out))))
+            lines.append(
+                f"{spec}/{logdir.name}: " + (f"not admitted: {why}" if why else str(write_record(record, out)))
+            )
     return lines
 
 
@@ -150,8 +173,15 @@ def to_run(record: dict[str, Any]) -> Run:
             evals.append((start, float(row["eval_return"])))
         start = row["train_timesteps"]
     run = record["config"]["run"]
-    return Run(record["spec"], record["name"], run["env_id"], run["seed"], run["timesteps"],
-               float(record["final_eval"]["eval_return"]), tuple(evals))
+    return Run(
+        record["spec"],
+        record["name"],
+        run["env_id"],
+        run["seed"],
+        run["timesteps"],
+        float(record["final_eval"]["eval_return"]),
+        tuple(evals),
+    )
 
 
 def group_runs(runs: Sequence[Run]) -> dict[tuple[str, str, str], list[Run]]:
@@ -160,7 +190,9 @@ def group_runs(runs: Sequence[Run]) -> dict[tuple[str, str, str], list[Run]]:
     out = {}
     for key, (spec, label) in GROUPS.items():
         task = key[1]
-        out[key] = [by_name[(spec, f"{task}__{label}__s{s}")] for s in SEEDS if (spec, f"{task}__{label}__s{s}") in by_name]
+        out[key] = [
+            by_name[(spec, f"{task}__{label}__s{s}")] for s in SEEDS if (spec, f"{task}__{label}__s{s}") in by_name
+        ]
     return out
 
 
@@ -171,8 +203,15 @@ def sample_std(x: np.ndarray) -> float:
 
 def group_row(key, runs: Sequence[Run]) -> dict[str, Any]:
     finals = np.array([r.final for r in runs])
-    row = {"experiment": key[0], "task": key[1], "run": key[2], "seeds": [r.seed for r in runs], "n": len(runs),
-           "finals": finals.tolist(), "last10": [r.last10 for r in runs]}
+    row = {
+        "experiment": key[0],
+        "task": key[1],
+        "run": key[2],
+        "seeds": [r.seed for r in runs],
+        "n": len(runs),
+        "finals": finals.tolist(),
+        "last10": [r.last10 for r in runs],
+    }
     if len(runs) >= MIN_SEEDS:
         row.update(mean_and_iqm(finals), std=sample_std(finals), last10_mean=float(np.mean(row["last10"])))
     return row
@@ -197,11 +236,22 @@ def similar_verdict(lo: float, hi: float) -> str:
     return "supported" if 0.25 <= lo and hi <= 0.75 else "undecided"
 
 
-def comparison(claim: str, part: str, task: str, x: Sequence[float], y: Sequence[float], statistic: str,
-               ref: float, supported_above: bool | None) -> dict[str, Any]:
+def comparison(
+    claim: str,
+    part: str,
+    task: str,
+    x: Sequence[float],
+    y: Sequence[float],
+    statistic: str,
+    ref: float,
+    supported_above: bool | None,
+) -> dict[str, Any]:
     """One verdict row: statistic(x, y) with its interval and the rule's verdict
     (supported_above None: the similarity rule)."""
-    functions: dict[str, Callable] = {"P(X > Y)": probability_of_improvement, "std(X) / std(Y)": functools.partial(std_ratio, ddof=1)}
+    functions: dict[str, Callable] = {
+        "P(X > Y)": probability_of_improvement,
+        "std(X) / std(Y)": functools.partial(std_ratio, ddof=1),
+    }
     x, y = np.asarray(x, dtype=np.float64), np.asarray(y, dtype=np.float64)
     x, y = x[np.isfinite(x)], y[np.isfinite(y)]
     if len(x) >= MIN_SEEDS and len(y) >= MIN_SEEDS:
@@ -209,48 +259,134 @@ def comparison(claim: str, part: str, task: str, x: Sequence[float], y: Sequence
     else:
         point, lo, hi = math.nan, math.nan, math.nan
     rule = similar_verdict(lo, hi) if supported_above is None else verdict(lo, hi, ref, supported_above)
-    return {"claim": claim, "part": part, "task": task, "statistic": statistic, "seeds": f"{len(x)} v {len(y)}",
-            "point": point, "lo": lo, "hi": hi, "verdict": rule}
+    return {
+        "claim": claim,
+        "part": part,
+        "task": task,
+        "statistic": statistic,
+        "seeds": f"{len(x)} v {len(y)}",
+        "point": point,
+        "lo": lo,
+        "hi": hi,
+        "verdict": rule,
+    }
 
 
 def claims(groups: dict[tuple[str, str, str], list[Run]]) -> list[dict[str, Any]]:
     """Every verdict of PROTOCOL.md's six claims, in its order."""
+
     def finals(experiment, task, label):
         return [r.final for r in groups[(experiment, task, label)]]
 
     rows = []
     for task in FIG2_TASKS:  # 1: the spread of MEPS's finals against ARS (both), VES
         for other in ("ars", "ars-authors", "ves"):
-            rows.append(comparison("1", f"MEPS more stable than {other}", task, finals("fig2", task, "meps"),
-                                   finals("fig2", task, other), "std(X) / std(Y)", 1.0, False))
+            rows.append(
+                comparison(
+                    "1",
+                    f"MEPS more stable than {other}",
+                    task,
+                    finals("fig2", task, "meps"),
+                    finals("fig2", task, other),
+                    "std(X) / std(Y)",
+                    1.0,
+                    False,
+                )
+            )
     for task in ("HalfCheetah-v5", "Hopper-v5", "Ant-v5"):  # 2: MEPS outperforms
         for other in ("ars", "ars-authors", "ves", "cmaes"):
-            rows.append(comparison("2", f"MEPS above {other}", task, finals("fig2", task, "meps"),
-                                   finals("fig2", task, other), "P(X > Y)", 0.5, True))
-    rows.append(comparison("2", "MEPS above ars at 10M", "Ant-v5", finals("ant10m", "Ant-v5", "meps"),
-                           finals("ant10m", "Ant-v5", "ars"), "P(X > Y)", 0.5, True))
+            rows.append(
+                comparison(
+                    "2",
+                    f"MEPS above {other}",
+                    task,
+                    finals("fig2", task, "meps"),
+                    finals("fig2", task, other),
+                    "P(X > Y)",
+                    0.5,
+                    True,
+                )
+            )
+    rows.append(
+        comparison(
+            "2",
+            "MEPS above ars at 10M",
+            "Ant-v5",
+            finals("ant10m", "Ant-v5", "meps"),
+            finals("ant10m", "Ant-v5", "ars"),
+            "P(X > Y)",
+            0.5,
+            True,
+        )
+    )
     for task, above in (("Swimmer-v5", True), ("HalfCheetah-v5", False), ("Ant-v5", False)):  # 3: CMA-ES
         for other in ("meps", "ars", "ars-authors", "ves"):
             part = f"cmaes above {other}" if above else f"cmaes poor against {other}"
-            rows.append(comparison("3", part, task, finals("fig2", task, "cmaes"), finals("fig2", task, other),
-                                   "P(X > Y)", 0.5, above))
+            rows.append(
+                comparison(
+                    "3", part, task, finals("fig2", task, "cmaes"), finals("fig2", task, other), "P(X > Y)", 0.5, above
+                )
+            )
     swimmer = [[r.instability() for r in groups[("fig2", "Swimmer-v5", label)]] for label in ("ars", "meps")]
-    rows.append(comparison("4", "ars less stable after convergence than meps", "Swimmer-v5", *swimmer,
-                           "P(X > Y)", 0.5, True))
+    rows.append(
+        comparison("4", "ars less stable after convergence than meps", "Swimmer-v5", *swimmer, "P(X > Y)", 0.5, True)
+    )
     hc = "HalfCheetah-v5"
     rows += [  # 5: alpha
-        comparison("5", "alpha=1 below alpha=0.1", hc, finals("fig3-alpha", hc, "alpha=1"), finals("fig3-alpha", hc, "alpha=0.1"),
-                   "P(X > Y)", 0.5, False),
-        comparison("5", "alpha=1 more spread than alpha=0.1", hc, finals("fig3-alpha", hc, "alpha=1"),
-                   finals("fig3-alpha", hc, "alpha=0.1"), "std(X) / std(Y)", 1.0, True),
-        comparison("5", "alpha=0.001 similar to ars", hc, finals("fig3-alpha", hc, "alpha=0.001"), finals("fig3-alpha", hc, "ars"),
-                   "P(X > Y)", 0.5, None),
-        comparison("5", "alpha=0 similar to ars", hc, finals("fig3-alpha", hc, "alpha=0"), finals("fig3-alpha", hc, "ars"),
-                   "P(X > Y)", 0.5, None),
+        comparison(
+            "5",
+            "alpha=1 below alpha=0.1",
+            hc,
+            finals("fig3-alpha", hc, "alpha=1"),
+            finals("fig3-alpha", hc, "alpha=0.1"),
+            "P(X > Y)",
+            0.5,
+            False,
+        ),
+        comparison(
+            "5",
+            "alpha=1 more spread than alpha=0.1",
+            hc,
+            finals("fig3-alpha", hc, "alpha=1"),
+            finals("fig3-alpha", hc, "alpha=0.1"),
+            "std(X) / std(Y)",
+            1.0,
+            True,
+        ),
+        comparison(
+            "5",
+            "alpha=0.001 similar to ars",
+            hc,
+            finals("fig3-alpha", hc, "alpha=0.001"),
+            finals("fig3-alpha", hc, "ars"),
+            "P(X > Y)",
+            0.5,
+            None,
+        ),
+        comparison(
+            "5",
+            "alpha=0 similar to ars",
+            hc,
+            finals("fig3-alpha", hc, "alpha=0"),
+            finals("fig3-alpha", hc, "ars"),
+            "P(X > Y)",
+            0.5,
+            None,
+        ),
     ]
     for v in ("0.1", "1"):  # 6: v
-        rows.append(comparison("6", f"v={v} below v=0.01", hc, finals("fig3-v", hc, f"v={v}"), finals("fig3-v", hc, "v=0.01"),
-                               "P(X > Y)", 0.5, False))
+        rows.append(
+            comparison(
+                "6",
+                f"v={v} below v=0.01",
+                hc,
+                finals("fig3-v", hc, f"v={v}"),
+                finals("fig3-v", hc, "v=0.01"),
+                "P(X > Y)",
+                0.5,
+                False,
+            )
+        )
     rows.append(diverged(groups[("fig3-v", hc, "v=1")]))
     return rows
 
@@ -263,21 +399,40 @@ def diverged(runs: Sequence[Run]) -> dict[str, Any]:
         point, lo, hi = stats["mean"], stats["mean_lo"], stats["mean_hi"]
     else:
         point, lo, hi = math.nan, math.nan, math.nan
-    return {"claim": "6", "part": "v=1 diverges (final below its first evaluation)", "task": "HalfCheetah-v5",
-            "statistic": "mean(final - first evaluation)", "seeds": str(len(change)), "point": point, "lo": lo, "hi": hi,
-            "verdict": verdict(lo, hi, 0.0, False)}
+    return {
+        "claim": "6",
+        "part": "v=1 diverges (final below its first evaluation)",
+        "task": "HalfCheetah-v5",
+        "statistic": "mean(final - first evaluation)",
+        "seeds": str(len(change)),
+        "point": point,
+        "lo": lo,
+        "hi": hi,
+        "verdict": verdict(lo, hi, 0.0, False),
+    }
 
 
 def profiles(groups) -> list[dict[str, Any]]:
     """The performance profile of each fig2 run over the four tasks (final / threshold > tau)."""
     out = []
     for label in FIG2_RUNS:
-        by_task = {t: np.array([r.final for r in groups[("fig2", t, label)]]) / THRESHOLDS[t] for t in FIG2_TASKS
-                   if len(groups[("fig2", t, label)]) >= MIN_SEEDS}
+        by_task = {
+            t: np.array([r.final for r in groups[("fig2", t, label)]]) / THRESHOLDS[t]
+            for t in FIG2_TASKS
+            if len(groups[("fig2", t, label)]) >= MIN_SEEDS
+        }
         if by_task:
             profile, low, high = performance_profile(by_task, TAUS)
-            out.append({"run": label, "tasks": list(by_task), "tau": TAUS.tolist(), "profile": profile.tolist(),
-                        "low": low.tolist(), "high": high.tolist()})
+            out.append(
+                {
+                    "run": label,
+                    "tasks": list(by_task),
+                    "tau": TAUS.tolist(),
+                    "profile": profile.tolist(),
+                    "low": low.tolist(),
+                    "high": high.tolist(),
+                }
+            )
     return out
 
 
@@ -285,9 +440,13 @@ def tables(records: Sequence[dict[str, Any]]) -> dict[str, Any]:
     """Every number of the report, from the exported records alone."""
     groups = group_runs([to_run(r) for r in records])
     sources = sorted({(r["config"]["source"]["commit"], r["config"]["machine"]["learner"]["model"]) for r in records})
-    return {"runs": len(records), "sources": [list(s) for s in sources],
-            "groups": [group_row(key, runs) for key, runs in groups.items()],
-            "claims": claims(groups), "profiles": profiles(groups)}
+    return {
+        "runs": len(records),
+        "sources": [list(s) for s in sources],
+        "groups": [group_row(key, runs) for key, runs in groups.items()],
+        "claims": claims(groups),
+        "profiles": profiles(groups),
+    }
 
 
 # --- the report's documents -------------------------------------------------------------------
@@ -296,24 +455,33 @@ def _f(value: Any, digits: int = 1) -> str:
 
 
 def claims_markdown(table: dict[str, Any]) -> str:
-    lines = ["| claim | part | task | statistic | seeds | point | 95% interval | verdict |", "|---|---|---|---|---|---:|---|---|"]
+    lines = [
+        "| claim | part | task | statistic | seeds | point | 95% interval | verdict |",
+        "|---|---|---|---|---|---:|---|---|",
+    ]
     for c in table["claims"]:
         digits = 2 if c["statistic"] != "mean(final - first evaluation)" else 1
-        lines.append(f"| {c['claim']} | {c['part']} | {c['task']} | {c['statistic']} | {c['seeds']} | {_f(c['point'], digits)} "
-                     f"| [{_f(c['lo'], digits)}, {_f(c['hi'], digits)}] | {c['verdict']} |")
+        lines.append(
+            f"| {c['claim']} | {c['part']} | {c['task']} | {c['statistic']} | {c['seeds']} | {_f(c['point'], digits)} "
+            f"| [{_f(c['lo'], digits)}, {_f(c['hi'], digits)}] | {c['verdict']} |"
+        )
     return "\n".join(lines) + "\n"
 
 
 def summary_markdown(table: dict[str, Any]) -> str:
-    lines = ["| experiment | task | run | seeds | final mean [95%] | IQM [95%] | sample std | last-10 mean |",
-             "|---|---|---|---|---|---|---:|---:|"]
+    lines = [
+        "| experiment | task | run | seeds | final mean [95%] | IQM [95%] | sample std | last-10 mean |",
+        "|---|---|---|---|---|---|---:|---:|",
+    ]
     for g in table["groups"]:
         if g["n"] < MIN_SEEDS:
             lines.append(f"| {g['experiment']} | {g['task']} | {g['run']} | {g['n']} | - | - | - | - |")
             continue
-        lines.append(f"| {g['experiment']} | {g['task']} | {g['run']} | {g['n']} | {_f(g['mean'])} [{_f(g['mean_lo'])}, "
-                     f"{_f(g['mean_hi'])}] | {_f(g['iqm'])} [{_f(g['iqm_lo'])}, {_f(g['iqm_hi'])}] | {_f(g['std'])} "
-                     f"| {_f(g['last10_mean'])} |")
+        lines.append(
+            f"| {g['experiment']} | {g['task']} | {g['run']} | {g['n']} | {_f(g['mean'])} [{_f(g['mean_lo'])}, "
+            f"{_f(g['mean_hi'])}] | {_f(g['iqm'])} [{_f(g['iqm_lo'])}, {_f(g['iqm_hi'])}] | {_f(g['std'])} "
+            f"| {_f(g['last10_mean'])} |"
+        )
     return "\n".join(lines) + "\n"
 
 

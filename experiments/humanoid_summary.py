@@ -27,12 +27,26 @@ from meps_dist.engine.run_dir import read_metrics
 
 THRESHOLDS = (500, 1_000, 2_000, 3_000, 4_000, 5_000, 6_000)
 ARS_PAPER = {"minutes": 21, "cpus": 48, "episodes": 142_600}  # Humanoid-v1 to 6,000, median of their seeds
-COLUMNS = ("iteration", "timesteps", "episodes", "train_episodes", "wall_time_s", "eval_return",
-           "eval_episode_length", "train_episode_length", "steps_per_s", "idle_fraction")
+COLUMNS = (
+    "iteration",
+    "timesteps",
+    "episodes",
+    "train_episodes",
+    "wall_time_s",
+    "eval_return",
+    "eval_episode_length",
+    "train_episode_length",
+    "steps_per_s",
+    "idle_fraction",
+)
 
 
 def episodes_word(n: int) -> str:
-    return "one episode, on the run's fixed evaluation seed" if n == 1 else f"the mean of {n} episodes, on the run's fixed evaluation seeds"
+    return (
+        "one episode, on the run's fixed evaluation seed"
+        if n == 1
+        else f"the mean of {n} episodes, on the run's fixed evaluation seeds"
+    )
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -40,8 +54,14 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("run", type=Path, help="a run directory (metrics.jsonl, config.json)")
     parser.add_argument("--cpus", type=int, required=True, help="the CPUs the run had (its workers and driver)")
     parser.add_argument("--machine", default="", help="a line naming the machine, for the summary")
-    parser.add_argument("--reeval", type=Path, action="append", default=[], metavar="FILE.json",
-                        help="experiments/reeval.py's scores of some of the run's means on many episodes (repeatable)")
+    parser.add_argument(
+        "--reeval",
+        type=Path,
+        action="append",
+        default=[],
+        metavar="FILE.json",
+        help="experiments/reeval.py's scores of some of the run's means on many episodes (repeatable)",
+    )
     parser.add_argument("-o", "--out", type=Path, required=True)
     args = parser.parse_args(argv)
     rows = [r for r in read_metrics(args.run) if r.get("eval_return") is not None]
@@ -90,22 +110,35 @@ def main(argv: list[str] | None = None) -> int:
         if hit is None:
             lines.append(f"| {threshold:,} | not yet | | | | | |")
             continue
-        versus = (f"{cpu_h(hit) / ars_cpu_h:.2f} of its CPU-hours, {hit['episodes'] / ARS_PAPER['episodes']:.2f} of its episodes"
-                  if threshold == 6_000 else "")
-        lines.append(f"| {threshold:,} | {hit['iteration']:,} | {hit['timesteps']:,} | {hit['episodes']:,} | "
-                     f"{hit['wall_time_s'] / 60:,.1f} | {cpu_h(hit):.2f} | {versus} |")
+        versus = (
+            f"{cpu_h(hit) / ars_cpu_h:.2f} of its CPU-hours, {hit['episodes'] / ARS_PAPER['episodes']:.2f} of its "
+            "episodes"
+            if threshold == 6_000
+            else ""
+        )
+        lines.append(
+            f"| {threshold:,} | {hit['iteration']:,} | {hit['timesteps']:,} | {hit['episodes']:,} | "
+            f"{hit['wall_time_s'] / 60:,.1f} | {cpu_h(hit):.2f} | {versus} |"
+        )
     if config["run"]["eval_episodes"] < 100:
-        lines += ["", f"The thresholds are crossed by the run's own evaluation, {episodes_word(config['run']['eval_episodes'])}; "
-                  "the ARS authors' code (modestyachts/ARS, ars.py) averages 100 every 10 iterations."]
-    scored = sorted((s for path in args.reeval for s in json.loads(path.read_text())["scored"]), key=lambda s: s["iteration"])
+        lines += [
+            "",
+            f"The thresholds are crossed by the run's own evaluation, {episodes_word(config['run']['eval_episodes'])}; "
+            "the ARS authors' code (modestyachts/ARS, ars.py) averages 100 every 10 iterations.",
+        ]
+    scored = sorted(
+        (s for path in args.reeval for s in json.loads(path.read_text())["scored"]), key=lambda s: s["iteration"]
+    )
     if scored:
         lines += [
             "",
             "Means scored again on more episodes (`experiments/reeval.py`: the run replayed from a checkpoint, "
             "each replayed row checked against metrics.jsonl; the first episodes are the run's own evaluation "
-            "(its `eval_episodes`, or for the final mean final_eval.json's); an iteration scores the mean it starts from):",
+            "(its `eval_episodes`, or for the final mean final_eval.json's); an iteration scores the mean it starts "
+            "from):",
             "",
-            "| iteration | environment steps | the run's evaluation | episodes | mean | median | min-max | share >= 6,000 "
+            "| iteration | environment steps | the run's evaluation | episodes | mean | median | min-max | share >= "
+            "6,000 "
             "| share of full length |",
             "|---:|---:|---:|---:|---:|---:|---|---:|---:|",
         ]
@@ -113,9 +146,11 @@ def main(argv: list[str] | None = None) -> int:
             at_least = sum(r >= 6_000 for r in s["returns"]) / len(s["returns"])
             label = f"the final mean (after {s['iteration'] - 1:,})" if s.get("final") else f"{s['iteration']:,}"
             own = "-" if s["run_eval_return"] is None else f"{s['run_eval_return']:,.1f}"
-            lines.append(f"| {label} | {s['timesteps']:,} | {own} | {s['eval_episodes']} | "
-                         f"{s['mean']:,.1f} | {s['median']:,.1f} | {s['min']:,.1f}-{s['max']:,.1f} | {at_least:.0%} | "
-                         f"{s['full_length_share']:.0%} |")
+            lines.append(
+                f"| {label} | {s['timesteps']:,} | {own} | {s['eval_episodes']} | "
+                f"{s['mean']:,.1f} | {s['median']:,.1f} | {s['min']:,.1f}-{s['max']:,.1f} | {at_least:.0%} | "
+                f"{s['full_length_share']:.0%} |"
+            )
     (args.out / "summary.md").write_text("\n".join(lines) + "\n")
     print("\n".join(lines))
     return 0

@@ -69,9 +69,17 @@ def record(executor):
             out, busy, _ = value
             steps = {r.job_id: r.steps for r in out}
             mean = sum(steps.get(job.job_id, 0) for job in entry.jobs if ray_executor.is_mean_policy(job))
-            calls[-1]["chunks"].append({"worker": entry.slot.index, "arrived": time.perf_counter() - t0[0], "busy": busy,
-                                        "jobs": len(out), "lane_steps": int(sum(steps.values())), "mean_steps": int(mean),
-                                        "ticks": int(max(steps.values(), default=0))})
+            calls[-1]["chunks"].append(
+                {
+                    "worker": entry.slot.index,
+                    "arrived": time.perf_counter() - t0[0],
+                    "busy": busy,
+                    "jobs": len(out),
+                    "lane_steps": int(sum(steps.values())),
+                    "mean_steps": int(mean),
+                    "ticks": int(max(steps.values(), default=0)),
+                }
+            )
         return on_chunk(self, entry, value)
 
     executor._evaluate_on_workers = timed_evaluate
@@ -116,11 +124,19 @@ def breakdown(calls: list[dict], workers: int) -> dict:
         idle = workers * wall - busy
         share = workers * wall
         order = sorted(per_worker)
-        rows.append({"wall_s": wall, "idle": idle / share, "imbalance": imbalance / share, "work": work / share,
-                     "speed": (imbalance - work) / share, "overhead": (idle - imbalance) / share,
-                     "lane_steps": [per_worker[k]["lane_steps"] for k in order],
-                     "mean_steps": [per_worker[k]["mean_steps"] for k in order],
-                     "busy_s": [per_worker[k]["busy"] for k in order]})
+        rows.append(
+            {
+                "wall_s": wall,
+                "idle": idle / share,
+                "imbalance": imbalance / share,
+                "work": work / share,
+                "speed": (imbalance - work) / share,
+                "overhead": (idle - imbalance) / share,
+                "lane_steps": [per_worker[k]["lane_steps"] for k in order],
+                "mean_steps": [per_worker[k]["mean_steps"] for k in order],
+                "busy_s": [per_worker[k]["busy"] for k in order],
+            }
+        )
         if len(per_worker) == 2:
             w0, w1 = (per_worker[k] for k in order)
             if w0["lane_steps"] and w1["lane_steps"] and w0["busy"] > 0 and w1["busy"] > 0:
@@ -152,22 +168,36 @@ def run(logdir: str, workers: int, iterations: int, dealing: str, say=print) -> 
                 say(f"{i:3d} {row['steps_per_s']:9,.0f} steps/s  idle {row['idle_fraction']:6.1%}")
     out = breakdown(calls, workers)
     say(describe(out["summary"]))
-    return {"logdir": str(logdir), "task": session.run.env_id, "algo": session.run.algo, "workers": workers,
-            "dealing": dealing, **out, "raw": calls, "date": time.strftime("%Y-%m-%d %H:%M:%S")}
+    return {
+        "logdir": str(logdir),
+        "task": session.run.env_id,
+        "algo": session.run.algo,
+        "workers": workers,
+        "dealing": dealing,
+        **out,
+        "raw": calls,
+        "date": time.strftime("%Y-%m-%d %H:%M:%S"),
+    }
 
 
 def describe(s: dict) -> str:
     if not s["calls"]:
         return "no calls recorded"
-    text = (f"mean share of worker time over {s['calls']} calls: idle {s['mean_idle']:.1%} = imbalance {s['mean_imbalance']:.1%} "
-            f"(work {s['mean_work']:.1%} + speed {s['mean_speed']:.1%}) + overhead {s['mean_overhead']:.1%} "
-            f"(medians: idle {s['median_idle']:.1%}, imbalance {s['median_imbalance']:.1%}, work {s['median_work']:.1%}, "
-            f"overhead {s['median_overhead']:.1%})")
+    text = (
+        f"mean share of worker time over {s['calls']} calls: idle {s['mean_idle']:.1%} = imbalance "
+        f"{s['mean_imbalance']:.1%} "
+        f"(work {s['mean_work']:.1%} + speed {s['mean_speed']:.1%}) + overhead {s['mean_overhead']:.1%} "
+        f"(medians: idle {s['median_idle']:.1%}, imbalance {s['median_imbalance']:.1%}, work {s['median_work']:.1%}, "
+        f"overhead {s['median_overhead']:.1%})"
+    )
     if "lane_steps_diff_median" in s:
         text += f"; the workers' lane steps differ by a median {s['lane_steps_diff_median']:.1%}"
     if "speed_log_ratio_std" in s:
-        text += (f"; log of the second worker's seconds per lane step over the first's: mean {s['speed_log_ratio_mean']:+.3f}, "
-                 f"std {s['speed_log_ratio_std']:.3f}, lag-1 correlation {s['speed_log_ratio_lag1_corr']:+.2f}")
+        text += (
+            "; log of the second worker's seconds per lane step over the first's: mean "
+            f"{s['speed_log_ratio_mean']:+.3f}, "
+            f"std {s['speed_log_ratio_std']:.3f}, lag-1 correlation {s['speed_log_ratio_lag1_corr']:+.2f}"
+        )
     return text
 
 

@@ -38,7 +38,18 @@ RUNS = [
     ("cmaes", "cmaes", "Swimmer-v5", 1_000_000, []),
 ]
 SEED = 1
-CURVE_FIELDS = ["label", "algo", "env", "iteration", "timesteps", "episodes", "eval_return", "train_return_mean", "train_return_max", "mu_norm"]
+CURVE_FIELDS = [
+    "label",
+    "algo",
+    "env",
+    "iteration",
+    "timesteps",
+    "episodes",
+    "eval_return",
+    "train_return_mean",
+    "train_return_max",
+    "mu_norm",
+]
 
 
 def logdir(label: str, env: str) -> Path:
@@ -47,9 +58,22 @@ def logdir(label: str, env: str) -> Path:
 
 def command(label, algo, env, timesteps, overrides) -> list[str]:
     cmd = [
-        str(Path(sys.executable).parent / "meps-dist"), "train", "--algo", algo, "--env", env,
-        "--preset", "paper", "--seed", str(SEED), "--timesteps", str(timesteps),
-        "--logdir", str(logdir(label, env)), "--overwrite", "--quiet",
+        str(Path(sys.executable).parent / "meps-dist"),
+        "train",
+        "--algo",
+        algo,
+        "--env",
+        env,
+        "--preset",
+        "paper",
+        "--seed",
+        str(SEED),
+        "--timesteps",
+        str(timesteps),
+        "--logdir",
+        str(logdir(label, env)),
+        "--overwrite",
+        "--quiet",
     ]
     for item in overrides:
         cmd += ["--set", item]
@@ -91,14 +115,21 @@ def report(out: Path) -> None:
             rows.append({"label": label, "algo": algo, "env": env} | {k: m.get(k) for k in CURVE_FIELDS[3:]})
         evals = [m["eval_return"] for m in metrics if m.get("eval_return") is not None]
         last10 = evals[-10:]
-        summary.append({
-            "env": env, "run": label, "overrides": " ".join(overrides) or "-",
-            "iterations": metrics[-1]["iteration"], "timesteps": metrics[-1]["timesteps"],
-            "episodes": metrics[-1]["episodes"],
-            "final_eval": evals[-1], "last10_eval_mean": sum(last10) / len(last10), "best_eval": max(evals),
-            "wall_time_s": metrics[-1]["wall_time_s"],
-            "finished": (logdir(label, env) / "policy_final.npz").exists(),
-        })
+        summary.append(
+            {
+                "env": env,
+                "run": label,
+                "overrides": " ".join(overrides) or "-",
+                "iterations": metrics[-1]["iteration"],
+                "timesteps": metrics[-1]["timesteps"],
+                "episodes": metrics[-1]["episodes"],
+                "final_eval": evals[-1],
+                "last10_eval_mean": sum(last10) / len(last10),
+                "best_eval": max(evals),
+                "wall_time_s": metrics[-1]["wall_time_s"],
+                "finished": (logdir(label, env) / "policy_final.npz").exists(),
+            }
+        )
     with open(out / "curves.csv", "w", newline="") as fh:
         writer = csv.DictWriter(fh, CURVE_FIELDS)
         writer.writeheader()
@@ -109,17 +140,23 @@ def report(out: Path) -> None:
         writer.writeheader()
         writer.writerows(summary)
     lines = [
-        "| task | run | --set | iterations | env steps | episodes | final eval | mean eval, last 10 it. | best eval | wall time (s) |",
+        "| task | run | --set | iterations | env steps | episodes | final eval | mean eval, last 10 it. | best eval | "
+        "wall time (s) |",
         "|---|---|---|---:|---:|---:|---:|---:|---:|---:|",
     ]
     for s in summary:
         lines.append(
-            f"| {s['env']} | {s['run']} | {s['overrides']} | {s['iterations']} | {s['timesteps']:,} | {s['episodes']:,} | "
+            f"| {s['env']} | {s['run']} | {s['overrides']} | {s['iterations']} | {s['timesteps']:,} | "
+            f"{s['episodes']:,} "
+            "| "
             f"{s['final_eval']:.1f} | {s['last10_eval_mean']:.1f} | {s['best_eval']:.1f} | {s['wall_time_s']:.0f}"
-            + ("" if s["finished"] else " (unfinished)") + " |"
+            + ("" if s["finished"] else " (unfinished)")
+            + " |"
         )
     (out / "summary.md").write_text(
-        f"Seed {SEED}, `--preset paper`, serial executor, one run per process, {machine()}.\n\n" + "\n".join(lines) + "\n"
+        f"Seed {SEED}, `--preset paper`, serial executor, one run per process, {machine()}.\n\n"
+        + "\n".join(lines)
+        + "\n"
     )
     plot(rows, out / "curves.png")
 
@@ -134,7 +171,11 @@ def plot(rows, path: Path) -> None:
     fig, axes = plt.subplots(1, len(envs), figsize=(6 * len(envs), 4), squeeze=False)
     for ax, env in zip(axes[0], envs):
         for label in dict.fromkeys(r["label"] for r in rows if r["env"] == env):
-            pts = [(r["timesteps"], r["eval_return"]) for r in rows if r["env"] == env and r["label"] == label and r["eval_return"] is not None]
+            pts = [
+                (r["timesteps"], r["eval_return"])
+                for r in rows
+                if r["env"] == env and r["label"] == label and r["eval_return"] is not None
+            ]
             ax.plot([p[0] for p in pts], [p[1] for p in pts], label=label, lw=1.2)
         ax.set_title(f"{env}, seed {SEED}, paper presets")
         ax.set_xlabel("environment steps (training + evaluation)")

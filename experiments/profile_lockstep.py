@@ -44,7 +44,9 @@ def main(argv: list[str] | None = None) -> int:
     mu, mean, std = np.asarray(policy["mu"]), policy["obs_mean"], policy["obs_std"]
     sims = make_sims(lambda: make_env(run["env_id"], env_kwargs=run.get("env_kwargs") or None))
     table = NoiseTable(int(run["noise_seed"]), int(run["noise_table_size"]))
-    ctx = RolloutContext(state["counters"]["iteration"], mu, args.sigma, mean, std, 0.0, "eq19_scalar", True, int(run["seed"]))
+    ctx = RolloutContext(
+        state["counters"]["iteration"], mu, args.sigma, mean, std, 0.0, "eq19_scalar", True, int(run["seed"])
+    )
     jobs = [RolloutJob(i, i, 1000 * i, 1 if i % 2 else -1, None, 0.0) for i in range(args.jobs)]
     best, share, results = float("inf"), 0.0, []
     for _ in range(args.repeat):
@@ -58,8 +60,10 @@ def main(argv: list[str] | None = None) -> int:
         if wall < best:
             best, share = wall, sims.physics_s / wall
     steps = sum(r.steps for r in results)
-    print(f"{run['env_id']} from {path.name}: {args.jobs} episodes, {steps} steps (lengths "
-          f"{[r.steps for r in results]}), best of {args.repeat} {best:.3f} s, physics share {share:.3f}")
+    print(
+        f"{run['env_id']} from {path.name}: {args.jobs} episodes, {steps} steps (lengths "
+        f"{[r.steps for r in results]}), best of {args.repeat} {best:.3f} s, physics share {share:.3f}"
+    )
     if args.profile:
         profile = cProfile.Profile()
         profile.enable()

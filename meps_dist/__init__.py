@@ -14,7 +14,7 @@ from meps_dist._blas import pin_openblas_kernel
 pin_openblas_kernel()  # before anything loads numpy: one BLAS kernel on every x86-64 CPU (_blas.py)
 
 import json  # noqa: E402
-from typing import Any, Callable
+from typing import Any, Callable  # noqa: E402
 
 __version__ = "0.1.0"
 
@@ -25,10 +25,24 @@ def _override(key: str, value: Any) -> str:
     return f"{key}={text}"
 
 
-def train(algo: str, env: str, *, preset: str | None = None, seed: int | None = None, iterations: int | None = None,
-          timesteps: int | None = None, logdir: str | None = None, overwrite: bool = False, executor: str | None = None,
-          workers: int | None = None, ray_address: str | None = None, env_kwargs: dict | None = None,
-          on_metrics: Callable[[dict], None] | None = None, verbose: bool = False, **overrides: Any):
+def train(
+    algo: str,
+    env: str,
+    *,
+    preset: str | None = None,
+    seed: int | None = None,
+    iterations: int | None = None,
+    timesteps: int | None = None,
+    logdir: str | None = None,
+    overwrite: bool = False,
+    executor: str | None = None,
+    workers: int | None = None,
+    ray_address: str | None = None,
+    env_kwargs: dict | None = None,
+    on_metrics: Callable[[dict], None] | None = None,
+    verbose: bool = False,
+    **overrides: Any,
+):
     """Train `algo` (meps, ars, ves, cmaes) on the gymnasium task `env` and return a
     `meps_dist.engine.run.TrainResult` (logdir, finished, final_eval, the metrics rows, ...).
 
@@ -42,9 +56,20 @@ def train(algo: str, env: str, *, preset: str | None = None, seed: int | None = 
 
     settings = [_override(k, v) for k, v in overrides.items()]
     settings += [_override(f"env.{k}", v) for k, v in (env_kwargs or {}).items()]
-    session = run_module.create(algo, env, preset, settings, logdir=logdir, overwrite=overwrite, seed=seed,
-                                iterations=iterations, timesteps=timesteps, executor=executor, workers=workers,
-                                ray_address=ray_address)
+    session = run_module.create(
+        algo,
+        env,
+        preset,
+        settings,
+        logdir=logdir,
+        overwrite=overwrite,
+        seed=seed,
+        iterations=iterations,
+        timesteps=timesteps,
+        executor=executor,
+        workers=workers,
+        ray_address=ray_address,
+    )
     say = print if verbose else run_module.silent
     return run_module.train(session, on_row=on_metrics, say=say)
 

@@ -68,37 +68,47 @@ class RunConfig:
     env_id: str = doc_field("HalfCheetah-v5", "gymnasium task id (continuous actions)")
     algo: str = doc_field("meps", "algorithm: meps, ars, ves or cmaes")
     preset: str | None = doc_field(None, "hyperparameter preset applied before --set overrides")
-    seed: int = doc_field(1, "run seed: fixes every random number of the run, at any worker count (the seed plan: meps_dist/core/seeding.py)")
-    iterations: int | None = doc_field(None, "stop after this many iterations")
-    timesteps: int | None = doc_field(
-        None, "stop once this many environment steps (training and evaluation) are done"
+    seed: int = doc_field(
+        1,
+        "run seed: fixes every random number of the run, at any worker count (the seed plan: "
+        "meps_dist/core/seeding.py)",
     )
+    iterations: int | None = doc_field(None, "stop after this many iterations")
+    timesteps: int | None = doc_field(None, "stop once this many environment steps (training and evaluation) are done")
     eval_episodes: int = doc_field(
-        1, "episodes of the mean policy (no noise) scored in an evaluated iteration (the mean it starts from); their steps count"
+        1,
+        "episodes of the mean policy (no noise) scored in an evaluated iteration (the mean it starts from); their "
+        "steps count",
     )
     final_eval_episodes: int = doc_field(
-        10, "episodes the final mean is scored on at the end (final_eval.json), on the run's evaluation seeds (the first "
+        10,
+        "episodes the final mean is scored on at the end (final_eval.json), on the run's evaluation seeds (the first "
         "eval_episodes of them are those every iteration plays); what meps-dist eval LOGDIR plays; their steps are not "
-        "counted, so it changes no row"
+        "counted, so it changes no row",
     )
     eval_every: int = doc_field(1, "evaluate every this many iterations (the final mean is always scored)")
     eval_every_steps: int | None = doc_field(
-        None, "evaluate whenever this many more training steps are behind the run: the first iteration that starts at "
-        "or past each multiple scores the mean it starts from (iteration 0 too); in place of eval_every"
+        None,
+        "evaluate whenever this many more training steps are behind the run: the first iteration that starts at "
+        "or past each multiple scores the mean it starts from (iteration 0 too); in place of eval_every",
     )
     eval_seeds: str = doc_field(
-        "fixed", "the evaluation episodes' environment seeds: 'fixed' (every evaluation plays the run's same seeds) or "
-        "'per_evaluation' (each evaluation, the final mean's included, plays seeds of its own, keyed by its iteration)"
+        "fixed",
+        "the evaluation episodes' environment seeds: 'fixed' (every evaluation plays the run's same seeds) or "
+        "'per_evaluation' (each evaluation, the final mean's included, plays seeds of its own, keyed by its iteration)",
     )
     budget_steps: str = doc_field(
-        "all", "what --timesteps counts: 'all' environment steps (training and evaluation) or 'training' steps only, "
-        "so that how often a run evaluates does not change how long it learns"
+        "all",
+        "what --timesteps counts: 'all' environment steps (training and evaluation) or 'training' steps only, "
+        "so that how often a run evaluates does not change how long it learns",
     )
     noise_table_size: int = doc_field(25_000_000, "float32 entries in the shared noise table (100 MB)")
     noise_seed: int = doc_field(12345, "seed of the shared noise table (independent of the run seed)")
     env_kwargs: dict = field(
         default_factory=dict,
-        metadata={"doc": "the task's own keyword arguments for gymnasium.make (--set env.KEY=VALUE or --env-kwargs JSON)"},
+        metadata={
+            "doc": "the task's own keyword arguments for gymnasium.make (--set env.KEY=VALUE or --env-kwargs JSON)"
+        },
     )
     clip_actions: bool = doc_field(True, "clip actions into the task's action bounds before stepping")
     obs_std_floor: float = doc_field(
@@ -116,7 +126,9 @@ class RunConfig:
         "stop",
         "on a NaN/inf rollout result: 'stop' the run (mu not updated), or 'skip' the affected directions",
     )
-    checkpoint_every: int = doc_field(10, "write a checkpoint every this many iterations (and at the end and on SIGINT/SIGTERM)")
+    checkpoint_every: int = doc_field(
+        10, "write a checkpoint every this many iterations (and at the end and on SIGINT/SIGTERM)"
+    )
     keep_checkpoints: int = doc_field(3, "checkpoints kept in LOGDIR/checkpoints, newest first")
     executor: str = doc_field("serial", "where rollouts run: serial (in process) or ray")
     workers: int = doc_field(1, "rollout workers (Ray executor)")
@@ -124,21 +136,24 @@ class RunConfig:
         None, "Ray cluster to join (host:port or 'auto'); default RAY_ADDRESS, else a local cluster"
     )
     worker_timeout_s: float = doc_field(
-        120.0, "when no Ray worker has answered for this many seconds, ask the busy ones whether they are alive: "
-        "wait on if any is, else stop the run"
+        120.0,
+        "when no Ray worker has answered for this many seconds, ask the busy ones whether they are alive: "
+        "wait on if any is, else stop the run",
     )
     dealing: str = doc_field(
-        "steal", "how the Ray executor deals an iteration's episodes: 'steal' (one chunk per worker, and a worker "
+        "steal",
+        "how the Ray executor deals an iteration's episodes: 'steal' (one chunk per worker, and a worker "
         "that has finished takes half of the work of a chunk still running on its node, episodes in progress "
         "with their MuJoCo state included, on the fast path: idle about 1% on Hopper and Walker2d, README, "
         "Performance), 'static' (one chunk per worker, nothing moved) or 'feed' (a first chunk per worker, the "
-        "last fifth taken by whichever worker has a slot free as episodes end); never changes a number"
+        "last fifth taken by whichever worker has a slot free as episodes end); never changes a number",
     )
     score_on: str = doc_field(
-        "workers", "where the Ray executor runs an iteration's evaluation episodes: 'workers', or 'scorer' (a Ray "
+        "workers",
+        "where the Ray executor runs an iteration's evaluation episodes: 'workers', or 'scorer' (a Ray "
         "actor of their own on the driver's node, taking no CPU from the cluster's count, while the workers run the "
         "training episodes, when they are at most a worker's share of the call): for a driver's node with a core "
-        "that no worker uses, such as a head started with --num-cpus=0; never changes a number"
+        "that no worker uses, such as a head started with --num-cpus=0; never changes a number",
     )
 
     def __post_init__(self):
@@ -152,15 +167,23 @@ class RunConfig:
         require(self.eval_every >= 1, "eval_every", self.eval_every, "an integer >= 1")
         if self.eval_every_steps is not None:
             require(self.eval_every_steps >= 1, "eval_every_steps", self.eval_every_steps, "an integer >= 1")
-            require(self.eval_every == 1, "eval_every", self.eval_every,
-                    "1 (the default) when eval_every_steps is set: the run evaluates by steps or by iterations, not both")
+            require(
+                self.eval_every == 1,
+                "eval_every",
+                self.eval_every,
+                "1 (the default) when eval_every_steps is set: the run evaluates by steps or by iterations, not both",
+            )
         require_choice("eval_seeds", self.eval_seeds, ("fixed", "per_evaluation"))
         require_choice("budget_steps", self.budget_steps, ("all", "training"))
         require(self.noise_table_size >= 1, "noise_table_size", self.noise_table_size, "an integer >= 1")
         require(self.noise_seed >= 0, "noise_seed", self.noise_seed, "an integer >= 0")
         require(0 < self.obs_std_floor < float("inf"), "obs_std_floor", self.obs_std_floor, "a finite number > 0")
-        require(isinstance(self.env_kwargs, dict) and all(isinstance(k, str) for k in self.env_kwargs),
-                "env_kwargs", self.env_kwargs, "a mapping of keyword names to values")
+        require(
+            isinstance(self.env_kwargs, dict) and all(isinstance(k, str) for k in self.env_kwargs),
+            "env_kwargs",
+            self.env_kwargs,
+            "a mapping of keyword names to values",
+        )
         if self.max_episode_steps is not None:
             require(self.max_episode_steps >= 1, "max_episode_steps", self.max_episode_steps, "an integer >= 1")
         require_choice("nan_policy", self.nan_policy, ("stop", "skip"))
@@ -169,7 +192,12 @@ class RunConfig:
         require(self.keep_checkpoints >= 1, "keep_checkpoints", self.keep_checkpoints, "an integer >= 1")
         require_choice("executor", self.executor, ("serial", "ray"))
         require(self.workers >= 1, "workers", self.workers, "an integer >= 1")
-        require(0 < self.worker_timeout_s < float("inf"), "worker_timeout_s", self.worker_timeout_s, "a finite number of seconds > 0")
+        require(
+            0 < self.worker_timeout_s < float("inf"),
+            "worker_timeout_s",
+            self.worker_timeout_s,
+            "a finite number of seconds > 0",
+        )
         require_choice("dealing", self.dealing, ("static", "feed", "steal"))
         require_choice("score_on", self.score_on, ("scorer", "workers"))
 
@@ -207,8 +235,16 @@ RUN_SETTABLE = (
 # Run settings that --resume may change: they decide what happens on errors and how often state
 # is saved, how fast rollouts run, or how many episodes score the final mean (final_eval.json),
 # never a metrics row, mu or the normaliser.
-RESUME_SETTABLE = ("nan_policy", "worker_timeout_s", "checkpoint_every", "keep_checkpoints", "rollout_backend", "dealing",
-                   "score_on", "final_eval_episodes")
+RESUME_SETTABLE = (
+    "nan_policy",
+    "worker_timeout_s",
+    "checkpoint_every",
+    "keep_checkpoints",
+    "rollout_backend",
+    "dealing",
+    "score_on",
+    "final_eval_episodes",
+)
 
 
 # What a config.json written before a field existed means by leaving it out: the behaviour of
@@ -285,19 +321,23 @@ def parse_env_value(text: str) -> Any:
 def env_kwargs_to_json(env_kwargs: dict[str, Any]) -> dict[str, Any]:
     """config.json's form of the task's keyword arguments: +-inf as the strings "inf" and "-inf"
     (the run directory writes strict JSON, where a non-finite number would become null)."""
+
     def encode(value):
         if isinstance(value, float) and math.isinf(value):
             return "inf" if value > 0 else "-inf"
         return [encode(v) for v in value] if isinstance(value, (list, tuple)) else value
+
     return {key: encode(value) for key, value in env_kwargs.items()}
 
 
 def env_kwargs_from_json(env_kwargs: dict[str, Any] | None) -> dict[str, Any]:
     """The inverse of env_kwargs_to_json, for --resume and eval."""
+
     def decode(value):
         if value in ("inf", "-inf"):
             return float(value)
         return [decode(v) for v in value] if isinstance(value, list) else value
+
     return {key: decode(value) for key, value in (env_kwargs or {}).items()}
 
 
@@ -327,7 +367,7 @@ def split_overrides(algo_cls, overrides: dict[str, str]) -> tuple[dict[str, Any]
     algo_values, run_values = {}, {}
     for key, text in overrides.items():
         if key.startswith(ENV_PREFIX) and len(key) > len(ENV_PREFIX):
-            run_values.setdefault("env_kwargs", {})[key[len(ENV_PREFIX):]] = parse_env_value(text)
+            run_values.setdefault("env_kwargs", {})[key[len(ENV_PREFIX) :]] = parse_env_value(text)
             continue
         key = field_name(algo_cls, key)
         if key in algo_fields:
@@ -338,5 +378,7 @@ def split_overrides(algo_cls, overrides: dict[str, str]) -> tuple[dict[str, Any]
             known = sorted(algo_fields) + list(RUN_SETTABLE) + ["env.KEY (the task's keyword arguments)"]
             close = difflib.get_close_matches(key, known + list(ALIASES), n=3, cutoff=0.5)
             hint = f" Did you mean {', '.join(close)}?" if close else ""
-            raise ConfigError(f"unknown config key {key!r} for {algo_cls.__name__}.{hint} Known keys: {', '.join(known)}")
+            raise ConfigError(
+                f"unknown config key {key!r} for {algo_cls.__name__}.{hint} Known keys: {', '.join(known)}"
+            )
     return algo_values, run_values

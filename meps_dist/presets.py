@@ -48,8 +48,18 @@ def _meps_authors(lr, n, b, sigma, alpha, draws_divisor, v):
     a seed that fixes a run at any worker count needs), and their Ant-v2 observes 111 numbers, v5's
     105."""
     return dict(
-        lr=lr, n_directions=n, top_b=b, sigma=sigma, alpha=alpha, n_draws=1, policy_std=v, entropy="eq19_scalar",
-        entropy_baseline="none", step_scale="fixed", fixed_delta_R=100.0 * draws_divisor, reward_shift=0.0,
+        lr=lr,
+        n_directions=n,
+        top_b=b,
+        sigma=sigma,
+        alpha=alpha,
+        n_draws=1,
+        policy_std=v,
+        entropy="eq19_scalar",
+        entropy_baseline="none",
+        step_scale="fixed",
+        fixed_delta_R=100.0 * draws_divisor,
+        reward_shift=0.0,
         obs_std_floor=0.1,
     )
 
@@ -58,8 +68,15 @@ def _ars_authors(lr, n, b, sigma):
     """The authors' ARS.py: normalised observations, the top b directions, no survival-reward
     shift. NOTE: their delta_R is the std of all 2N returns, ours (as the ARS paper's code) that of
     the 2b kept; their normaliser also updates during the evaluation episode."""
-    return dict(variant="V2-t" if b < n else "V2", lr=lr, n_directions=n, top_b=b, sigma=sigma, reward_shift=0.0,
-                obs_std_floor=0.1)
+    return dict(
+        variant="V2-t" if b < n else "V2",
+        lr=lr,
+        n_directions=n,
+        top_b=b,
+        sigma=sigma,
+        reward_shift=0.0,
+        obs_std_floor=0.1,
+    )
 
 
 # MEPS paper, Table II
@@ -83,7 +100,10 @@ LITERAL_ENTROPY = dict(entropy="eq19", entropy_baseline="none", reward_shift=0.0
 PRESETS: dict[str, dict[str, dict[str, dict[str, Any]]]] = {
     "paper": {
         # MEPS paper, Table II, with the entropy reading above (beyond Table II: the baseline and the shift)
-        "meps": {family: {**values, **PAPER_ENTROPY, "reward_shift": ARS_SHIFT[family]} for family, values in TABLE_II.items()},
+        "meps": {
+            family: {**values, **PAPER_ENTROPY, "reward_shift": ARS_SHIFT[family]}
+            for family, values in TABLE_II.items()
+        },
         # MEPS paper, Table III
         "ves": {
             "HalfCheetah": _ves(0.02, 32, 0.03, 1),
@@ -136,13 +156,19 @@ PRESETS["paper-literal"] = {
 AUTHORS_REPO = "shilx001/max_entropy_evolution_policy_search@ce108ad"
 SOURCES: dict[str, dict[str, dict[str, str]]] = {
     "paper": {
-        "meps": {family: "MEPS paper, Table II; entropy reading, baseline and shift beyond it (README)" for family in PAPER_TASKS},
+        "meps": {
+            family: "MEPS paper, Table II; entropy reading, baseline and shift beyond it (README)"
+            for family in PAPER_TASKS
+        },
         "ves": {family: "MEPS paper, Table III" for family in PAPER_TASKS},
         "cmaes": {family: "MEPS paper, Table IV" for family in PAPER_TASKS},
         "ars": {family: "ARS paper (Mania et al. 2018)" for family in PRESETS["paper"]["ars"]},
     },
     "paper-literal": {
-        "meps": {family: "MEPS paper, Table II as printed (eq. 19 with the factor n, no baseline, no shift)" for family in PAPER_TASKS},
+        "meps": {
+            family: "MEPS paper, Table II as printed (eq. 19 with the factor n, no baseline, no shift)"
+            for family in PAPER_TASKS
+        },
         "ves": {family: "MEPS paper, Table III" for family in PAPER_TASKS},
         "cmaes": {family: "MEPS paper, Table IV" for family in PAPER_TASKS},
         "ars": {family: "ARS paper (Mania et al. 2018)" for family in PRESETS["paper"]["ars"]},
@@ -163,7 +189,9 @@ def task_family(env_id: str) -> str:
 def preset_values(preset: str, algo: str, env_id: str) -> dict[str, Any]:
     """The preset's values for (algo, task), or a ConfigError saying what exists."""
     if preset not in PRESETS:
-        raise ConfigError(f"unknown preset {preset!r}; available: {', '.join(sorted(PRESETS))} (see `meps-dist presets`)")
+        raise ConfigError(
+            f"unknown preset {preset!r}; available: {', '.join(sorted(PRESETS))} (see `meps-dist presets`)"
+        )
     by_task = PRESETS[preset].get(algo, {})
     family = task_family(env_id)
     if family not in by_task:

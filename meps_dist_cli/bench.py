@@ -146,8 +146,17 @@ def _learner(task: str, algo: str, workers: int, iterations: int, overrides: Seq
     return build_learner(run, algo_config, task_info(task, run.max_episode_steps, run.env_kwargs), say)
 
 
-def bench_one(task: str, algo: str, workers: int, iterations: int, seconds: float, overrides: Sequence[str] = (),
-              say=print, start: str | None = None, stretches: int = 2) -> BenchRow:
+def bench_one(
+    task: str,
+    algo: str,
+    workers: int,
+    iterations: int,
+    seconds: float,
+    overrides: Sequence[str] = (),
+    say=print,
+    start: str | None = None,
+    stretches: int = 2,
+) -> BenchRow:
     learner = _learner(task, algo, workers, iterations + 1, overrides, start, say)  # (+1: the warm-up)
     executor = learner.executor
     try:
@@ -170,8 +179,10 @@ def bench_one(task: str, algo: str, workers: int, iterations: int, seconds: floa
             probes.append(_ceiling(executor, seconds, replay=True))
         workers = executor.workers  # (none once closed)
         if executor.workers_replaced or len({len(p) for p in probes}) != 1:
-            raise MepsError(f"bench: a worker was lost and replaced during the {task} row; the new one's recording and "
-                            "counters started again, so the row cannot be measured: run the command again")
+            raise MepsError(
+                f"bench: a worker was lost and replaced during the {task} row; the new one's recording and "
+                "counters started again, so the row cannot be measured: run the command again"
+            )
     finally:
         executor.close()
     totals = [float(sum(p)) for p in probes]
@@ -179,8 +190,10 @@ def bench_one(task: str, algo: str, workers: int, iterations: int, seconds: floa
     wall = sum(walls)
     trainer = sum(steps) / wall
     even = float(np.mean([equal_split_idle(p) for p in probes])) if len(probes[0]) > 1 else None
-    say(f"bench: ceiling probes {', '.join(f'{t:,.0f}' for t in totals)} steps/s"
-        + (f"; an equal split at their per-worker rates would idle {even:.1%}" if even is not None else ""))
+    say(
+        f"bench: ceiling probes {', '.join(f'{t:,.0f}' for t in totals)} steps/s"
+        + (f"; an equal split at their per-worker rates would idle {even:.1%}" if even is not None else "")
+    )
     return BenchRow(
         task=learner.run.env_id,
         algo=learner.run.algo,
@@ -213,29 +226,43 @@ def bench_one(task: str, algo: str, workers: int, iterations: int, seconds: floa
 def _algo_label(row: BenchRow) -> str:
     """The row's algorithm, with the executor settings that are not the defaults (a run given
     with --from brings its own)."""
-    notes = [f"{name}={getattr(row, name)}" for name in ("score_on", "dealing")
-             if getattr(row, name) != _RUN_DEFAULTS[name]]
+    notes = [
+        f"{name}={getattr(row, name)}" for name in ("score_on", "dealing") if getattr(row, name) != _RUN_DEFAULTS[name]
+    ]
     return f"{row.algo} ({', '.join(notes)})" if notes else row.algo
 
 
 def format_table(rows: Sequence[BenchRow]) -> str:
     lines = [
-        "| task | algo | workers | ceiling steps/s | trainer steps/s | ratio | speedup | idle | equal-split idle | learner | physics share | backend |",
+        "| task | algo | workers | ceiling steps/s | trainer steps/s | ratio | speedup | idle | equal-split idle | "
+        "learner | physics share | backend |",
         "|---|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|---|",
     ]
     for r in rows:
         speedup = f"{r.speedup:.2f}" if r.speedup is not None else "-"
         even = f"{r.idle_equal_split:.1%}" if r.idle_equal_split is not None else "-"
         lines.append(
-            f"| {r.task} | {_algo_label(r)} | {r.workers} | {r.ceiling_steps_per_s:,.0f} | {r.trainer_steps_per_s:,.0f} | "
-            f"{r.ratio:.2f} | {speedup} | {r.idle_fraction:.1%} | {even} | {r.learner_share:.1%} | {r.physics_share:.2f} | {r.backend} |"
+            f"| {r.task} | {_algo_label(r)} | {r.workers} | {r.ceiling_steps_per_s:,.0f} | "
+            f"{r.trainer_steps_per_s:,.0f} "
+            "| "
+            f"{r.ratio:.2f} | {speedup} | {r.idle_fraction:.1%} | {even} | {r.learner_share:.1%} | "
+            f"{r.physics_share:.2f} | {r.backend} |"
         )
     return "\n".join(lines)
 
 
-def run_bench(tasks: Sequence[str], algo: str, workers: Sequence[int], iterations: int, seconds: float,
-              overrides: Sequence[str], out: Path | None, say=print, start: str | None = None,
-              stretches: int = 2) -> list[BenchRow]:
+def run_bench(
+    tasks: Sequence[str],
+    algo: str,
+    workers: Sequence[int],
+    iterations: int,
+    seconds: float,
+    overrides: Sequence[str],
+    out: Path | None,
+    say=print,
+    start: str | None = None,
+    stretches: int = 2,
+) -> list[BenchRow]:
     from workers.cluster import cluster
 
     rows = []
@@ -244,9 +271,15 @@ def run_bench(tasks: Sequence[str], algo: str, workers: Sequence[int], iteration
             first = None
             for w in workers:
                 parts = len(stretch_sizes(iterations, stretches))
-                say(f"bench: {task}, {algo}, {w} worker(s): random-action ceiling {seconds:g} s, a warm-up iteration, "
-                    f"then {iterations} iterations in {parts} stretch(es), a ceiling probe of {seconds:g} s before each and after the last")
-                row = bench_one(task, algo, w, iterations, seconds, overrides, say=say, start=start, stretches=stretches)
+                say(
+                    f"bench: {task}, {algo}, {w} worker(s): random-action ceiling {seconds:g} s, a warm-up iteration, "
+                    f"then {iterations} iterations in {parts} stretch(es), a ceiling probe of {seconds:g} s before "
+                    "each "
+                    "and after the last"
+                )
+                row = bench_one(
+                    task, algo, w, iterations, seconds, overrides, say=say, start=start, stretches=stretches
+                )
                 first = first or row
                 row.speedup = row.trainer_steps_per_s / first.trainer_steps_per_s if len(workers) > 1 else None
                 rows.append(row)
@@ -259,9 +292,16 @@ def run_bench(tasks: Sequence[str], algo: str, workers: Sequence[int], iteration
             "python": platform.python_version(),
             "worker_niceness_setting": os.environ.get("RAY_worker_niceness", "15 (Ray's default)"),
         },
-        "command": "meps-dist bench " + " ".join(
-            [f"--task {t}" for t in tasks] + [f"--algo {algo}", f"--workers {','.join(map(str, workers))}",
-             f"--iterations {iterations}", f"--seconds {seconds:g}", f"--stretches {stretches}"]
+        "command": "meps-dist bench "
+        + " ".join(
+            [f"--task {t}" for t in tasks]
+            + [
+                f"--algo {algo}",
+                f"--workers {','.join(map(str, workers))}",
+                f"--iterations {iterations}",
+                f"--seconds {seconds:g}",
+                f"--stretches {stretches}",
+            ]
             + [f"--set {o}" for o in overrides]
             + ([f"--from {start}"] if start else [])
         ),
@@ -275,27 +315,58 @@ def run_bench(tasks: Sequence[str], algo: str, workers: Sequence[int], iteration
 
 def add_parser(sub) -> None:
     bench = sub.add_parser(
-        "bench", help="trainer env-steps/s against the raw MuJoCo ceiling",
+        "bench",
+        help="trainer env-steps/s against the raw MuJoCo ceiling",
         description="On the same Ray worker processes: the raw simulator rate (mj_step with the task's frame_skip, "
-        "every worker at once, probed around every stretch of the run) and a real training run of K iterations with the paper preset, "
+        "every worker at once, probed around every stretch of the run) and a real training run of K iterations with "
+        "the "
+        "paper preset, "
         "evaluation included; prints both rates, their ratio, the workers' idle fraction, the learner's share and "
         "the share of worker time inside mj_step, and writes them to a JSON file.",
     )
-    bench.add_argument("--task", action="append", default=[], metavar="ENV_ID", help="MuJoCo task (repeatable; default HalfCheetah-v5)")
+    bench.add_argument(
+        "--task", action="append", default=[], metavar="ENV_ID", help="MuJoCo task (repeatable; default HalfCheetah-v5)"
+    )
     bench.add_argument("--algo", choices=list(ALGORITHMS), default=None, help="algorithm (default meps)")
-    bench.add_argument("--workers", default="2", metavar="W[,W...]", help="worker counts, comma-separated; with several, "
-                       "the speedup is against the first (default 2; e.g. 1,2)")
-    bench.add_argument("--iterations", type=int, default=20, metavar="K", help="training iterations per row (default 20)")
+    bench.add_argument(
+        "--workers",
+        default="2",
+        metavar="W[,W...]",
+        help="worker counts, comma-separated; with several, the speedup is against the first (default 2; e.g. 1,2)",
+    )
+    bench.add_argument(
+        "--iterations", type=int, default=20, metavar="K", help="training iterations per row (default 20)"
+    )
     bench.add_argument("--seconds", type=float, default=5.0, help="seconds of each ceiling probe (default 5)")
-    bench.add_argument("--stretches", type=int, default=2, metavar="S", help="timed stretches the K iterations are cut "
-                       "into, with a ceiling probe before each and after the last, so that each is compared with the "
-                       "probes on either side of it (default 2)")
-    bench.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE", help="config override for the training run (repeatable)")
-    bench.add_argument("--json", default="bench.json", metavar="OUT.json", help="where the results go (default bench.json)")
-    bench.add_argument("--from", dest="start", default=None, metavar="LOGDIR",
-                       help="continue this run (its task, algorithm and settings) from its latest checkpoint for K "
-                       "iterations, so that a trained policy is measured (a Hopper that hops: long, unequal episodes); "
-                       "only the --set keys a --resume takes apply; the run directory is not written")
+    bench.add_argument(
+        "--stretches",
+        type=int,
+        default=2,
+        metavar="S",
+        help="timed stretches the K iterations are cut "
+        "into, with a ceiling probe before each and after the last, so that each is compared with the "
+        "probes on either side of it (default 2)",
+    )
+    bench.add_argument(
+        "--set",
+        dest="overrides",
+        action="append",
+        default=[],
+        metavar="KEY=VALUE",
+        help="config override for the training run (repeatable)",
+    )
+    bench.add_argument(
+        "--json", default="bench.json", metavar="OUT.json", help="where the results go (default bench.json)"
+    )
+    bench.add_argument(
+        "--from",
+        dest="start",
+        default=None,
+        metavar="LOGDIR",
+        help="continue this run (its task, algorithm and settings) from its latest checkpoint for K "
+        "iterations, so that a trained policy is measured (a Hopper that hops: long, unequal episodes); "
+        "only the --set keys a --resume takes apply; the run directory is not written",
+    )
 
 
 def cmd_bench(args: argparse.Namespace) -> int:
@@ -323,10 +394,23 @@ def cmd_bench(args: argparse.Namespace) -> int:
         tasks, algo = args.task or ["HalfCheetah-v5"], args.algo
     for task in tasks:
         task_info(task)  # an unknown task id fails here, before Ray starts
-    rows = run_bench(tasks, algo, workers, args.iterations, args.seconds, args.overrides, Path(args.json),
-                     say=lambda m: print(m, flush=True), start=args.start, stretches=args.stretches)
+    rows = run_bench(
+        tasks,
+        algo,
+        workers,
+        args.iterations,
+        args.seconds,
+        args.overrides,
+        Path(args.json),
+        say=lambda m: print(m, flush=True),
+        start=args.start,
+        stretches=args.stretches,
+    )
     print()
     print(format_table(rows))
-    print(f"\nworker niceness {rows[0].worker_niceness} (RAY_worker_niceness={os.environ.get('RAY_worker_niceness', 'unset: 15')}); "
-          f"{os.cpu_count()} CPUs; results: {args.json}")
+    print(
+        f"\nworker niceness {rows[0].worker_niceness} "
+        f"(RAY_worker_niceness={os.environ.get('RAY_worker_niceness', 'unset: 15')}); "
+        f"{os.cpu_count()} CPUs; results: {args.json}"
+    )
     return 0

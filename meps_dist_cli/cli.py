@@ -21,40 +21,71 @@ def build_parser() -> argparse.ArgumentParser:
     sub = parser.add_subparsers(dest="command", required=True)
     train.add_parser(sub)
     evaluate = sub.add_parser(
-        "eval", help="score a trained policy (and render a video)",
+        "eval",
+        help="score a trained policy (and render a video)",
         description="Run the mean policy without noise for K episodes and print the return and episode lengths; "
         "--video renders the first episode offscreen (MUJOCO_GL=egl by default) to MP4, or GIF for a .gif path.",
     )
-    evaluate.add_argument("path", metavar="PATH", help="a policy .npz, or a run's logdir (policy_final.npz, else policy_last.npz, else its latest checkpoint)")
-    evaluate.add_argument("--episodes", type=int, default=None,
-                          help="episodes (default: for a run's logdir or policy file, its final_eval_episodes, the "
-                          "episodes final_eval.json holds; else 10)")
-    evaluate.add_argument("--seed", type=int, default=None, help="seed of the episodes' resets (default: the run's seed for a logdir, else 0)")
+    evaluate.add_argument(
+        "path",
+        metavar="PATH",
+        help="a policy .npz, or a run's logdir (policy_final.npz, else policy_last.npz, else its latest checkpoint)",
+    )
+    evaluate.add_argument(
+        "--episodes",
+        type=int,
+        default=None,
+        help="episodes (default: for a run's logdir or policy file, its final_eval_episodes, the "
+        "episodes final_eval.json holds; else 10)",
+    )
+    evaluate.add_argument(
+        "--seed",
+        type=int,
+        default=None,
+        help="seed of the episodes' resets (default: the run's seed for a logdir, else 0)",
+    )
     evaluate.add_argument("--env", default=None, metavar="ENV_ID", help="run on this task instead of the policy's own")
     evaluate.add_argument("--max-episode-steps", type=int, default=None, help="cut episodes at this length")
-    evaluate.add_argument("--video", default=None, metavar="OUT.mp4", help="render the first episode to this file (.mp4 or .gif)")
+    evaluate.add_argument(
+        "--video", default=None, metavar="OUT.mp4", help="render the first episode to this file (.mp4 or .gif)"
+    )
     evaluate.add_argument("--width", type=int, default=320, help="video width (default 320)")
     evaluate.add_argument("--height", type=int, default=240, help="video height (default 240)")
 
     plot = sub.add_parser(
-        "plot", help="learning curves of runs",
+        "plot",
+        help="learning curves of runs",
         description="Learning curves as in the paper's Fig. 2: one panel per task, runs grouped by algorithm, "
         "the mean over seeds with a band of one std, each seed smoothed with a right-aligned moving average.",
     )
     plot.add_argument("logdirs", nargs="+", metavar="LOGDIR", help="run directories, or directories holding runs")
     plot.add_argument("-o", "--out", required=True, metavar="FIG.png", help="output image")
     plot.add_argument("--x", choices=["episodes", "timesteps"], default="episodes", help="x axis (default episodes)")
-    plot.add_argument("--smooth", type=int, default=50, help="moving-average window in iterations (default 50; 1 for none)")
-    plot.add_argument("--group-by", action="append", default=[], metavar="KEY", help="also split lines by a config key, e.g. algo.alpha (repeatable)")
+    plot.add_argument(
+        "--smooth", type=int, default=50, help="moving-average window in iterations (default 50; 1 for none)"
+    )
+    plot.add_argument(
+        "--group-by",
+        action="append",
+        default=[],
+        metavar="KEY",
+        help="also split lines by a config key, e.g. algo.alpha (repeatable)",
+    )
     plot.add_argument("--title", default=None)
 
     bench.add_parser(sub)
     sweep.add_parser(sub)
     sweep.add_tune_parser(sub)
     report.add_parser(sub)
-    presets = sub.add_parser("presets", help="list hyperparameter presets", description="List the hyperparameter presets by algorithm and task.")
+    presets = sub.add_parser(
+        "presets",
+        help="list hyperparameter presets",
+        description="List the hyperparameter presets by algorithm and task.",
+    )
     presets.add_argument("--algo", choices=list(ALGORITHMS), default=None, help="only this algorithm")
-    presets.add_argument("--preset", default=None, metavar="NAME", help="only this preset, e.g. paper, paper-literal, authors")
+    presets.add_argument(
+        "--preset", default=None, metavar="NAME", help="only this preset, e.g. paper, paper-literal, authors"
+    )
     return parser
 
 
@@ -75,17 +106,27 @@ def cmd_eval(args: argparse.Namespace) -> int:
     max_steps = args.max_episode_steps or run_settings.get("max_episode_steps")
     episodes = args.episodes or run_settings.get("final_eval_episodes", 10)
     print(f"policy: {policy.source} ({policy.algo} on {policy.env_id}); episodes seeded from {seed}", flush=True)
-    results = evaluate_policy(policy, episodes, seed, args.env, max_steps,
-                              Path(args.video) if args.video else None, args.width, args.height,
-                              clip_actions=run_settings.get("clip_actions", True),
-                              # another task than the policy's own does not take its run's task arguments
-                              env_kwargs=None if args.env not in (None, policy.env_id) else run_settings.get("env_kwargs"),
-                              iteration=run_settings.get("eval_iteration"))
+    results = evaluate_policy(
+        policy,
+        episodes,
+        seed,
+        args.env,
+        max_steps,
+        Path(args.video) if args.video else None,
+        args.width,
+        args.height,
+        clip_actions=run_settings.get("clip_actions", True),
+        # another task than the policy's own does not take its run's task arguments
+        env_kwargs=None if args.env not in (None, policy.env_id) else run_settings.get("env_kwargs"),
+        iteration=run_settings.get("eval_iteration"),
+    )
     returns = np.array([r for r, _ in results])
     lengths = np.array([n for _, n in results])
-    print(f"episodes: {len(results)}  return: {returns.mean():.1f} +/- {returns.std():.1f} "
-          f"(min {returns.min():.1f}, max {returns.max():.1f})  length: {lengths.mean():.0f} "
-          f"(min {lengths.min()}, max {lengths.max()})")
+    print(
+        f"episodes: {len(results)}  return: {returns.mean():.1f} +/- {returns.std():.1f} "
+        f"(min {returns.min():.1f}, max {returns.max():.1f})  length: {lengths.mean():.0f} "
+        f"(min {lengths.min()}, max {lengths.max()})"
+    )
     if args.video:
         print(f"video: {args.video} ({lengths[0] + 1} frames, first episode)")
     return 0

@@ -68,8 +68,14 @@ def mean_and_iqm(scores: np.ndarray, reps: int = REPS, seed: int = SEED) -> dict
     samples = x[np.random.default_rng(seed).integers(0, len(x), size=(reps, len(x)))]
     mean_lo, mean_hi = _percentiles(samples.mean(axis=1))
     iqm_lo, iqm_hi = _percentiles(iqm(samples, axis=1))
-    return {"mean": float(x.mean()), "mean_lo": mean_lo, "mean_hi": mean_hi,
-            "iqm": iqm(x), "iqm_lo": iqm_lo, "iqm_hi": iqm_hi}
+    return {
+        "mean": float(x.mean()),
+        "mean_lo": mean_lo,
+        "mean_hi": mean_hi,
+        "iqm": iqm(x),
+        "iqm_lo": iqm_lo,
+        "iqm_hi": iqm_hi,
+    }
 
 
 def _scalar(value):
@@ -83,7 +89,9 @@ def probability_of_improvement(x, y):
     return _scalar(np.mean((x > y) + 0.5 * (x == y), axis=(-2, -1)))
 
 
-def two_sample_interval(x: np.ndarray, y: np.ndarray, statistic, reps: int = REPS, seed: int = SEED) -> tuple[float, float, float]:
+def two_sample_interval(
+    x: np.ndarray, y: np.ndarray, statistic, reps: int = REPS, seed: int = SEED
+) -> tuple[float, float, float]:
     """(point, low, high): `statistic(x, y)` and its 95% percentile interval, x and y resampled
     independently; `statistic` reduces the last axis, and gets all the resamples in one call."""
     rng = np.random.default_rng(seed)
@@ -103,8 +111,11 @@ def std_ratio(x, y, ddof: int = 0):
 
 def interval_rows(results) -> list[dict[str, Any]]:
     """Per task and run with at least MIN_SEEDS finished seeds: n, mean and IQM with their intervals."""
-    return [{"task": task, "run": label, "seeds": len(scores), **mean_and_iqm(scores)}
-            for (task, label), scores in _finals(results).items() if len(scores) >= MIN_SEEDS]
+    return [
+        {"task": task, "run": label, "seeds": len(scores), **mean_and_iqm(scores)}
+        for (task, label), scores in _finals(results).items()
+        if len(scores) >= MIN_SEEDS
+    ]
 
 
 def comparison_rows(results) -> list[dict[str, Any]]:
@@ -118,9 +129,20 @@ def comparison_rows(results) -> list[dict[str, Any]]:
             x, y = finals[(task, reference)], finals[(task, other)]
             p, p_lo, p_hi = two_sample_interval(x, y, probability_of_improvement)
             ratio, ratio_lo, ratio_hi = two_sample_interval(x, y, std_ratio)
-            rows.append({"task": task, "run": reference, "against": other, "seeds": f"{len(x)} v {len(y)}",
-                         "p_improvement": p, "p_lo": p_lo, "p_hi": p_hi,
-                         "std_ratio": ratio, "std_ratio_lo": ratio_lo, "std_ratio_hi": ratio_hi})
+            rows.append(
+                {
+                    "task": task,
+                    "run": reference,
+                    "against": other,
+                    "seeds": f"{len(x)} v {len(y)}",
+                    "p_improvement": p,
+                    "p_lo": p_lo,
+                    "p_hi": p_hi,
+                    "std_ratio": ratio,
+                    "std_ratio_lo": ratio_lo,
+                    "std_ratio_hi": ratio_hi,
+                }
+            )
     return rows
 
 
@@ -174,18 +196,34 @@ def _f(value: float, digits: int = 1) -> str:
 
 
 def markdown(spec_name: str, intervals: Sequence[dict], comparisons: Sequence[dict], command: str) -> str:
-    lines = [f"# {spec_name}: interval estimates", "",
-             f"Written by `{command}`: the final returns of summary.md (the mean eval return of a seed's last 10 "
-             f"iterations, finished seeds only) with 95% bootstrap intervals ({REPS:,} replications, seed {SEED}; "
-             f"meps_dist_cli/intervals.py says how). A difference is a finding where the intervals say so.", "",
-             "| task | run | seeds | mean [95% CI] | IQM [95% CI] |", "|---|---|---:|---|---|"]
-    lines += [f"| {r['task']} | {r['run']} | {r['seeds']} | {_f(r['mean'])} [{_f(r['mean_lo'])}, {_f(r['mean_hi'])}] | "
-              f"{_f(r['iqm'])} [{_f(r['iqm_lo'])}, {_f(r['iqm_hi'])}] |" for r in intervals]
+    lines = [
+        f"# {spec_name}: interval estimates",
+        "",
+        f"Written by `{command}`: the final returns of summary.md (the mean eval return of a seed's last 10 "
+        f"iterations, finished seeds only) with 95% bootstrap intervals ({REPS:,} replications, seed {SEED}; "
+        f"meps_dist_cli/intervals.py says how). A difference is a finding where the intervals say so.",
+        "",
+        "| task | run | seeds | mean [95% CI] | IQM [95% CI] |",
+        "|---|---|---:|---|---|",
+    ]
+    lines += [
+        f"| {r['task']} | {r['run']} | {r['seeds']} | {_f(r['mean'])} [{_f(r['mean_lo'])}, {_f(r['mean_hi'])}] | "
+        f"{_f(r['iqm'])} [{_f(r['iqm_lo'])}, {_f(r['iqm_hi'])}] |"
+        for r in intervals
+    ]
     if comparisons:
-        lines += ["", "P(improvement): the chance that a seed of the first run ends above a seed of the other (0.5: "
-                  "level); std ratio: the first run's std over the seeds against the other's (below 1: steadier).", "",
-                  "| task | run | against | seeds | P(improvement) [95% CI] | std ratio [95% CI] |", "|---|---|---|---|---|---|"]
-        lines += [f"| {r['task']} | {r['run']} | {r['against']} | {r['seeds']} | {_f(r['p_improvement'], 2)} "
-                  f"[{_f(r['p_lo'], 2)}, {_f(r['p_hi'], 2)}] | {_f(r['std_ratio'], 2)} [{_f(r['std_ratio_lo'], 2)}, "
-                  f"{_f(r['std_ratio_hi'], 2)}] |" for r in comparisons]
+        lines += [
+            "",
+            "P(improvement): the chance that a seed of the first run ends above a seed of the other (0.5: "
+            "level); std ratio: the first run's std over the seeds against the other's (below 1: steadier).",
+            "",
+            "| task | run | against | seeds | P(improvement) [95% CI] | std ratio [95% CI] |",
+            "|---|---|---|---|---|---|",
+        ]
+        lines += [
+            f"| {r['task']} | {r['run']} | {r['against']} | {r['seeds']} | {_f(r['p_improvement'], 2)} "
+            f"[{_f(r['p_lo'], 2)}, {_f(r['p_hi'], 2)}] | {_f(r['std_ratio'], 2)} [{_f(r['std_ratio_lo'], 2)}, "
+            f"{_f(r['std_ratio_hi'], 2)}] |"
+            for r in comparisons
+        ]
     return "\n".join(lines) + "\n"

@@ -92,23 +92,27 @@ def collect(spec: Spec, root: Path) -> list[RunResult]:
         evaluated = [r for r in rows if r.get("eval_return") is not None]
         returns = [r["eval_return"] for r in evaluated]
         threshold = threshold_of(run.env_id)
-        reached = next((r["episodes"] for r in evaluated if threshold is not None and r["eval_return"] >= threshold), None)
-        out.append(RunResult(
-            run=run,
-            label=run.label + (f" ({run.spec})" if run.included else ""),
-            iterations=rows[-1]["iteration"] if rows else 0,
-            timesteps=rows[-1]["timesteps"] if rows else 0,
-            episodes=rows[-1]["episodes"] if rows else 0,
-            finished=run_status(run) == "finished" and bool(rows) and rows[-1]["timesteps"] >= run.timesteps,
-            final=float(np.mean(returns[-FINAL_ITERATIONS:])) if returns else None,
-            best=float(max(returns)) if returns else None,
-            episodes_to_threshold=reached,
-            rows=rows,
-            length_start=_window_mean(rows[:FINAL_ITERATIONS], lambda r: r.get("train_episode_length")),
-            length_end=_window_mean(rows[-FINAL_ITERATIONS:], lambda r: r.get("train_episode_length")),
-            bonus_start=_window_mean(rows[:FINAL_ITERATIONS], _bonus_per_step),
-            bonus_end=_window_mean(rows[-FINAL_ITERATIONS:], _bonus_per_step),
-        ))
+        reached = next(
+            (r["episodes"] for r in evaluated if threshold is not None and r["eval_return"] >= threshold), None
+        )
+        out.append(
+            RunResult(
+                run=run,
+                label=run.label + (f" ({run.spec})" if run.included else ""),
+                iterations=rows[-1]["iteration"] if rows else 0,
+                timesteps=rows[-1]["timesteps"] if rows else 0,
+                episodes=rows[-1]["episodes"] if rows else 0,
+                finished=run_status(run) == "finished" and bool(rows) and rows[-1]["timesteps"] >= run.timesteps,
+                final=float(np.mean(returns[-FINAL_ITERATIONS:])) if returns else None,
+                best=float(max(returns)) if returns else None,
+                episodes_to_threshold=reached,
+                rows=rows,
+                length_start=_window_mean(rows[:FINAL_ITERATIONS], lambda r: r.get("train_episode_length")),
+                length_end=_window_mean(rows[-FINAL_ITERATIONS:], lambda r: r.get("train_episode_length")),
+                bonus_start=_window_mean(rows[:FINAL_ITERATIONS], _bonus_per_step),
+                bonus_end=_window_mean(rows[-FINAL_ITERATIONS:], _bonus_per_step),
+            )
+        )
     return out
 
 
@@ -140,28 +144,30 @@ def summarize(results: Sequence[RunResult]) -> list[dict[str, Any]]:
         ran = [m for m in members if m.finished and m.final is not None]
         finals = np.array([m.final for m in ran], dtype=np.float64)
         reached = [m.episodes_to_threshold for m in ran if m.episodes_to_threshold is not None]
-        rows.append({
-            "task": env_id,
-            "run": label,
-            "seeds": len(members),
-            "seeds_finished": len(ran),
-            "seeds_partial": sum(m.final is not None and not m.finished for m in members),
-            "budget_steps": members[0].run.timesteps,
-            "mean_steps": int(np.mean([m.timesteps for m in ran])) if ran else None,
-            "final_mean": float(finals.mean()) if ran else None,
-            # across seeds (numpy's population std); one seed has no spread to measure, not a spread of 0
-            "final_std": float(finals.std()) if len(ran) >= 2 else None,
-            "final_min": float(finals.min()) if ran else None,
-            "final_max": float(finals.max()) if ran else None,
-            "best": float(max(m.best for m in ran)) if ran else None,
-            "threshold": threshold_of(env_id),
-            "seeds_reaching_threshold": len(reached),
-            "median_episodes_to_threshold": float(np.median(reached)) if reached else None,
-            "episode_length_start": _window_mean(ran, lambda m: m.length_start),
-            "episode_length_end": _window_mean(ran, lambda m: m.length_end),
-            "entropy_bonus_per_step_start": _window_mean(ran, lambda m: m.bonus_start),
-            "entropy_bonus_per_step_end": _window_mean(ran, lambda m: m.bonus_end),
-        })
+        rows.append(
+            {
+                "task": env_id,
+                "run": label,
+                "seeds": len(members),
+                "seeds_finished": len(ran),
+                "seeds_partial": sum(m.final is not None and not m.finished for m in members),
+                "budget_steps": members[0].run.timesteps,
+                "mean_steps": int(np.mean([m.timesteps for m in ran])) if ran else None,
+                "final_mean": float(finals.mean()) if ran else None,
+                # across seeds (numpy's population std); one seed has no spread to measure, not a spread of 0
+                "final_std": float(finals.std()) if len(ran) >= 2 else None,
+                "final_min": float(finals.min()) if ran else None,
+                "final_max": float(finals.max()) if ran else None,
+                "best": float(max(m.best for m in ran)) if ran else None,
+                "threshold": threshold_of(env_id),
+                "seeds_reaching_threshold": len(reached),
+                "median_episodes_to_threshold": float(np.median(reached)) if reached else None,
+                "episode_length_start": _window_mean(ran, lambda m: m.length_start),
+                "episode_length_end": _window_mean(ran, lambda m: m.length_end),
+                "entropy_bonus_per_step_start": _window_mean(ran, lambda m: m.bonus_start),
+                "entropy_bonus_per_step_end": _window_mean(ran, lambda m: m.bonus_end),
+            }
+        )
     return rows
 
 
@@ -190,14 +196,21 @@ def markdown(spec: Spec, summary: Sequence[dict[str, Any]], command: str) -> str
         f"Written by `{command}` from the runs' metrics.jsonl, over the seeds whose runs finished their "
         f"budget (partial runs are counted, not used). *final*: mean eval return of a seed's last "
         f"{FINAL_ITERATIONS} iterations, then mean and std over seeds (the std across seeds is the stability "
-        f"measure; none for one seed); *best*: the highest eval return of any seed at any iteration; *threshold*: the ARS paper's, "
+        "measure; none for one seed); *best*: the highest eval return of any seed at any iteration; *threshold*: the "
+        "ARS paper's, "
         f"with the median episodes the seeds that reached it took; *episode length* and *bonus per step*: the "
         f"mean training episode length and MEPS's entropy bonus per step (alpha times the per-step term, before any "
-        f"baseline) over the first and the last {FINAL_ITERATIONS} iterations, averaged over seeds. Per-run numbers: per_seed.csv."
-        + "".join(f" Rows marked ({other.name}) are runs of {other.path.name}, which this spec includes ({', '.join(only)})."
-                  for other, only in spec.includes),
+        f"baseline) over the first and the last {FINAL_ITERATIONS} iterations, averaged over seeds. Per-run numbers: "
+        "per_seed.csv."
+        + "".join(
+            f" Rows marked ({other.name}) are runs of {other.path.name}, which this spec includes ({', '.join(only)})."
+            for other, only in spec.includes
+        ),
         "",
-        "| task | run | seeds finished / all (partial) | steps per run (budget) | final mean | final std | final min .. max | best | threshold | reached | median episodes to it | episode length start -> end | bonus per step start -> end |",
+        "| task | run | seeds finished / all (partial) | steps per run (budget) | final mean | final std | final min "
+        ".. "
+        "max | best | threshold | reached | median episodes to it | episode length start -> end | bonus per step "
+        "start -> end |",
         "|---|---|---|---|---:|---:|---|---:|---:|---|---:|---|---|",
     ]
     for r in summary:
@@ -219,20 +232,41 @@ def report(spec: Spec, root: Path, out: Path, command: str, say=print) -> dict[s
     results = collect(spec, root)
     ran = [r for r in results if r.finished and r.final is not None]
     if not ran:
-        raise LogdirError(f"no run of {spec.name} has finished yet under {root / spec.name}; "
-                          f"run `meps-dist sweep {spec.path}` first")
+        raise LogdirError(
+            f"no run of {spec.name} has finished yet under {root / spec.name}; run `meps-dist sweep {spec.path}` first"
+        )
     out.mkdir(parents=True, exist_ok=True)
-    per_seed = [{
-        "run": r.run.name, "spec": r.run.spec, "task": r.run.env_id, "algo": r.run.algo, "label": r.label, "seed": r.run.seed,
-        "finished": r.finished, "iterations": r.iterations, "timesteps": r.timesteps, "budget_steps": r.run.timesteps,
-        "episodes": r.episodes, "final": r.final, "best": r.best, "threshold": threshold_of(r.run.env_id),
-        "episodes_to_threshold": r.episodes_to_threshold,
-        "episode_length_start": r.length_start, "episode_length_end": r.length_end,
-        "entropy_bonus_per_step_start": r.bonus_start, "entropy_bonus_per_step_end": r.bonus_end,
-    } for r in results]
+    per_seed = [
+        {
+            "run": r.run.name,
+            "spec": r.run.spec,
+            "task": r.run.env_id,
+            "algo": r.run.algo,
+            "label": r.label,
+            "seed": r.run.seed,
+            "finished": r.finished,
+            "iterations": r.iterations,
+            "timesteps": r.timesteps,
+            "budget_steps": r.run.timesteps,
+            "episodes": r.episodes,
+            "final": r.final,
+            "best": r.best,
+            "threshold": threshold_of(r.run.env_id),
+            "episodes_to_threshold": r.episodes_to_threshold,
+            "episode_length_start": r.length_start,
+            "episode_length_end": r.length_end,
+            "entropy_bonus_per_step_start": r.bonus_start,
+            "entropy_bonus_per_step_end": r.bonus_end,
+        }
+        for r in results
+    ]
     summary = summarize(results)
-    paths = {"per_seed": out / "per_seed.csv", "summary_csv": out / "summary.csv", "summary_md": out / "summary.md",
-             "figure": out / f"{spec.name}.png"}
+    paths = {
+        "per_seed": out / "per_seed.csv",
+        "summary_csv": out / "summary.csv",
+        "summary_md": out / "summary.md",
+        "figure": out / f"{spec.name}.png",
+    }
     _write_csv(paths["per_seed"], per_seed)
     _write_csv(paths["summary_csv"], summary)
     paths["summary_md"].write_text(markdown(spec, summary, command))
@@ -244,15 +278,35 @@ def report(spec: Spec, root: Path, out: Path, command: str, say=print) -> dict[s
     smooth = int(spec.plot.get("smooth", 50))
     x = str(spec.plot.get("x", "episodes"))
     labels = [r.label for r in ran]
-    plot_runs(runs, paths["figure"], x=x, smooth=smooth, labels=labels,
-              title=spec.plot.get("title") or f"{spec.name}: mean over seeds, band = 1 std, moving average {smooth} it.")
+    plot_runs(
+        runs,
+        paths["figure"],
+        x=x,
+        smooth=smooth,
+        labels=labels,
+        title=spec.plot.get("title") or f"{spec.name}: mean over seeds, band = 1 std, moving average {smooth} it.",
+    )
     paths["curves"] = out / "curves.csv"
-    _write_csv(paths["curves"], [
-        {"task": c.task, "run": c.label, x: round(float(cx)), "mean": round(float(m), 1), "std": round(float(sd), 1), "seeds": c.runs}
-        for c in mean_curves(runs, labels, x, smooth) for cx, m, sd in zip(c.x, c.mean, c.std)
-    ])
+    _write_csv(
+        paths["curves"],
+        [
+            {
+                "task": c.task,
+                "run": c.label,
+                x: round(float(cx)),
+                "mean": round(float(m), 1),
+                "std": round(float(sd), 1),
+                "seeds": c.runs,
+            }
+            for c in mean_curves(runs, labels, x, smooth)
+            for cx, m, sd in zip(c.x, c.mean, c.std)
+        ],
+    )
     paths.update(_write_intervals(spec, results, out, command))
-    say(f"report {spec.name}: {len(ran)} of {len(results)} runs finished; wrote " + ", ".join(str(p) for p in paths.values()))
+    say(
+        f"report {spec.name}: {len(ran)} of {len(results)} runs finished; wrote "
+        + ", ".join(str(p) for p in paths.values())
+    )
     return paths
 
 
@@ -271,8 +325,9 @@ def _write_intervals(spec: Spec, results: Sequence[RunResult], out: Path, comman
         _write_csv(paths["comparisons_csv"], comparisons)
     paths["intervals_md"].write_text(intervals.markdown(spec.name, rows, comparisons, command))
     thresholds = {r.run.env_id: threshold_of(r.run.env_id) for r in results}
-    profile = intervals.profile_plot(results, thresholds, out / "profile.png",
-                                     f"{spec.name}: performance profile, 95% bands")
+    profile = intervals.profile_plot(
+        results, thresholds, out / "profile.png", f"{spec.name}: performance profile, 95% bands"
+    )
     if profile is not None:
         paths["profile"] = profile
     return paths
@@ -280,19 +335,27 @@ def _write_intervals(spec: Spec, results: Sequence[RunResult], out: Path, comman
 
 def add_parser(sub) -> None:
     report = sub.add_parser(
-        "report", help="figures and tables of an experiment spec's runs",
+        "report",
+        help="figures and tables of an experiment spec's runs",
         description="From the runs' logs: the Fig. 2/3-style plot, per_seed.csv, and summary.csv/.md per task and "
         "algorithm (final return mean and std over seeds, best, episodes to the ARS paper's thresholds).",
     )
     report.add_argument("spec", metavar="SPEC", help="an experiment spec")
     report.add_argument("-o", "--out", required=True, metavar="DIR", help="output directory")
-    report.add_argument("--root", default="experiments/runs", metavar="DIR", help="where the run directories are (default experiments/runs)")
+    report.add_argument(
+        "--root",
+        default="experiments/runs",
+        metavar="DIR",
+        help="where the run directories are (default experiments/runs)",
+    )
 
 
 def cmd_report(args: argparse.Namespace) -> int:
     from meps_dist_cli.sweep.spec import load_spec
 
     spec = load_spec(args.spec)
-    command = f"meps-dist report {args.spec} -o {args.out}" + (f" --root {args.root}" if args.root != "experiments/runs" else "")
+    command = f"meps-dist report {args.spec} -o {args.out}" + (
+        f" --root {args.root}" if args.root != "experiments/runs" else ""
+    )
     report(spec, Path(args.root), Path(args.out), command)
     return 0

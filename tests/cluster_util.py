@@ -60,7 +60,10 @@ def start_ray(args: list[str], env: dict, log: Path, prefix: list[str] = ()) -> 
     with open(log, "w") as fh:
         return subprocess.Popen(
             [*prefix, str(BIN / "ray"), "start", "--block", "--disable-usage-stats", *args],
-            env=env, stdout=fh, stderr=subprocess.STDOUT, start_new_session=True,
+            env=env,
+            stdout=fh,
+            stderr=subprocess.STDOUT,
+            start_new_session=True,
         )
 
 

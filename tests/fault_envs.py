@@ -95,7 +95,11 @@ class CrashOnSeedEnv(LinearTargetEnv):
         return super().reset(seed=seed, options=options)
 
 
-for _name, _cls in (("NaNReward", NaNRewardEnv), ("RaiseInStep", RaiseInStepEnv), ("CrashOnce", CrashOnceEnv),
-                    ("CrashOnSeed", CrashOnSeedEnv)):
+for _name, _cls in (
+    ("NaNReward", NaNRewardEnv),
+    ("RaiseInStep", RaiseInStepEnv),
+    ("CrashOnce", CrashOnceEnv),
+    ("CrashOnSeed", CrashOnSeedEnv),
+):
     if f"meps_dist_tests/{_name}-v0" not in gym.registry:
         gym.register(id=f"meps_dist_tests/{_name}-v0", entry_point=_cls, max_episode_steps=50)

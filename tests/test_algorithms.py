@@ -94,7 +94,12 @@ def test_length_neutral_entropy_does_not_change_the_update_at_equal_lengths():
     # HalfCheetah and Swimmer never end early: every rollout has the same length, so the baseline
     # shifts every G_e by the same constant, which neither the ranking nor the differences see.
     res = results(SHAPED, ENTROPY)
-    plain = MEPS(MEPSConfig(lr=0.1, n_directions=3, top_b=2, sigma=0.5, alpha=0.1, entropy_baseline="none"), (2, 1), 0, known_table())
+    plain = MEPS(
+        MEPSConfig(lr=0.1, n_directions=3, top_b=2, sigma=0.5, alpha=0.1, entropy_baseline="none"),
+        (2, 1),
+        0,
+        known_table(),
+    )
     neutral = MEPS(dataclasses.replace(plain.config, entropy_baseline="iteration_mean"), (2, 1), 0, known_table())
     plain.tell(0, CANDIDATES, res)
     neutral.tell(0, CANDIDATES, res)
@@ -102,8 +107,16 @@ def test_length_neutral_entropy_does_not_change_the_update_at_equal_lengths():
 
 
 def test_fixed_step_scale_divides_by_a_constant_instead_of_delta_r():
-    config = MEPSConfig(lr=0.1, n_directions=3, top_b=2, sigma=0.5, alpha=0.1, step_scale="fixed", fixed_delta_R=100.0,
-                        entropy_baseline="none")
+    config = MEPSConfig(
+        lr=0.1,
+        n_directions=3,
+        top_b=2,
+        sigma=0.5,
+        alpha=0.1,
+        step_scale="fixed",
+        fixed_delta_R=100.0,
+        entropy_baseline="none",
+    )
     meps = MEPS(config, (2, 1), run_seed=0, table=known_table())
     meps.tell(0, CANDIDATES, results(SHAPED, ENTROPY))
     expected = 0.1 / (2 * 100.0) * ((8 - 3) * np.array([1, 0]) + (1 - 5) * np.array([0, 1]))

@@ -26,17 +26,51 @@ def numbers(rows):
 
 def test_train_returns_the_run_and_matches_the_command_line(tmp_path):
     seen = []
-    result = meps_dist.train("meps", TOY, seed=4, iterations=3, logdir=str(tmp_path / "api"), N=4, b=2,
-                             noise_table_size=200_000, alpha=0.05, on_metrics=seen.append)
+    result = meps_dist.train(
+        "meps",
+        TOY,
+        seed=4,
+        iterations=3,
+        logdir=str(tmp_path / "api"),
+        N=4,
+        b=2,
+        noise_table_size=200_000,
+        alpha=0.05,
+        on_metrics=seen.append,
+    )
     assert result.finished and result.iterations == 3 and result.logdir == tmp_path / "api"
     assert [r["iteration"] for r in result.rows] == [1, 2, 3] and seen == result.rows
     assert result.final_eval == json.loads((tmp_path / "api" / "final_eval.json").read_text())
     config = json.loads((tmp_path / "api" / "config.json").read_text())
     assert config["algo"]["alpha"] == 0.05 and config["algo"]["n_directions"] == 4
 
-    assert main(["train", "--algo", "meps", "--env", TOY, "--seed", "4", "--iterations", "3", "--quiet",
-                 "--set", "N=4", "--set", "b=2", "--set", "noise_table_size=200000", "--set", "alpha=0.05",
-                 "--logdir", str(tmp_path / "cli")]) == 0
+    assert (
+        main(
+            [
+                "train",
+                "--algo",
+                "meps",
+                "--env",
+                TOY,
+                "--seed",
+                "4",
+                "--iterations",
+                "3",
+                "--quiet",
+                "--set",
+                "N=4",
+                "--set",
+                "b=2",
+                "--set",
+                "noise_table_size=200000",
+                "--set",
+                "alpha=0.05",
+                "--logdir",
+                str(tmp_path / "cli"),
+            ]
+        )
+        == 0
+    )
     assert numbers(read_metrics(tmp_path / "cli")) == numbers(result.rows)  # one path, the same numbers
 
 
@@ -66,9 +100,18 @@ def test_no_module_of_the_library_imports_ray_workers_or_the_cli():
     offenders = []
     for path in (ROOT / "meps_dist").rglob("*.py"):
         for node in ast.walk(ast.parse(path.read_text())):
-            names = [a.name for a in node.names] if isinstance(node, ast.Import) else \
-                [node.module or ""] if isinstance(node, ast.ImportFrom) else []
-            offenders += [f"{path.relative_to(ROOT)}: {n}" for n in names if n.split(".")[0] in ("ray", "workers", "meps_dist_cli")]
+            names = (
+                [a.name for a in node.names]
+                if isinstance(node, ast.Import)
+                else [node.module or ""]
+                if isinstance(node, ast.ImportFrom)
+                else []
+            )
+            offenders += [
+                f"{path.relative_to(ROOT)}: {n}"
+                for n in names
+                if n.split(".")[0] in ("ray", "workers", "meps_dist_cli")
+            ]
     assert not offenders, offenders
 
 
@@ -80,9 +123,13 @@ def test_config_json_records_the_cpus_and_a_mixed_cluster_is_warned_of(tmp_path,
     config = json.loads((result.logdir / "config.json").read_text())
     machine = config["machine"]
     # and the code: the commit of the checkout the tests run from (a reproduction's runs name theirs)
-    head = subprocess.run(["git", "rev-parse", "HEAD"], capture_output=True, text=True, cwd=ROOT, check=True).stdout.strip()
+    head = subprocess.run(
+        ["git", "rev-parse", "HEAD"], capture_output=True, text=True, cwd=ROOT, check=True
+    ).stdout.strip()
     assert config["source"]["commit"] == head and isinstance(config["source"]["dirty"], bool)
-    assert machine["learner"] == cpu_info() and machine["workers"] == [{"name": "the serial executor", "cpu": cpu_info()}]
+    assert machine["learner"] == cpu_info() and machine["workers"] == [
+        {"name": "the serial executor", "cpu": cpu_info()}
+    ]
     assert cpu_info()["model"] and cpu_info()["signature"].startswith(cpu_info()["model"])
     assert mixed_cpus([cpu_info(), cpu_info()]) is None
 
@@ -91,7 +138,10 @@ def test_config_json_records_the_cpus_and_a_mixed_cluster_is_warned_of(tmp_path,
 
     def two_kinds_of_workers(*args, **kwargs):  # as a cluster of two instance types reports itself
         learner = real_build(*args, **kwargs)
-        learner.executor.worker_info = lambda: [{"name": "worker 0", "cpu": cpu_info()}, {"name": "worker 1", "cpu": other}]
+        learner.executor.worker_info = lambda: [
+            {"name": "worker 0", "cpu": cpu_info()},
+            {"name": "worker 1", "cpu": other},
+        ]
         return learner
 
     monkeypatch.setattr(run_module, "build_learner", two_kinds_of_workers)
@@ -103,14 +153,25 @@ def test_config_json_records_the_cpus_and_a_mixed_cluster_is_warned_of(tmp_path,
     assert json.loads((tmp_path / "mixed" / "config.json").read_text())["machine"]["workers"][1]["cpu"] == other
 
 
-@pytest.mark.parametrize("address, ray_address, loopback", [
-    (None, None, True), ("local", None, True), (None, "local", True),
-    ("10.0.0.1:6379", None, False), (None, "10.0.0.1:6379", False), ("auto", None, False),
-    # a head on this machine's loopback is joined there (Ray would rewrite the address to the host's)
-    ("127.0.0.1:6379", None, True), (None, "localhost:6379", True), ("[::1]:6379", None, True),
-    ("127.0.0.1:6379", "10.0.0.1:6379", False),
-])
-def test_a_local_cluster_stays_on_loopback_and_a_joined_one_keeps_its_address(monkeypatch, address, ray_address, loopback):
+@pytest.mark.parametrize(
+    "address, ray_address, loopback",
+    [
+        (None, None, True),
+        ("local", None, True),
+        (None, "local", True),
+        ("10.0.0.1:6379", None, False),
+        (None, "10.0.0.1:6379", False),
+        ("auto", None, False),
+        # a head on this machine's loopback is joined there (Ray would rewrite the address to the host's)
+        ("127.0.0.1:6379", None, True),
+        (None, "localhost:6379", True),
+        ("[::1]:6379", None, True),
+        ("127.0.0.1:6379", "10.0.0.1:6379", False),
+    ],
+)
+def test_a_local_cluster_stays_on_loopback_and_a_joined_one_keeps_its_address(
+    monkeypatch, address, ray_address, loopback
+):
     from workers.cluster import use_loopback_unless_joining
 
     monkeypatch.delenv("RAY_ENABLE_WINDOWS_OR_OSX_CLUSTER", raising=False)
@@ -122,18 +183,32 @@ def test_a_local_cluster_stays_on_loopback_and_a_joined_one_keeps_its_address(mo
     assert (os.environ.get("RAY_ENABLE_WINDOWS_OR_OSX_CLUSTER") == "0") is loopback
 
 
-@pytest.mark.parametrize("env, imports_numpy_first, expected", [
-    ({}, False, "pinned"), ({"OPENBLAS_CORETYPE": "Prescott"}, False, "Prescott"), ({}, True, "unset"),
-])
+@pytest.mark.parametrize(
+    "env, imports_numpy_first, expected",
+    [
+        ({}, False, "pinned"),
+        ({"OPENBLAS_CORETYPE": "Prescott"}, False, "Prescott"),
+        ({}, True, "unset"),
+    ],
+)
 def test_meps_dist_pins_one_blas_kernel_before_numpy_loads(env, imports_numpy_first, expected):
     from meps_dist._blas import KERNEL, _cpu_flags
 
-    code = ("import os, sys; " + ("import numpy; " if imports_numpy_first else "") +
-            "import meps_dist; from meps_dist.core.machine import cpu_info; "
-            "print(os.environ.get('OPENBLAS_CORETYPE', 'unset'), cpu_info()['blas'])")
+    code = (
+        "import os, sys; "
+        + ("import numpy; " if imports_numpy_first else "")
+        + "import meps_dist; from meps_dist.core.machine import cpu_info; "
+        "print(os.environ.get('OPENBLAS_CORETYPE', 'unset'), cpu_info()['blas'])"
+    )
     clean = {k: v for k, v in os.environ.items() if k != "OPENBLAS_CORETYPE"}
-    out = subprocess.run([sys.executable, "-c", code], env={**clean, **env}, capture_output=True, text=True, timeout=60,
-                         cwd=Path(__file__).resolve().parent.parent)
+    out = subprocess.run(
+        [sys.executable, "-c", code],
+        env={**clean, **env},
+        capture_output=True,
+        text=True,
+        timeout=60,
+        cwd=Path(__file__).resolve().parent.parent,
+    )
     assert out.returncode == 0, out.stderr
     coretype, running = out.stdout.split()
     if expected == "pinned":

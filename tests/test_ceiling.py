@@ -48,7 +48,11 @@ def test_the_ceiling_replays_a_set_of_episodes_in_the_same_order_however_it_was_
     env.close()
     episodes = [(qpos0 + 0.01 * k, qvel0.copy(), rng.uniform(-1, 1, size=(50, 2))) for k in range(6)]
     order = [e[0][0] for e in replay_order(episodes)]
-    assert order == [e[0][0] for e in replay_order(episodes[::-1])] == [e[0][0] for e in replay_order(episodes[2:] + episodes[:2])]
+    assert (
+        order
+        == [e[0][0] for e in replay_order(episodes[::-1])]
+        == [e[0][0] for e in replay_order(episodes[2:] + episodes[:2])]
+    )
     assert sorted(order) == sorted(e[0][0] for e in episodes)
     probe = raw_ceiling("Swimmer-v5", 0.2, episodes=episodes)
     assert probe["episodes"] == 6 and probe["steps"] > 0

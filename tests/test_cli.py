@@ -15,16 +15,45 @@ from meps_dist.core.envs import make_env
 from meps_dist.core.seeding import eval_seed
 from meps_dist.engine.run_dir import RUN_FILES, read_metrics
 
-REQUIRED_METRICS = {"iteration", "timesteps", "episodes", "eval_return", "train_return_mean", "train_return_max", "wall_time_s", "steps_per_s"}
+REQUIRED_METRICS = {
+    "iteration",
+    "timesteps",
+    "episodes",
+    "eval_return",
+    "train_return_mean",
+    "train_return_max",
+    "wall_time_s",
+    "steps_per_s",
+}
 CLI = str(Path(sys.executable).parent / "meps-dist")
 
 
 def test_train_end_to_end_writes_config_metrics_and_a_usable_policy(tmp_path):
     logdir = tmp_path / "run"
     proc = subprocess.run(
-        [CLI, "train", "--algo", "meps", "--env", "Swimmer-v5", "--preset", "paper", "--iterations", "2",
-         "--set", "N=2", "--set", "b=1", "--set", "M=1", "--logdir", str(logdir)],
-        capture_output=True, text=True, timeout=300,
+        [
+            CLI,
+            "train",
+            "--algo",
+            "meps",
+            "--env",
+            "Swimmer-v5",
+            "--preset",
+            "paper",
+            "--iterations",
+            "2",
+            "--set",
+            "N=2",
+            "--set",
+            "b=1",
+            "--set",
+            "M=1",
+            "--logdir",
+            str(logdir),
+        ],
+        capture_output=True,
+        text=True,
+        timeout=300,
     )
     assert proc.returncode == 0, proc.stderr
     assert f"results: {logdir}" in proc.stdout
@@ -69,8 +98,22 @@ def test_help_documents_every_option(capsys):
     with pytest.raises(SystemExit):
         main(["train", "--help"])
     out = capsys.readouterr().out
-    for option in ("--algo", "--env", "--preset", "--seed", "--iterations", "--timesteps", "--logdir",
-                   "--executor", "--workers", "--set", "--overwrite", "policy_std", "step_scale", "nan_policy"):
+    for option in (
+        "--algo",
+        "--env",
+        "--preset",
+        "--seed",
+        "--iterations",
+        "--timesteps",
+        "--logdir",
+        "--executor",
+        "--workers",
+        "--set",
+        "--overwrite",
+        "policy_std",
+        "step_scale",
+        "nan_policy",
+    ):
         assert option in out
 
 
@@ -91,14 +134,23 @@ BAD_INPUTS = [
     (["--preset", "fast"], "unknown preset 'fast'; available: authors, paper, paper-literal"),
     (["--env", "Walker2d-v5", "--preset", "paper"], "preset 'paper' has no meps values for 'Walker2d-v5'"),
     (["--executor", "ray", "--ray-address", "127.0.0.1:1"], "cannot reach the Ray cluster at '127.0.0.1:1'"),
-    (["--set", "env.forward_reward_wieght=2"], "'HalfCheetah-v5' takes no keyword argument 'forward_reward_wieght'. "
-     "Did you mean forward_reward_weight? It accepts: xml_file, frame_skip"),
+    (
+        ["--set", "env.forward_reward_wieght=2"],
+        "'HalfCheetah-v5' takes no keyword argument 'forward_reward_wieght'. "
+        "Did you mean forward_reward_weight? It accepts: xml_file, frame_skip",
+    ),
     (["--set", "env.ctrl_cost_weight=high"], "env.ctrl_cost_weight = 'high' does not fit 'HalfCheetah-v5'"),
     (["--env-kwargs", "[1, 2]"], "--env-kwargs takes a JSON object"),
-    (["--set", "entropy_baseline=running"], "entropy_baseline = 'running' is out of range: choose one of none, iteration_mean"),
+    (
+        ["--set", "entropy_baseline=running"],
+        "entropy_baseline = 'running' is out of range: choose one of none, iteration_mean",
+    ),
     (["--set", "obs_std_floor=0"], "obs_std_floor = 0.0 is out of range: a finite number > 0"),
     (["--set", "final_eval_episodes=0"], "final_eval_episodes = 0 is out of range: an integer >= 1"),
-    (["--set", "eval_every_steps=1000", "--set", "eval_every=2"], "the run evaluates by steps or by iterations, not both"),
+    (
+        ["--set", "eval_every_steps=1000", "--set", "eval_every=2"],
+        "the run evaluates by steps or by iterations, not both",
+    ),
     (["--set", "eval_seeds=random"], "eval_seeds = 'random' is out of range: choose one of fixed, per_evaluation"),
     (["--set", "budget_steps=eval"], "budget_steps = 'eval' is out of range: choose one of all, training"),
 ]
@@ -118,9 +170,29 @@ def test_bad_input_is_refused_with_a_clear_message_before_any_work(tmp_path, cap
 
 def test_task_kwargs_reach_the_task_config_json_and_eval(tmp_path, capsys):
     logdir = tmp_path / "ant"
-    args = ["train", "--algo", "ars", "--env", "Ant-v5", "--iterations", "1", "--logdir", str(logdir),
-            "--set", "N=1", "--set", "b=1", "--set", "noise_table_size=10000", "--set", "max_episode_steps=20",
-            "--set", "env.include_cfrc_ext_in_observation=false", "--env-kwargs", '{"healthy_z_range": [0.2, 1.0]}']
+    args = [
+        "train",
+        "--algo",
+        "ars",
+        "--env",
+        "Ant-v5",
+        "--iterations",
+        "1",
+        "--logdir",
+        str(logdir),
+        "--set",
+        "N=1",
+        "--set",
+        "b=1",
+        "--set",
+        "noise_table_size=10000",
+        "--set",
+        "max_episode_steps=20",
+        "--set",
+        "env.include_cfrc_ext_in_observation=false",
+        "--env-kwargs",
+        '{"healthy_z_range": [0.2, 1.0]}',
+    ]
     assert main(args) == 0
     config = json.loads((logdir / "config.json").read_text())
     assert config["run"]["env_kwargs"] == {"healthy_z_range": [0.2, 1.0], "include_cfrc_ext_in_observation": False}
@@ -133,8 +205,23 @@ def test_task_kwargs_reach_the_task_config_json_and_eval(tmp_path, capsys):
 def test_an_infinite_task_kwarg_survives_config_json_resume_and_eval(tmp_path, capsys):
     logdir = tmp_path / "hopper"
     base = ["--logdir", str(logdir), "--quiet", "--set", "N=1", "--set", "b=1", "--set", "noise_table_size=10000"]
-    assert main(["train", "--algo", "ars", "--env", "Hopper-v5", "--iterations", "1", *base,
-                 "--set", "env.healthy_z_range=[0.7,inf]"]) == 0
+    assert (
+        main(
+            [
+                "train",
+                "--algo",
+                "ars",
+                "--env",
+                "Hopper-v5",
+                "--iterations",
+                "1",
+                *base,
+                "--set",
+                "env.healthy_z_range=[0.7,inf]",
+            ]
+        )
+        == 0
+    )
     assert json.loads((logdir / "config.json").read_text())["run"]["env_kwargs"] == {"healthy_z_range": [0.7, "inf"]}
     assert main(["train", "--resume", str(logdir), "--iterations", "2", "--quiet"]) == 0
     config = json.loads((logdir / "config.json").read_text())
@@ -152,8 +239,15 @@ def test_authors_preset_replays_the_authors_scripts(capsys):
     assert main(["presets", "--preset", "author"]) == 2
     assert "unknown preset 'author'; available: " in capsys.readouterr().err
     hopper = next(line for line in out.splitlines() if line.split()[:3] == ["authors", "meps", "Hopper"])
-    for value in ("policy_std=0.02", "entropy=eq19_scalar", "step_scale=fixed", "fixed_delta_R=100.0",
-                  "obs_std_floor=0.1", "reward_shift=0.0", "hopper_meARS.py"):
+    for value in (
+        "policy_std=0.02",
+        "entropy=eq19_scalar",
+        "step_scale=fixed",
+        "fixed_delta_R=100.0",
+        "obs_std_floor=0.1",
+        "reward_shift=0.0",
+        "hopper_meARS.py",
+    ):
         assert value in hopper, value
     from meps_dist.engine.configure import resolve
 
@@ -164,13 +258,29 @@ def test_authors_preset_replays_the_authors_scripts(capsys):
 
 
 def test_ars_v2_needs_all_directions(capsys):
-    assert main(["train", "--algo", "ars", "--env", "Swimmer-v5", "--set", "variant=V2", "--set", "N=4", "--set", "b=2"]) == 2
+    assert (
+        main(["train", "--algo", "ars", "--env", "Swimmer-v5", "--set", "variant=V2", "--set", "N=4", "--set", "b=2"])
+        == 2
+    )
     assert "use variant V2-t for top-b" in capsys.readouterr().err
 
 
 def _tiny(logdir, *extra):
-    return ["train", "--algo", "ars", "--env", "meps_dist/LinearTarget-v0", "--iterations", "1", "--quiet",
-            "--set", "noise_table_size=10000", "--logdir", str(logdir), *extra]
+    return [
+        "train",
+        "--algo",
+        "ars",
+        "--env",
+        "meps_dist/LinearTarget-v0",
+        "--iterations",
+        "1",
+        "--quiet",
+        "--set",
+        "noise_table_size=10000",
+        "--logdir",
+        str(logdir),
+        *extra,
+    ]
 
 
 def test_finished_logdir_is_refused_unless_overwrite(tmp_path, capsys):
@@ -189,9 +299,15 @@ def test_a_logdir_another_process_trains_into_is_left_alone(tmp_path, capsys):
     assert main(_tiny(logdir)) == 0
     first = (logdir / "metrics.jsonl").read_text()
     holder = subprocess.Popen(
-        [sys.executable, "-c", "import sys, time\nfrom meps_dist.engine.run_dir import RunDir\n"
-         "held = RunDir(sys.argv[1])\nheld.lock()\nprint('held', flush=True)\ntime.sleep(600)", str(logdir)],
-        stdout=subprocess.PIPE, text=True,
+        [
+            sys.executable,
+            "-c",
+            "import sys, time\nfrom meps_dist.engine.run_dir import RunDir\n"
+            "held = RunDir(sys.argv[1])\nheld.lock()\nprint('held', flush=True)\ntime.sleep(600)",
+            str(logdir),
+        ],
+        stdout=subprocess.PIPE,
+        text=True,
     )
     try:
         assert holder.stdout.readline().strip() == "held"
@@ -219,8 +335,24 @@ def test_unwritable_logdir_is_refused(tmp_path, capsys):
 
 def test_nan_return_stops_with_the_job_named_and_keeps_the_results(tmp_path, capsys):
     logdir = tmp_path / "run"
-    args = ["train", "--algo", "ars", "--env", fault_task("NaNReward"), "--iterations", "3", "--quiet",
-            "--set", "noise_table_size=10000", "--set", "N=8", "--set", "b=4", "--logdir", str(logdir)]
+    args = [
+        "train",
+        "--algo",
+        "ars",
+        "--env",
+        fault_task("NaNReward"),
+        "--iterations",
+        "3",
+        "--quiet",
+        "--set",
+        "noise_table_size=10000",
+        "--set",
+        "N=8",
+        "--set",
+        "b=4",
+        "--logdir",
+        str(logdir),
+    ]
     assert main(args) == 2
     err = capsys.readouterr().err
     assert "returned env_return=nan" in err and "nan_policy=skip" in err and "Traceback" not in err
@@ -231,13 +363,32 @@ def test_nan_return_stops_with_the_job_named_and_keeps_the_results(tmp_path, cap
 
 def test_an_unreachable_ray_address_fails_within_seconds(tmp_path, capsys):
     start = time.monotonic()
-    assert main(["train", "--algo", "ars", "--env", "Swimmer-v5", "--executor", "ray",
-                 "--ray-address", "127.0.0.1:9", "--logdir", str(tmp_path / "run")]) == 2
+    assert (
+        main(
+            [
+                "train",
+                "--algo",
+                "ars",
+                "--env",
+                "Swimmer-v5",
+                "--executor",
+                "ray",
+                "--ray-address",
+                "127.0.0.1:9",
+                "--logdir",
+                str(tmp_path / "run"),
+            ]
+        )
+        == 2
+    )
     assert time.monotonic() - start < 10
     assert "cannot reach the Ray cluster at '127.0.0.1:9'" in capsys.readouterr().err
 
 
 def test_a_dashboard_address_is_explained(tmp_path, capsys, monkeypatch):
     monkeypatch.setenv("RAY_ADDRESS", "http://127.0.0.1:8265")
-    assert main(["train", "--algo", "ars", "--env", "Swimmer-v5", "--executor", "ray", "--logdir", str(tmp_path / "r")]) == 2
+    assert (
+        main(["train", "--algo", "ars", "--env", "Swimmer-v5", "--executor", "ray", "--logdir", str(tmp_path / "r")])
+        == 2
+    )
     assert "is the dashboard / job-submission address" in capsys.readouterr().err

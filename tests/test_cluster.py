@@ -15,13 +15,37 @@ import pytest
 
 from meps_dist.engine.run_dir import read_metrics
 
-from cluster_util import (BIN, REPO, free_port, ray_env, start_ray, stop_ray, token_env, token_file, tokenless_env,
-                          wait_for)
+from cluster_util import (
+    BIN,
+    REPO,
+    free_port,
+    ray_env,
+    start_ray,
+    stop_ray,
+    token_env,
+    token_file,
+    tokenless_env,
+    wait_for,
+)
 
 pytestmark = pytest.mark.slow
 
-SHORT_RUN = ["--algo", "ars", "--env", "Swimmer-v5", "--iterations", "3", "--set", "N=2", "--set", "b=2",
-             "--executor", "ray", "--workers", "2"]
+SHORT_RUN = [
+    "--algo",
+    "ars",
+    "--env",
+    "Swimmer-v5",
+    "--iterations",
+    "3",
+    "--set",
+    "N=2",
+    "--set",
+    "b=2",
+    "--executor",
+    "ray",
+    "--workers",
+    "2",
+]
 
 
 @pytest.fixture(scope="module")
@@ -34,24 +58,49 @@ def head(tmp_path_factory):
     # NOTE: every port the head binds is a free one, not Ray's fixed defaults: with another Ray on
     # this machine (a user's, a sweep's), the dashboard agent found its default port 52365 taken,
     # disabled its HTTP service, and every job submit was refused with "No available agent"
-    ports = [f"--{name}={free_port()}" for name in (
-        "dashboard-agent-listen-port", "dashboard-agent-grpc-port", "runtime-env-agent-port", "metrics-export-port",
-        "ray-client-server-port", "node-manager-port", "object-manager-port")]
+    ports = [
+        f"--{name}={free_port()}"
+        for name in (
+            "dashboard-agent-listen-port",
+            "dashboard-agent-grpc-port",
+            "runtime-env-agent-port",
+            "metrics-export-port",
+            "ray-client-server-port",
+            "node-manager-port",
+            "object-manager-port",
+        )
+    ]
     proc = start_ray(
-        ["--head", f"--port={gcs_port}", "--num-cpus=2", "--dashboard-host=127.0.0.1",
-         f"--dashboard-port={dashboard_port}", f"--temp-dir=/tmp/meps-ray-{gcs_port}", *ports],  # short: socket paths
-        env, tmp / "head.log",
+        [
+            "--head",
+            f"--port={gcs_port}",
+            "--num-cpus=2",
+            "--dashboard-host=127.0.0.1",
+            f"--dashboard-port={dashboard_port}",
+            f"--temp-dir=/tmp/meps-ray-{gcs_port}",
+            *ports,
+        ],  # short: socket paths
+        env,
+        tmp / "head.log",
     )
     dashboard = f"http://127.0.0.1:{dashboard_port}"
     try:
+
         def agent_ready():  # the job agent needs a few seconds after `ray start`
-            probe = subprocess.run([str(BIN / "ray"), "job", "list", "--address", dashboard], env=env,
-                                   capture_output=True, timeout=60)
+            probe = subprocess.run(
+                [str(BIN / "ray"), "job", "list", "--address", dashboard], env=env, capture_output=True, timeout=60
+            )
             return probe.returncode == 0
 
         wait_for(agent_ready, 120, "the Ray job agent")
-        yield {"gcs": f"127.0.0.1:{gcs_port}", "dashboard": dashboard, "env": env, "token": token, "tmp": tmp,
-               "log": tmp / "head.log"}
+        yield {
+            "gcs": f"127.0.0.1:{gcs_port}",
+            "dashboard": dashboard,
+            "env": env,
+            "token": token,
+            "tmp": tmp,
+            "log": tmp / "head.log",
+        }
     finally:
         stop_ray(proc)
 
@@ -61,19 +110,44 @@ def submit(head, *entrypoint, env=None, retry_no_agent=True):
     # the first submit is then refused with "No available agent": try again
     deadline = time.monotonic() + 180
     while True:
-        done = subprocess.run([str(BIN / "ray"), "job", "submit", "--address", head["dashboard"], "--working-dir",
-                               str(REPO), "--", *entrypoint], env=env or head["env"], capture_output=True, text=True,
-                              timeout=600)
+        done = subprocess.run(
+            [
+                str(BIN / "ray"),
+                "job",
+                "submit",
+                "--address",
+                head["dashboard"],
+                "--working-dir",
+                str(REPO),
+                "--",
+                *entrypoint,
+            ],
+            env=env or head["env"],
+            capture_output=True,
+            text=True,
+            timeout=600,
+        )
         if not retry_no_agent or "No available agent" not in done.stdout + done.stderr or time.monotonic() > deadline:
             return done
         time.sleep(3)
 
 
 def job_entrypoints(head) -> list[str]:
-    listed = subprocess.run([str(BIN / "python"), "-c", (
-        "import json, sys; from ray.job_submission import JobSubmissionClient; "
-        "print(json.dumps(sorted(j.entrypoint for j in JobSubmissionClient(sys.argv[1]).list_jobs())))"),
-        head["dashboard"]], env=head["env"], capture_output=True, text=True, timeout=120)
+    listed = subprocess.run(
+        [
+            str(BIN / "python"),
+            "-c",
+            (
+                "import json, sys; from ray.job_submission import JobSubmissionClient; "
+                "print(json.dumps(sorted(j.entrypoint for j in JobSubmissionClient(sys.argv[1]).list_jobs())))"
+            ),
+            head["dashboard"],
+        ],
+        env=head["env"],
+        capture_output=True,
+        text=True,
+        timeout=120,
+    )
     assert listed.returncode == 0, listed.stderr[-2000:]
     return json.loads(listed.stdout.strip().splitlines()[-1])
 
@@ -121,8 +195,12 @@ def client_env(tmp_path, credentials):
 
 def test_the_job_api_refuses_a_request_without_the_token(head):
     for method, path in (("GET", "/api/jobs/"), ("POST", "/api/jobs/")):
-        request = urllib.request.Request(head["dashboard"] + path, method=method, data=b"{}" if method == "POST" else None,
-                                         headers={"Content-Type": "application/json"})
+        request = urllib.request.Request(
+            head["dashboard"] + path,
+            method=method,
+            data=b"{}" if method == "POST" else None,
+            headers={"Content-Type": "application/json"},
+        )
         with pytest.raises(urllib.error.HTTPError) as refused:
             urllib.request.urlopen(request, timeout=30)
         assert refused.value.code in (401, 403), (method, path, refused.value.code)
@@ -146,8 +224,13 @@ def test_train_joining_without_the_right_token_fails_fast_with_rays_reason(head,
     env = client_env(tmp_path, credentials)
     logdir = tmp_path / "run"
     started = time.monotonic()
-    joined = subprocess.run([str(BIN / "meps-dist"), "train", *SHORT_RUN, "--ray-address", head["gcs"],
-                             "--logdir", str(logdir)], env=env, capture_output=True, text=True, timeout=120)
+    joined = subprocess.run(
+        [str(BIN / "meps-dist"), "train", *SHORT_RUN, "--ray-address", head["gcs"], "--logdir", str(logdir)],
+        env=env,
+        capture_output=True,
+        text=True,
+        timeout=120,
+    )
     elapsed = time.monotonic() - started
     assert joined.returncode == 2, joined.stdout[-2000:] + joined.stderr[-2000:]
     assert "could not authenticate to the Ray cluster" in joined.stderr, joined.stderr[-2000:]

@@ -10,7 +10,16 @@ import pytest
 
 from workers import ray_executor
 from workers.ray_executor import (
-    MAX_CHUNK_JOBS, MAX_REASKS, STEAL_AFTER_S, RayExecutor, _Call, _Chunk, _ContextArg, _Give, _Slot, chunk_sizes,
+    MAX_CHUNK_JOBS,
+    MAX_REASKS,
+    STEAL_AFTER_S,
+    RayExecutor,
+    _Call,
+    _Chunk,
+    _ContextArg,
+    _Give,
+    _Slot,
+    chunk_sizes,
 )
 
 
@@ -63,7 +72,9 @@ def simulate(jobs: int, workers: int, speeds=None) -> tuple[list[int], list[int]
     return per_worker, [len(chunk) for _, chunk in calls], clock
 
 
-@pytest.mark.parametrize("jobs,workers", [(461, 2), (17, 2), (65, 2), (129, 2), (2000, 2), (1000, 3), (20_001, 128), (7, 8)])
+@pytest.mark.parametrize(
+    "jobs,workers", [(461, 2), (17, 2), (65, 2), (129, 2), (2000, 2), (1000, 3), (20_001, 128), (7, 8)]
+)
 def test_equal_workers_get_equal_shares_of_a_call_to_within_one_job(jobs, workers):
     per_worker, sizes, makespan = simulate(jobs, workers)
     assert max(per_worker) - min(per_worker) <= 1
@@ -114,8 +125,10 @@ def test_a_worker_with_nothing_to_do_asks_a_chunk_on_its_own_node_for_work():
     asked: list = []
     nodes = {"idle-A": "A", "run-A": "A", "busy-A": "A", "gym-A": "A", "idle-B": "B", "run-B": "B"}
     executor = RayExecutor.__new__(RayExecutor)
-    executor._slots = [_Slot(i, _Worker(name, asked), ready=True, info={"node_id": node, "can_give": name != "gym-A"})
-                       for i, (name, node) in enumerate(nodes.items())]
+    executor._slots = [
+        _Slot(i, _Worker(name, asked), ready=True, info={"node_id": node, "can_give": name != "gym-A"})
+        for i, (name, node) in enumerate(nodes.items())
+    ]
     slot = {s.handle.give.name: s for s in executor._slots}
     executor._pending, executor._flight, executor._call, executor.dealing = {}, {}, 1, "steal"
     for name, jobs in (("run-A", 3), ("busy-A", 9), ("gym-A", 20), ("run-B", 5)):
@@ -127,8 +140,11 @@ def test_a_worker_with_nothing_to_do_asks_a_chunk_on_its_own_node_for_work():
     call.started -= STEAL_AFTER_S
     executor._steal(call)
     assert asked == ["busy-A", "run-B"]  # idle-A asks busy-A (more jobs than run-A), idle-B asks run-B
-    thieves = {entry.victim.give.name: entry.thief.handle.give.name for entry in executor._pending.values()
-               if isinstance(entry, _Give)}
+    thieves = {
+        entry.victim.give.name: entry.thief.handle.give.name
+        for entry in executor._pending.values()
+        if isinstance(entry, _Give)
+    }
     assert thieves == {"busy-A": "idle-A", "run-B": "idle-B"}
     assert executor._in_flight(slot["idle-A"]) == executor._in_flight(slot["idle-B"]) == 1  # reserved while asked
     executor._steal(call)

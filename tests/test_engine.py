@@ -85,7 +85,9 @@ def test_per_evaluation_seeds_differ_between_evaluations_and_fixed_ones_do_not()
     learner.executor.evaluate = recording
     learner.train()
     learner.final_evaluation()
-    assert calls == [[j.env_seed for j in eval_jobs(learner.run.seed, n, iteration=i)] for i, n in ((0, 1), (1, 1), (2, 10))]
+    assert calls == [
+        [j.env_seed for j in eval_jobs(learner.run.seed, n, iteration=i)] for i, n in ((0, 1), (1, 1), (2, 10))
+    ]
 
 
 class RecordingExecutor:
@@ -170,7 +172,9 @@ def test_serial_executor_pickles_every_message():
 
 def test_nan_return_stops_the_run_naming_the_job_and_leaves_mu_untouched():
     learner = make_learner("ars", fault_task("NaNReward"), ["N=8", "b=4"], iterations=3)
-    with pytest.raises(NonFiniteReturnError, match=r"iteration 1: job \d+ \(direction offset \d+, sign [+-]1, env seed \d+"):
+    with pytest.raises(
+        NonFiniteReturnError, match=r"iteration 1: job \d+ \(direction offset \d+, sign [+-]1, env seed \d+"
+    ):
         learner.train()
     assert np.array_equal(learner.strategy.mean, np.zeros((4, 2)))
     assert learner.counters.iteration == 0

@@ -29,8 +29,9 @@ def test_humanoid_v1_observation_entries_map_onto_v5s():
     for _ in range(5):
         obs, *_ = env.step(env.action_space.sample())
     data = env.unwrapped.data
-    v1 = np.concatenate([data.qpos[2:], data.qvel, data.cinert.ravel(), data.cvel.ravel(), data.qfrc_actuator,
-                         data.cfrc_ext.ravel()])
+    v1 = np.concatenate(
+        [data.qpos[2:], data.qvel, data.cinert.ravel(), data.cvel.ravel(), data.qfrc_actuator, data.cfrc_ext.ravel()]
+    )
     assert v1.shape == (376,) and script.V5_FROM_V1.shape == obs.shape == (348,)
     np.testing.assert_array_equal(v1[script.V5_FROM_V1], obs)
     env.close()
@@ -42,16 +43,23 @@ def test_compare_at_steps_weights_rows_by_their_evaluation_episodes(tmp_path):
     a run short of the step count has no cell."""
     script = _script("compare_at_steps")
     curve = tmp_path / "curve.csv"
-    curve.write_text("iteration,timesteps,eval_return,train_episode_length\n"
-                     + "".join(f"{i},{1000 * i},{float(i)},{10.0 * i}\n" for i in range(1, 21)))
+    curve.write_text(
+        "iteration,timesteps,eval_return,train_episode_length\n"
+        + "".join(f"{i},{1000 * i},{float(i)},{10.0 * i}\n" for i in range(1, 21))
+    )
     rows = script.rows_of(curve)
     assert script.at(rows, 15_000) == (sum(range(6, 16)) / 10, 10.0 * sum(range(6, 16)) / 10, 15_000)
     assert script.at(rows, 30_000) is None
-    theirs = [{"timesteps": 1000.0 * i, "eval_return": float(i), "train_episode_length": 5.0, "eval_episodes": 100.0}
-              for i in (10, 20)]
+    theirs = [
+        {"timesteps": 1000.0 * i, "eval_return": float(i), "train_episode_length": 5.0, "eval_episodes": 100.0}
+        for i in (10, 20)
+    ]
     assert script.at(theirs, 19_999) == (10.0, 5.0, 10_000)
-    assert script.at(theirs + [{"timesteps": 25_000.0, "eval_return": 1.0, "train_episode_length": 5.0}], 25_000) \
-        == ((1.0 + 100 * 20.0) / 101, 5.0, 25_000)
+    assert script.at(theirs + [{"timesteps": 25_000.0, "eval_return": 1.0, "train_episode_length": 5.0}], 25_000) == (
+        (1.0 + 100 * 20.0) / 101,
+        5.0,
+        25_000,
+    )
 
 
 def test_ars_authors_start_runs_their_policy_from_iteration_0(tmp_path):
@@ -79,7 +87,9 @@ def test_ars_authors_start_runs_their_policy_from_iteration_0(tmp_path):
     np.testing.assert_allclose(policy.obs_mean, mean)
     np.testing.assert_allclose(policy.obs_std, std, rtol=1e-12)
     obs = rng.normal(size=8)
-    np.testing.assert_allclose(act(policy.mu, normalise(obs, policy.obs_mean, policy.obs_std)), W @ ((obs - mean) / std))
+    np.testing.assert_allclose(
+        act(policy.mu, normalise(obs, policy.obs_mean, policy.obs_std)), W @ ((obs - mean) / std)
+    )
 
     session = resume(logdir, iterations=1, executor="serial")
     assert (session.start["iteration"], session.start["timesteps"]) == (0, 0)
@@ -122,14 +132,51 @@ def test_reeval_replays_a_run_and_scores_its_means_on_more_episodes(tmp_path):
 
     script = _script("reeval")
     logdir = tmp_path / "run"
-    assert main(["train", "--algo", "ars", "--env", "Swimmer-v5", "--iterations", "4", "--logdir", str(logdir), "--quiet",
-                 "--executor", "serial", "--set", "N=4", "--set", "b=2", "--set", "max_episode_steps=20",
-                 "--set", f"noise_table_size={SMALL_TABLE}", "--set", "checkpoint_every=1",
-                 "--set", "keep_checkpoints=10", "--set", "final_eval_episodes=2"]) == 0
+    assert (
+        main(
+            [
+                "train",
+                "--algo",
+                "ars",
+                "--env",
+                "Swimmer-v5",
+                "--iterations",
+                "4",
+                "--logdir",
+                str(logdir),
+                "--quiet",
+                "--executor",
+                "serial",
+                "--set",
+                "N=4",
+                "--set",
+                "b=2",
+                "--set",
+                "max_episode_steps=20",
+                "--set",
+                f"noise_table_size={SMALL_TABLE}",
+                "--set",
+                "checkpoint_every=1",
+                "--set",
+                "keep_checkpoints=10",
+                "--set",
+                "final_eval_episodes=2",
+            ]
+        )
+        == 0
+    )
     ckpts = logdir / "checkpoints"
     before = sorted((p.name, p.stat().st_mtime_ns) for p in logdir.rglob("*"))
-    result = script.replay(str(logdir), str(ckpts / "ckpt_00000001.pkl"), [3, 4], 3, executor="serial",
-                           threshold=0.0, save=str(tmp_path / "scored"), say=lambda *_: None)
+    result = script.replay(
+        str(logdir),
+        str(ckpts / "ckpt_00000001.pkl"),
+        [3, 4],
+        3,
+        executor="serial",
+        threshold=0.0,
+        save=str(tmp_path / "scored"),
+        say=lambda *_: None,
+    )
     assert sorted((p.name, p.stat().st_mtime_ns) for p in logdir.rglob("*")) == before
     rows = {r["iteration"]: r for r in map(json.loads, (logdir / "metrics.jsonl").read_text().splitlines())}
     assert [s["iteration"] for s in result["scored"]] == [3, 4]
@@ -179,18 +226,57 @@ def test_humanoid_summary_thresholds_cpu_hours_and_rescored_means(tmp_path):
     script = _script("humanoid_summary")
     run = tmp_path / "run"
     run.mkdir()
-    (run / "config.json").write_text(json.dumps({"run": {"env_id": "Humanoid-v5", "algo": "ars", "seed": 1, "eval_episodes": 1}}))
+    (run / "config.json").write_text(
+        json.dumps({"run": {"env_id": "Humanoid-v5", "algo": "ars", "seed": 1, "eval_episodes": 1}})
+    )
     returns = [400.0, 1200.0, 900.0, 6100.0, 3000.0]
-    rows = [{"iteration": i + 1, "timesteps": 1000 * (i + 1), "episodes": 10 * (i + 1), "train_episodes": 9 * (i + 1),
-             "wall_time_s": 1800.0 * (i + 1), "eval_return": r, "eval_episode_length": 100.0} for i, r in enumerate(returns)]
+    rows = [
+        {
+            "iteration": i + 1,
+            "timesteps": 1000 * (i + 1),
+            "episodes": 10 * (i + 1),
+            "train_episodes": 9 * (i + 1),
+            "wall_time_s": 1800.0 * (i + 1),
+            "eval_return": r,
+            "eval_episode_length": 100.0,
+        }
+        for i, r in enumerate(returns)
+    ]
     (run / "metrics.jsonl").write_text("".join(json.dumps(r) + "\n" for r in rows))
     scores = tmp_path / "reeval.json"
-    scores.write_text(json.dumps({"scored": [{"iteration": 4, "timesteps": 4000, "run_eval_return": 6100.0, "eval_episodes": 4,
-                                              "mean": 3550.0, "median": 3500.0, "min": 1000.0, "max": 6100.0,
-                                              "returns": [6100.0, 1000.0, 3000.0, 4100.0], "full_length_share": 0.25},
-                                             {"iteration": 6, "timesteps": 5000, "run_eval_return": None, "eval_episodes": 2,
-                                              "mean": 6500.0, "median": 6500.0, "min": 6000.0, "max": 7000.0, "final": True,
-                                              "returns": [6000.0, 7000.0], "full_length_share": 1.0}]}))
+    scores.write_text(
+        json.dumps(
+            {
+                "scored": [
+                    {
+                        "iteration": 4,
+                        "timesteps": 4000,
+                        "run_eval_return": 6100.0,
+                        "eval_episodes": 4,
+                        "mean": 3550.0,
+                        "median": 3500.0,
+                        "min": 1000.0,
+                        "max": 6100.0,
+                        "returns": [6100.0, 1000.0, 3000.0, 4100.0],
+                        "full_length_share": 0.25,
+                    },
+                    {
+                        "iteration": 6,
+                        "timesteps": 5000,
+                        "run_eval_return": None,
+                        "eval_episodes": 2,
+                        "mean": 6500.0,
+                        "median": 6500.0,
+                        "min": 6000.0,
+                        "max": 7000.0,
+                        "final": True,
+                        "returns": [6000.0, 7000.0],
+                        "full_length_share": 1.0,
+                    },
+                ]
+            }
+        )
+    )
     out = tmp_path / "out"
     assert script.main([str(run), "--cpus", "2", "--reeval", str(scores), "-o", str(out)]) == 0
     summary = (out / "summary.md").read_text()

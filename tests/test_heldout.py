@@ -15,15 +15,25 @@ REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO / "experiments"))
 import heldout  # noqa: E402
 
-PROTOCOL_RUN = {"eval_every_steps": 50_000, "eval_episodes": 10, "eval_seeds": "per_evaluation",
-                "final_eval_episodes": 100, "budget_steps": "training"}
+PROTOCOL_RUN = {
+    "eval_every_steps": 50_000,
+    "eval_episodes": 10,
+    "eval_seeds": "per_evaluation",
+    "final_eval_episodes": 100,
+    "budget_steps": "training",
+}
 
 
 def record(spec, name, task, seed, final, evals=(0.0, 1.0, 2.0), budget=100_000, commit="abc", dirty=False):
     """A run's exported record with evaluations at 0, 50,000, ... training steps."""
-    rows = [{"iteration": k + 1, "train_timesteps": (k + 1) * 50_000, "eval_return": value} for k, value in enumerate(evals)]
-    config = {"run": {"seed": seed, "env_id": task, "timesteps": budget, **PROTOCOL_RUN},
-              "source": {"commit": commit, "dirty": dirty}, "machine": {"learner": {"model": "AMD EPYC"}}}
+    rows = [
+        {"iteration": k + 1, "train_timesteps": (k + 1) * 50_000, "eval_return": value} for k, value in enumerate(evals)
+    ]
+    config = {
+        "run": {"seed": seed, "env_id": task, "timesteps": budget, **PROTOCOL_RUN},
+        "source": {"commit": commit, "dirty": dirty},
+        "machine": {"learner": {"model": "AMD EPYC"}},
+    }
     return {"spec": spec, "name": name, "config": config, "final_eval": {"eval_return": final}, "rows": rows}
 
 
@@ -62,7 +72,10 @@ def test_the_rules_give_the_verdicts_the_protocol_states():
     assert v[("5", "alpha=0.001 similar to ars", "HalfCheetah-v5")] in ("supported", "undecided")
     # the group of alpha=0.1 is fig2's MEPS: the same five finals, counted once each
     groups = {(g["experiment"], g["task"], g["run"]): g for g in table["groups"]}
-    assert groups[("fig3-alpha", "HalfCheetah-v5", "alpha=0.1")]["finals"] == groups[("fig2", "HalfCheetah-v5", "meps")]["finals"]
+    assert (
+        groups[("fig3-alpha", "HalfCheetah-v5", "alpha=0.1")]["finals"]
+        == groups[("fig2", "HalfCheetah-v5", "meps")]["finals"]
+    )
     assert groups[("fig2", "Ant-v5", "meps")]["std"] == pytest.approx(np.std([1006, 1007, 1008, 1009, 1010], ddof=1))
     assert len(table["profiles"]) == 5 and table["profiles"][0]["tau"][-1] == 1.5
 
@@ -76,15 +89,20 @@ def test_the_verdict_rule_reads_intervals_strictly_and_similarity_refutes_first(
 
 
 def test_too_few_seeds_leave_a_claim_undecided_and_instability_and_divergence_are_read_from_the_evaluations():
-    records = [r for r in every_group(lambda e, t, g, s: float(s)) if not r["name"].startswith("Ant-v5__ars__s")
-               or r["name"].endswith(("s6", "s7"))]
+    records = [
+        r
+        for r in every_group(lambda e, t, g, s: float(s))
+        if not r["name"].startswith("Ant-v5__ars__s") or r["name"].endswith(("s6", "s7"))
+    ]
     v = verdicts(heldout.tables(records))
     assert v[("2", "MEPS above ars", "Ant-v5")] == "undecided (too few seeds)"
     run = heldout.to_run(record("s", "n", "Swimmer-v5", 6, 3.0, evals=(0.0, 9.0, 1.0, 5.0), budget=200_000))
     assert run.evals == ((0, 0.0), (50_000, 9.0), (100_000, 1.0), (150_000, 5.0))
     assert run.instability() == pytest.approx(np.std([1.0, 5.0], ddof=1))  # starts at or past 100,000
     assert run.last10 == pytest.approx(np.mean([0.0, 9.0, 1.0, 5.0]))
-    falling = [heldout.to_run(record("s", f"n{s}", "HalfCheetah-v5", s, -100.0 - s, evals=(0.0, 5.0))) for s in heldout.SEEDS]
+    falling = [
+        heldout.to_run(record("s", f"n{s}", "HalfCheetah-v5", s, -100.0 - s, evals=(0.0, 5.0))) for s in heldout.SEEDS
+    ]
     assert heldout.diverged(falling)["verdict"] == "supported"
 
 

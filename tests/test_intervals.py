@@ -45,15 +45,19 @@ def test_a_two_sample_interval_resamples_each_side_on_its_own():
     assert (low, high) == pytest.approx(tuple(np.percentile(diffs, [2.5, 97.5])), abs=0.1)
 
 
-@pytest.mark.parametrize("statistic", [intervals.probability_of_improvement, intervals.std_ratio,
-                                       lambda a, b: intervals.std_ratio(a, b, ddof=1)])
+@pytest.mark.parametrize(
+    "statistic",
+    [intervals.probability_of_improvement, intervals.std_ratio, lambda a, b: intervals.std_ratio(a, b, ddof=1)],
+)
 def test_a_batch_of_resamples_gives_what_one_call_per_resample_gives(statistic):
     x, y = np.array([3.0, 1.0, 4.0, 1.0, 5.0]), np.array([9.0, 2.0, 6.0, 5.0, 3.0])
     point, low, high = intervals.two_sample_interval(x, y, statistic, reps=2000)
     rng = np.random.default_rng(intervals.SEED)
     xs, ys = np.sort(x)[rng.integers(0, 5, (2000, 5))], np.sort(y)[rng.integers(0, 5, (2000, 5))]
     one_by_one = np.array([statistic(a, b) for a, b in zip(xs, ys)])
-    assert (low, high) == pytest.approx(tuple(np.percentile(one_by_one[np.isfinite(one_by_one)], [2.5, 97.5])), rel=1e-12)
+    assert (low, high) == pytest.approx(
+        tuple(np.percentile(one_by_one[np.isfinite(one_by_one)], [2.5, 97.5])), rel=1e-12
+    )
     assert point == pytest.approx(statistic(x, y), rel=1e-12) and isinstance(point, float)
 
 
@@ -62,6 +66,8 @@ def test_the_iqm_is_scipys_trimmed_mean_and_the_profile_counts_runs_above_tau():
     assert intervals.iqm(x) == np.mean([3.0, 4.0, 5.0, 7.0])  # 8 values: 2 cut from each end
     assert intervals.iqm(FINALS) == np.mean(np.sort(FINALS)[1:-1])
     taus = np.array([0.0, 0.5, 1.0])
-    profile, low, high = intervals.performance_profile({"a": np.array([0.2, 0.6, 1.2]), "b": np.array([0.8])}, taus, reps=500)
+    profile, low, high = intervals.performance_profile(
+        {"a": np.array([0.2, 0.6, 1.2]), "b": np.array([0.8])}, taus, reps=500
+    )
     assert profile.tolist() == [1.0, 0.75, 0.25]
     assert np.all(low <= profile) and np.all(profile <= high)

@@ -68,28 +68,64 @@ class Cluster:
         self.logdir, self.driver_log = tmp_path / "run", tmp_path / "driver.log"
 
     def node(self, side):
-        args = (["--head", f"--port={self.port}", "--include-dashboard=false"] if side == "a"
-                else [f"--address={self.head_address}"])
-        proc = start_ray([*args, f"--node-ip-address={self.addresses[side]}", "--num-cpus=2",
-                          f"--temp-dir=/tmp/meps-mh-{side}-{self.port}"],
-                         self.env, self.tmp / f"node-{side}.log", prefix=self.ns[side])
+        args = (
+            ["--head", f"--port={self.port}", "--include-dashboard=false"]
+            if side == "a"
+            else [f"--address={self.head_address}"]
+        )
+        proc = start_ray(
+            [
+                *args,
+                f"--node-ip-address={self.addresses[side]}",
+                "--num-cpus=2",
+                f"--temp-dir=/tmp/meps-mh-{side}-{self.port}",
+            ],
+            self.env,
+            self.tmp / f"node-{side}.log",
+            prefix=self.ns[side],
+        )
         self.procs.append(proc)
         return proc
 
     def train(self, iterations, extra=()):
         with open(self.driver_log, "w") as log:
             self.driver = subprocess.Popen(
-                [*self.ns["a"], str(BIN / "meps-dist"), "train", "--algo", "meps", "--env", "Swimmer-v5",
-                 "--iterations", str(iterations), *sum((["--set", o] for o in [*OVERRIDES, *extra]), []),
-                 "--set", "noise_table_size=200000", "--executor", "ray", "--workers", "4",
-                 "--ray-address", self.head_address, "--logdir", str(self.logdir)],
-                env=self.env, stdout=log, stderr=subprocess.STDOUT, start_new_session=True,
+                [
+                    *self.ns["a"],
+                    str(BIN / "meps-dist"),
+                    "train",
+                    "--algo",
+                    "meps",
+                    "--env",
+                    "Swimmer-v5",
+                    "--iterations",
+                    str(iterations),
+                    *sum((["--set", o] for o in [*OVERRIDES, *extra]), []),
+                    "--set",
+                    "noise_table_size=200000",
+                    "--executor",
+                    "ray",
+                    "--workers",
+                    "4",
+                    "--ray-address",
+                    self.head_address,
+                    "--logdir",
+                    str(self.logdir),
+                ],
+                env=self.env,
+                stdout=log,
+                stderr=subprocess.STDOUT,
+                start_new_session=True,
             )
         self.procs.append(self.driver)
 
     def wait_for_rows(self, rows):
-        wait_for(lambda: (self.logdir / "metrics.jsonl").exists() and len(read_metrics(self.logdir)) >= rows,
-                 300, f"{rows} iterations", 0.2)
+        wait_for(
+            lambda: (self.logdir / "metrics.jsonl").exists() and len(read_metrics(self.logdir)) >= rows,
+            300,
+            f"{rows} iterations",
+            0.2,
+        )
 
     def stop(self):
         """SIGTERM the driver, which stops after the current iteration and saves policy_last.npz;
@@ -133,8 +169,13 @@ def test_training_survives_losing_a_worker_host(two_hosts, tmp_path):
         worker_node = cluster.node("b")
 
         def two_nodes():
-            status = subprocess.run([*cluster.ns["a"], str(BIN / "ray"), "status", f"--address={cluster.head_address}"],
-                                    env=cluster.env, capture_output=True, text=True, timeout=60)
+            status = subprocess.run(
+                [*cluster.ns["a"], str(BIN / "ray"), "status", f"--address={cluster.head_address}"],
+                env=cluster.env,
+                capture_output=True,
+                text=True,
+                timeout=60,
+            )
             return status.returncode == 0 and status.stdout.count("node_") >= 2 and "4.0 CPU" in status.stdout
 
         wait_for(two_nodes, 120, "a two-node cluster")
@@ -180,6 +221,8 @@ def test_a_worker_host_that_joins_mid_run_is_used_and_the_numbers_stay(two_hosts
     finally:
         cluster.close()
 
-    assert any("more than the cluster's 2 CPUs; using 2 workers now, the other 2 when nodes" in line for line in out), out
+    assert any("more than the cluster's 2 CPUs; using 2 workers now, the other 2 when nodes" in line for line in out), (
+        out
+    )
     assert "4 workers now" in joined()[-1]
     cluster.rows_with_the_serial_mu(JOIN_ITERATIONS)

@@ -54,7 +54,10 @@ def ray_learner(algo, workers, env_id=TOY, overrides=(), worker_timeout_s=60.0, 
     return build_learner(run, algo_config, task, say=log or (lambda *_: None))
 
 
-@pytest.mark.parametrize("algo, overrides", [("meps", ["N=6", "b=3", "M=2"]), ("ars", ["N=5", "b=2"]), ("ves", ["N=5", "M=2"]), ("cmaes", ["population=7"])])
+@pytest.mark.parametrize(
+    "algo, overrides",
+    [("meps", ["N=6", "b=3", "M=2"]), ("ars", ["N=5", "b=2"]), ("ves", ["N=5", "M=2"]), ("cmaes", ["population=7"])],
+)
 def test_ray_gives_the_serial_numbers_at_1_2_and_3_workers(algo, overrides):
     serial = make_learner(algo, overrides=overrides, iterations=3)
     reference = strip_wall_clock(train_rows(serial))
@@ -71,7 +74,9 @@ def test_a_context_put_in_the_object_store_gives_the_numbers_of_one_sent_inline(
     overrides = ["N=5", "b=2", *settings]
     puts = []
     put = ray_executor.ray.put
-    monkeypatch.setattr(ray_executor.ray, "put", lambda value, **kw: puts.append(type(value).__name__) or put(value, **kw))
+    monkeypatch.setattr(
+        ray_executor.ray, "put", lambda value, **kw: puts.append(type(value).__name__) or put(value, **kw)
+    )
     inline = ray_learner("ars", 2, overrides=overrides, iterations=3)
     inline_rows = train_rows(inline)
     assert "RolloutContext" not in puts
@@ -208,6 +213,7 @@ def test_more_workers_than_cpus_uses_what_there_is():
     assert executor.workers == CLUSTER_CPUS and len(executor.worker_info()) == CLUSTER_CPUS
     assert all("127.0.0.1, pid" in w["name"] for w in executor.worker_info())  # a local cluster stays on loopback
     from meps_dist.core.machine import cpu_info
+
     assert {w["cpu"]["blas"] for w in executor.worker_info()} == {cpu_info()["blas"]}  # one BLAS kernel (_blas.py)
     assert said and "more than the cluster's 3 CPUs; using 3 workers now, the other 2 when nodes" in said[0]
     executor.close()
@@ -219,8 +225,15 @@ def test_a_slow_worker_is_waited_for_not_taken_for_lost():
     completes with the serial numbers (runs used to fail here with 'no Ray worker answered')."""
     overrides = ["N=1", "b=1", "env.step_s=0.25", "max_episode_steps=10"]
     said = []
-    learner = ray_learner("ars", 1, env_id="meps_dist/FixedCost-v0", overrides=overrides, iterations=1,
-                          worker_timeout_s=1.5, log=said.append)
+    learner = ray_learner(
+        "ars",
+        1,
+        env_id="meps_dist/FixedCost-v0",
+        overrides=overrides,
+        iterations=1,
+        worker_timeout_s=1.5,
+        log=said.append,
+    )
     row = learner.step()  # 3 episodes of 2.5 s on one worker: 7.5 s without an answer
     learner.executor.close()
     assert any("are alive; waiting on" in line for line in said), said
@@ -248,8 +261,16 @@ def test_the_job_feed_gives_the_serial_numbers_at_1_2_and_3_workers():
 
 
 # Hopper from a random policy with long episodes allowed (some fall early, some last 300 steps)
-STEAL_OVERRIDES = ["N=8", "b=4", "M=2", "entropy_baseline=iteration_mean", "dealing=steal", "max_episode_steps=300",
-                   "env.healthy_angle_range=[-1.0,1.0]", "env.healthy_z_range=[0.3,3.0]"]
+STEAL_OVERRIDES = [
+    "N=8",
+    "b=4",
+    "M=2",
+    "entropy_baseline=iteration_mean",
+    "dealing=steal",
+    "max_episode_steps=300",
+    "env.healthy_angle_range=[-1.0,1.0]",
+    "env.healthy_z_range=[0.3,3.0]",
+]
 
 
 def test_stealing_running_episodes_gives_the_serial_numbers_at_1_2_and_3_workers(monkeypatch):
@@ -353,13 +374,40 @@ def test_bench_continues_a_run_from_its_checkpoint(tmp_path, capsys):
     from meps_dist_cli.cli import main
 
     logdir = tmp_path / "run"
-    assert main(["train", "--algo", "ars", "--env", "Swimmer-v5", "--iterations", "2", "--logdir", str(logdir), "--quiet",
-                 "--set", "N=2", "--set", "b=1", "--set", "max_episode_steps=40", "--set", f"noise_table_size={SMALL_TABLE}"]) == 0
+    assert (
+        main(
+            [
+                "train",
+                "--algo",
+                "ars",
+                "--env",
+                "Swimmer-v5",
+                "--iterations",
+                "2",
+                "--logdir",
+                str(logdir),
+                "--quiet",
+                "--set",
+                "N=2",
+                "--set",
+                "b=1",
+                "--set",
+                "max_episode_steps=40",
+                "--set",
+                f"noise_table_size={SMALL_TABLE}",
+            ]
+        )
+        == 0
+    )
     before = sorted((p.name, p.stat().st_mtime_ns) for p in logdir.rglob("*"))
     row = bench_one("Swimmer-v5", "ars", 2, 2, 0.2, ["dealing=feed"], say=lambda *_: None, start=str(logdir))
     assert (row.task, row.algo, row.iterations, row.start) == ("Swimmer-v5", "ars", 2, str(logdir))
-    assert row.timesteps == 2 * (2 * 2 * 40 + 40)  # 2 timed iterations of 2 x 2 episodes and an evaluation, 40 steps each
-    assert len(row.ceiling_probes) == 3 and min(row.ceiling_probes) > 0  # after the warm-up and after each of 2 stretches
+    assert row.timesteps == 2 * (
+        2 * 2 * 40 + 40
+    )  # 2 timed iterations of 2 x 2 episodes and an evaluation, 40 steps each
+    assert (
+        len(row.ceiling_probes) == 3 and min(row.ceiling_probes) > 0
+    )  # after the warm-up and after each of 2 stretches
     assert [len(p) for p in row.ceiling_probe_workers] == [2, 2, 2] and 0 <= row.idle_equal_split < 1
     assert row.ratio == pytest.approx(row.trainer_steps_per_s / row.ceiling_steps_per_s)
     assert sum(row.stretch_steps) == row.timesteps and sum(row.stretch_walls) == pytest.approx(row.wall_s)
@@ -376,7 +424,9 @@ def test_bench_continues_a_run_from_its_checkpoint(tmp_path, capsys):
 def _script(name: str):
     import importlib.util
 
-    spec = importlib.util.spec_from_file_location(name, Path(__file__).resolve().parents[1] / "experiments" / f"{name}.py")
+    spec = importlib.util.spec_from_file_location(
+        name, Path(__file__).resolve().parents[1] / "experiments" / f"{name}.py"
+    )
     script = importlib.util.module_from_spec(spec)
     spec.loader.exec_module(script)
     return script
@@ -389,18 +439,50 @@ def test_dealing_ab_alternates_the_dealings_on_one_run(tmp_path):
 
     script = _script("dealing_ab")
     logdir = tmp_path / "run"
-    assert main(["train", "--algo", "ars", "--env", "Swimmer-v5", "--iterations", "1", "--logdir", str(logdir), "--quiet",
-                 "--set", "N=4", "--set", "b=2", "--set", "max_episode_steps=20", "--set", f"noise_table_size={SMALL_TABLE}"]) == 0
+    assert (
+        main(
+            [
+                "train",
+                "--algo",
+                "ars",
+                "--env",
+                "Swimmer-v5",
+                "--iterations",
+                "1",
+                "--logdir",
+                str(logdir),
+                "--quiet",
+                "--set",
+                "N=4",
+                "--set",
+                "b=2",
+                "--set",
+                "max_episode_steps=20",
+                "--set",
+                f"noise_table_size={SMALL_TABLE}",
+            ]
+        )
+        == 0
+    )
     before = sorted((p.name, p.stat().st_mtime_ns) for p in logdir.rglob("*"))
     result = script.run(str(logdir), 2, 4, "static", "feed", say=lambda *_: None)
     assert [r["dealing"] for r in result["rows"]] == ["static", "feed", "feed", "static"]
-    assert [r["fed"] > 0 for r in result["rows"]] == [False, True, True, False]  # 9 jobs: a first chunk of 3 a worker, 3 fed
+    assert [r["fed"] > 0 for r in result["rows"]] == [
+        False,
+        True,
+        True,
+        False,
+    ]  # 9 jobs: a first chunk of 3 a worker, 3 fed
     summary, rows = result["summary"], result["rows"]
     assert summary["static"]["iterations"] == 2 and summary["pairs"] == 2
-    assert [r["steps"] for r in rows] == [4 * 2 * 20 + 20] * 4  # this iteration's: 8 training episodes and an evaluation
+    assert [r["steps"] for r in rows] == [
+        4 * 2 * 20 + 20
+    ] * 4  # this iteration's: 8 training episodes and an evaluation
     for dealing in ("static", "feed"):
         mine = [r for r in rows if r["dealing"] == dealing]
-        assert summary[dealing]["steps_per_s"] == pytest.approx(sum(r["steps"] for r in mine) / sum(r["wall_s"] for r in mine))
+        assert summary[dealing]["steps_per_s"] == pytest.approx(
+            sum(r["steps"] for r in mine) / sum(r["wall_s"] for r in mine)
+        )
     rows[1]["fed"] = 0  # a feed iteration that took nothing: its pair is left out
     assert script.summarise(rows, "static", "feed", say=lambda *_: None)["pairs"] == 1
     assert sorted((p.name, p.stat().st_mtime_ns) for p in logdir.rglob("*")) == before
@@ -431,14 +513,39 @@ def test_idle_breakdown_records_every_call_and_puts_the_executor_back(tmp_path):
 
     script = _script("idle_breakdown")
     logdir = tmp_path / "run"
-    assert main(["train", "--algo", "ars", "--env", "Swimmer-v5", "--iterations", "1", "--logdir", str(logdir), "--quiet",
-                 "--set", "N=4", "--set", "b=2", "--set", "max_episode_steps=20", "--set", f"noise_table_size={SMALL_TABLE}"]) == 0
+    assert (
+        main(
+            [
+                "train",
+                "--algo",
+                "ars",
+                "--env",
+                "Swimmer-v5",
+                "--iterations",
+                "1",
+                "--logdir",
+                str(logdir),
+                "--quiet",
+                "--set",
+                "N=4",
+                "--set",
+                "b=2",
+                "--set",
+                "max_episode_steps=20",
+                "--set",
+                f"noise_table_size={SMALL_TABLE}",
+            ]
+        )
+        == 0
+    )
     on_chunk, evaluate = ray_executor._Call.on_chunk, ray_executor.RayExecutor._evaluate_on_workers
     result = script.run(str(logdir), 2, 3, "static", say=lambda *_: None)
     assert ray_executor._Call.on_chunk is on_chunk and ray_executor.RayExecutor._evaluate_on_workers is evaluate
     assert len(result["raw"]) == 3 and result["summary"]["calls"] == 3
     for call, row in zip(result["raw"], result["calls"]):
-        assert sum(ch["jobs"] for ch in call["chunks"]) == 9 and sum(ch["lane_steps"] for ch in call["chunks"]) == 9 * 20
+        assert (
+            sum(ch["jobs"] for ch in call["chunks"]) == 9 and sum(ch["lane_steps"] for ch in call["chunks"]) == 9 * 20
+        )
         assert {ch["worker"] for ch in call["chunks"]} == {0, 1}
         assert sum(ch["mean_steps"] for ch in call["chunks"]) == 20  # the evaluation episode
         assert all(ch["busy"] <= ch["arrived"] <= call["end"] for ch in call["chunks"])
@@ -449,8 +556,13 @@ def test_idle_breakdown_splits_the_wait_into_work_and_speed():
     script = _script("idle_breakdown")
 
     def call(end, *chunks):
-        return {"start": 0.0, "end": end, "chunks": [{"worker": w, "arrived": a, "busy": b, "lane_steps": n, "jobs": 1, "ticks": 1}
-                                                     for w, a, b, n in chunks]}
+        return {
+            "start": 0.0,
+            "end": end,
+            "chunks": [
+                {"worker": w, "arrived": a, "busy": b, "lane_steps": n, "jobs": 1, "ticks": 1} for w, a, b, n in chunks
+            ],
+        }
 
     calls = [
         call(10.0, (0, 8.0, 7.9, 1000), (1, 10.0, 9.9, 1000)),  # equal work, worker 1 slower: all speed

@@ -41,9 +41,17 @@ def test_sigterm_then_resume_equals_an_uninterrupted_run(tmp_path, algo, executo
 
     # checkpoint_every is large: the only checkpoint is the one the signal makes. On Ray, the
     # trainer's handler must survive ray.init's own (which would exit at once)
-    proc = subprocess.Popen([CLI, *train_args(algo, interrupted, 10, "--set", "checkpoint_every=1000",
-                                              "--executor", executor, "--workers", "1")],
-                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    proc = subprocess.Popen(
+        [
+            CLI,
+            *train_args(
+                algo, interrupted, 10, "--set", "checkpoint_every=1000", "--executor", executor, "--workers", "1"
+            ),
+        ],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+    )
     deadline = time.monotonic() + 120
     while time.monotonic() < deadline:
         if (interrupted / "metrics.jsonl").exists() and len(read_metrics(interrupted)) >= 5:
@@ -84,9 +92,19 @@ def test_tensorboard_has_the_tags_the_config_and_hparams(tmp_path):
     events = EventAccumulator(str(logdir))
     events.Reload()
     tags = set(events.Tags()["scalars"])
-    required = {"eval/return", "train/return_mean", "train/return_max", "train/return_std", "train/entropy_bonus",
-                "train/episode_length", "perf/steps_per_s", "perf/iteration_s", "counts/episodes",
-                "counts/iterations", "policy/mu_norm"}
+    required = {
+        "eval/return",
+        "train/return_mean",
+        "train/return_max",
+        "train/return_std",
+        "train/entropy_bonus",
+        "train/episode_length",
+        "perf/steps_per_s",
+        "perf/iteration_s",
+        "counts/episodes",
+        "counts/iterations",
+        "policy/mu_norm",
+    }
     assert required <= tags, required - tags
     rows = read_metrics(logdir)
     for tag in required:
@@ -101,7 +119,9 @@ def test_tensorboard_has_the_tags_the_config_and_hparams(tmp_path):
 
 def test_periodic_checkpoints_keep_the_last_few(tmp_path):
     logdir = tmp_path / "run"
-    assert main(train_args("ars", logdir, 7, "--quiet", "--set", "checkpoint_every=2", "--set", "keep_checkpoints=2")) == 0
+    assert (
+        main(train_args("ars", logdir, 7, "--quiet", "--set", "checkpoint_every=2", "--set", "keep_checkpoints=2")) == 0
+    )
     assert [p.name for p in checkpoint_files(logdir)] == ["ckpt_00000007.pkl", "ckpt_00000006.pkl"]
 
 
@@ -119,8 +139,19 @@ def test_resume_extends_a_run_that_evaluates_by_steps_exactly(tmp_path):
     """The held-out protocol's settings: an evaluation due by training steps (its schedule is in the
     checkpoint), seeds per evaluation, the budget in training steps."""
     short, long = tmp_path / "short", tmp_path / "long"
-    protocol = ["--set", "eval_every_steps=30000", "--set", "eval_seeds=per_evaluation", "--set", "budget_steps=training",
-                "--set", "eval_episodes=2", "--set", "final_eval_episodes=3", "--quiet"]
+    protocol = [
+        "--set",
+        "eval_every_steps=30000",
+        "--set",
+        "eval_seeds=per_evaluation",
+        "--set",
+        "budget_steps=training",
+        "--set",
+        "eval_episodes=2",
+        "--set",
+        "final_eval_episodes=3",
+        "--quiet",
+    ]
     assert main(train_args("ars", short, 3, *protocol)) == 0
     assert main(["train", "--resume", str(short), "--iterations", "6", "--quiet"]) == 0
     assert main(train_args("ars", long, 6, *protocol)) == 0
@@ -207,8 +238,10 @@ def test_a_kill_after_a_checkpoint_resumes_from_it_whatever_rows_came_after(tmp_
     assert np.array_equal(np.load(killed / "policy_final.npz")["mu"], np.load(reference / "policy_final.npz")["mu"])
 
 
-@pytest.mark.skipif(sys.platform != "linux" or not hasattr(__import__("os"), "geteuid") or __import__("os").geteuid() != 0,
-                    reason="mounting a small tmpfs needs root on Linux (CI runs as root)")
+@pytest.mark.skipif(
+    sys.platform != "linux" or not hasattr(__import__("os"), "geteuid") or __import__("os").geteuid() != 0,
+    reason="mounting a small tmpfs needs root on Linux (CI runs as root)",
+)
 def test_a_full_disk_stops_the_run_clearly_and_the_last_checkpoint_resumes_exactly(tmp_path, capsys):
     disk = tmp_path / "disk"
     disk.mkdir()
@@ -226,8 +259,16 @@ def test_a_full_disk_stops_the_run_clearly_and_the_last_checkpoint_resumes_exact
         (disk / "filler").unlink()
         assert main(["train", "--resume", str(logdir), "--quiet"]) == 0
         reference = tmp_path / "reference"
-        assert main([*train_args("ars", reference, 120, "--quiet", "--set", "checkpoint_every=2",
-                                 "--set", "max_episode_steps=50")]) == 0
+        assert (
+            main(
+                [
+                    *train_args(
+                        "ars", reference, 120, "--quiet", "--set", "checkpoint_every=2", "--set", "max_episode_steps=50"
+                    )
+                ]
+            )
+            == 0
+        )
         assert strip(read_metrics(logdir)) == strip(read_metrics(reference))
         assert np.array_equal(np.load(logdir / "policy_final.npz")["mu"], np.load(reference / "policy_final.npz")["mu"])
     finally:

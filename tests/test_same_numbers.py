@@ -37,18 +37,92 @@ SMALL = ["--set", "noise_table_size=200000"]
 # name -> `meps-dist train` arguments (serial executor, the default)
 CASES = {
     "toy-meps": ["--algo", "meps", "--env", TOY, "--iterations", "3", "--set", "N=4", "--set", "b=2", *SMALL],
-    "toy-meps-exact-M2": ["--algo", "meps", "--env", TOY, "--iterations", "3", "--set", "N=4", "--set", "b=2",
-                          "--set", "M=2", "--set", "entropy=exact", "--set", "step_scale=paper", *SMALL],
-    "toy-ars-V1": ["--algo", "ars", "--env", TOY, "--iterations", "3", "--set", "variant=V1", "--set", "N=4", "--set", "b=4", *SMALL],
+    "toy-meps-exact-M2": [
+        "--algo",
+        "meps",
+        "--env",
+        TOY,
+        "--iterations",
+        "3",
+        "--set",
+        "N=4",
+        "--set",
+        "b=2",
+        "--set",
+        "M=2",
+        "--set",
+        "entropy=exact",
+        "--set",
+        "step_scale=paper",
+        *SMALL,
+    ],
+    "toy-ars-V1": [
+        "--algo",
+        "ars",
+        "--env",
+        TOY,
+        "--iterations",
+        "3",
+        "--set",
+        "variant=V1",
+        "--set",
+        "N=4",
+        "--set",
+        "b=4",
+        *SMALL,
+    ],
     "toy-ars-V2-t": ["--algo", "ars", "--env", TOY, "--iterations", "3", "--set", "N=4", "--set", "b=2", *SMALL],
     "toy-ves": ["--algo", "ves", "--env", TOY, "--iterations", "3", "--set", "N=4", *SMALL],
     "toy-cmaes": ["--algo", "cmaes", "--env", TOY, "--iterations", "3", *SMALL],
-    "hopper-meps-paper": ["--algo", "meps", "--env", "Hopper-v5", "--preset", "paper", "--iterations", "2",
-                          "--set", "N=4", "--set", "b=2", "--set", "max_episode_steps=200", *SMALL],
-    "hopper-ars-paper": ["--algo", "ars", "--env", "Hopper-v5", "--preset", "paper", "--iterations", "2",
-                         "--set", "N=4", "--set", "b=2", "--set", "max_episode_steps=200", *SMALL],
-    "swimmer-ves-gymnasium": ["--algo", "ves", "--env", "Swimmer-v5", "--iterations", "2", "--set", "N=3",
-                              "--set", "max_episode_steps=100", "--set", "rollout_backend=gymnasium", *SMALL],
+    "hopper-meps-paper": [
+        "--algo",
+        "meps",
+        "--env",
+        "Hopper-v5",
+        "--preset",
+        "paper",
+        "--iterations",
+        "2",
+        "--set",
+        "N=4",
+        "--set",
+        "b=2",
+        "--set",
+        "max_episode_steps=200",
+        *SMALL,
+    ],
+    "hopper-ars-paper": [
+        "--algo",
+        "ars",
+        "--env",
+        "Hopper-v5",
+        "--preset",
+        "paper",
+        "--iterations",
+        "2",
+        "--set",
+        "N=4",
+        "--set",
+        "b=2",
+        "--set",
+        "max_episode_steps=200",
+        *SMALL,
+    ],
+    "swimmer-ves-gymnasium": [
+        "--algo",
+        "ves",
+        "--env",
+        "Swimmer-v5",
+        "--iterations",
+        "2",
+        "--set",
+        "N=3",
+        "--set",
+        "max_episode_steps=100",
+        "--set",
+        "rollout_backend=gymnasium",
+        *SMALL,
+    ],
 }
 
 
@@ -101,8 +175,10 @@ if __name__ == "__main__" and sys.argv[1:] in (["--write"], ["--compare"]):
     if sys.argv[1] == "--compare":
         for record in records():
             exact = [name for name in sorted(CASES) if cases[name] == record["cases"][name]]
-            print(f"{record['cpu']}, BLAS {record['blas']}: {len(exact)} of {len(CASES)} cases bit-identical here "
-                  f"({key['cpu']}, BLAS {key['blas']}){': ' + ', '.join(exact) if exact else ''}")
+            print(
+                f"{record['cpu']}, BLAS {record['blas']}: {len(exact)} of {len(CASES)} cases bit-identical here "
+                f"({key['cpu']}, BLAS {key['blas']}){': ' + ', '.join(exact) if exact else ''}"
+            )
     else:
         kept = [r for r in records() if {"cpu": r["cpu"], "blas": r["blas"]} != key] if FIXTURE.exists() else []
         FIXTURE.write_text(json.dumps({"records": [*kept, {**key, "cases": cases}]}, indent=1) + "\n")

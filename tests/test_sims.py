@@ -17,8 +17,19 @@ from meps_dist.core.rollout import Giving, run_jobs
 from meps_dist.core.sims import GymSims, MujocoSims, fast_path_for, make_sims
 
 # Every task the presets name, and HumanoidStandup. Tasks without a fast path fall back to gymnasium.
-FAST_TASKS = ["HalfCheetah-v5", "Hopper-v5", "Swimmer-v5", "Walker2d-v5", "Ant-v5", "Humanoid-v5", "HumanoidStandup-v5",
-              "InvertedPendulum-v5", "InvertedDoublePendulum-v5", "Reacher-v5", "Pusher-v5"]
+FAST_TASKS = [
+    "HalfCheetah-v5",
+    "Hopper-v5",
+    "Swimmer-v5",
+    "Walker2d-v5",
+    "Ant-v5",
+    "Humanoid-v5",
+    "HumanoidStandup-v5",
+    "InvertedPendulum-v5",
+    "InvertedDoublePendulum-v5",
+    "Reacher-v5",
+    "Pusher-v5",
+]
 # every MuJoCo v5 task has the fast path; a task outside its table steps through gymnasium
 FALLBACK_TASKS = ["Pendulum-v1"]
 # one MjData per slot, never mujoco.batch
@@ -28,21 +39,52 @@ PER_DATA_TASKS = {"Ant-v5", "Humanoid-v5", "HumanoidStandup-v5", "InvertedDouble
 # Non-default task keyword arguments the fast path honours (--set env.KEY=VALUE)
 KWARGS_CASES = [
     ("Ant-v5", {"include_cfrc_ext_in_observation": False, "contact_cost_weight": 1e-3, "healthy_z_range": [0.3, 1.0]}),
-    ("Hopper-v5", {"healthy_reward": 2.0, "healthy_angle_range": [-0.3, 0.3], "ctrl_cost_weight": 0.01, "frame_skip": 5}),
+    (
+        "Hopper-v5",
+        {"healthy_reward": 2.0, "healthy_angle_range": [-0.3, 0.3], "ctrl_cost_weight": 0.01, "frame_skip": 5},
+    ),
     ("HalfCheetah-v5", {"forward_reward_weight": 2.0, "reset_noise_scale": 0.2}),
     ("Walker2d-v5", {"healthy_z_range": [0.9, 2.0], "terminate_when_unhealthy": True, "healthy_reward": 0.5}),
     ("Swimmer-v5", {"ctrl_cost_weight": 0.01}),
-    ("Humanoid-v5", {"include_cinert_in_observation": False, "include_qfrc_actuator_in_observation": False,
-                     "contact_cost_weight": 1e-5, "contact_cost_range": [-1.0, 0.5], "healthy_z_range": [0.9, 2.1],
-                     "forward_reward_weight": 1.0, "reset_noise_scale": 0.05}),
-    ("Humanoid-v5", {"include_cvel_in_observation": False, "include_cfrc_ext_in_observation": False,
-                     "terminate_when_unhealthy": False, "healthy_reward": 1.0, "ctrl_cost_weight": 0.2}),
-    ("HumanoidStandup-v5", {"include_cfrc_ext_in_observation": False, "impact_cost_weight": 1e-4,
-                            "impact_cost_range": [0.0, 0.5], "uph_cost_weight": 3.0, "frame_skip": 3}),
+    (
+        "Humanoid-v5",
+        {
+            "include_cinert_in_observation": False,
+            "include_qfrc_actuator_in_observation": False,
+            "contact_cost_weight": 1e-5,
+            "contact_cost_range": [-1.0, 0.5],
+            "healthy_z_range": [0.9, 2.1],
+            "forward_reward_weight": 1.0,
+            "reset_noise_scale": 0.05,
+        },
+    ),
+    (
+        "Humanoid-v5",
+        {
+            "include_cvel_in_observation": False,
+            "include_cfrc_ext_in_observation": False,
+            "terminate_when_unhealthy": False,
+            "healthy_reward": 1.0,
+            "ctrl_cost_weight": 0.2,
+        },
+    ),
+    (
+        "HumanoidStandup-v5",
+        {
+            "include_cfrc_ext_in_observation": False,
+            "impact_cost_weight": 1e-4,
+            "impact_cost_range": [0.0, 0.5],
+            "uph_cost_weight": 3.0,
+            "frame_skip": 3,
+        },
+    ),
     ("InvertedPendulum-v5", {"reset_noise_scale": 0.1}),
     ("InvertedDoublePendulum-v5", {"healthy_reward": 5.0, "reset_noise_scale": 0.2}),
     ("Reacher-v5", {"reward_dist_weight": 2.0, "reward_control_weight": 0.5, "frame_skip": 3}),
-    ("Pusher-v5", {"reward_near_weight": 1.0, "reward_dist_weight": 0.5, "reward_control_weight": 0.3, "frame_skip": 4}),
+    (
+        "Pusher-v5",
+        {"reward_near_weight": 1.0, "reward_dist_weight": 0.5, "reward_control_weight": 0.3, "frame_skip": 4},
+    ),
 ]
 
 
@@ -85,8 +127,11 @@ def test_fast_path_steps_exactly_as_gymnasium(task, use_batch, kwargs):
                 ref[i] = envs[i].reset(seed=next_seed)[0]
                 sims.reset(np.array([i]), [next_seed])
                 next_seed, resets = next_seed + 1, resets + 1
-    if task in ("Hopper-v5", "Walker2d-v5", "Ant-v5", "Humanoid-v5", "InvertedPendulum-v5",
-                "InvertedDoublePendulum-v5") and sims.can_terminate:
+    if (
+        task
+        in ("Hopper-v5", "Walker2d-v5", "Ant-v5", "Humanoid-v5", "InvertedPendulum-v5", "InvertedDoublePendulum-v5")
+        and sims.can_terminate
+    ):
         assert resets > 0  # the comparison went through terminations and resets
     for e in envs:
         e.close()
@@ -112,8 +157,14 @@ def test_tasks_without_a_fast_path_step_through_gymnasium(task):
 
 def _key(result):
     stats = result.obs_stats
-    return (result.job_id, result.env_return, result.shaped_return, result.entropy_sum, result.steps,
-            None if stats is None else (stats.count, stats.mean.tobytes(), stats.m2.tobytes()))
+    return (
+        result.job_id,
+        result.env_return,
+        result.shaped_return,
+        result.entropy_sum,
+        result.steps,
+        None if stats is None else (stats.count, stats.mean.tobytes(), stats.m2.tobytes()),
+    )
 
 
 @pytest.mark.parametrize("task", FAST_TASKS)
@@ -122,17 +173,33 @@ def test_job_results_are_the_same_on_every_backend_and_slot_count(task):
     truncates some episodes): identical results from the fast path with 64 or 3 slots (so slots
     are refilled mid-call) and from gymnasium."""
     table = NoiseTable(0, 100_000)
-    limit = {"Hopper-v5": 40, "Walker2d-v5": 12, "Ant-v5": 15, "Humanoid-v5": 18, "HumanoidStandup-v5": 15,
-             "InvertedPendulum-v5": 30, "InvertedDoublePendulum-v5": 8}.get(task, 150)
+    limit = {
+        "Hopper-v5": 40,
+        "Walker2d-v5": 12,
+        "Ant-v5": 15,
+        "Humanoid-v5": 18,
+        "HumanoidStandup-v5": 15,
+        "InvertedPendulum-v5": 30,
+        "InvertedDoublePendulum-v5": 8,
+    }.get(task, 150)
     fast = make_sims(lambda: make_env(task, limit))
     gym_sims = make_sims(lambda: make_env(task, limit), "gymnasium")
     few = MujocoSims(make_env(task, limit), fast.kind, capacity=3)
     od, ad = fast.obs_dim, fast.act_dim
     rng = np.random.default_rng(1)
-    ctx = RolloutContext(4, rng.normal(0, 0.1, (od, ad)), 0.03, rng.normal(0, 0.1, od), np.exp(rng.normal(0, 0.3, od)),
-                         reward_shift=1.0, run_seed=9)
-    jobs = [RolloutJob(i, i, 10 * i, 1 if i % 2 else -1, None, 0.01 if i % 3 else 0.0, collect_obs_stats=i % 4 != 0)
-            for i in range(8)]
+    ctx = RolloutContext(
+        4,
+        rng.normal(0, 0.1, (od, ad)),
+        0.03,
+        rng.normal(0, 0.1, od),
+        np.exp(rng.normal(0, 0.3, od)),
+        reward_shift=1.0,
+        run_seed=9,
+    )
+    jobs = [
+        RolloutJob(i, i, 10 * i, 1 if i % 2 else -1, None, 0.01 if i % 3 else 0.0, collect_obs_stats=i % 4 != 0)
+        for i in range(8)
+    ]
     jobs.append(RolloutJob(8, -1, -1, 0, None, 0.0, draw_seed=0, env_seed=77, collect_obs_stats=False))
     a, b, c = (run_jobs(s, table, ctx, jobs) for s in (fast, gym_sims, few))
     assert [_key(r) for r in a] == [_key(r) for r in b] == [_key(r) for r in c]
@@ -151,8 +218,10 @@ def test_jobs_taken_from_a_feed_as_slots_free_give_the_same_results(task):
     od, ad = sims.obs_dim, sims.act_dim
     rng = np.random.default_rng(2)
     ctx = RolloutContext(1, rng.normal(0, 0.3, (od, ad)), 0.05, np.zeros(od), np.ones(od), reward_shift=1.0, run_seed=3)
-    jobs = [RolloutJob(i, i, 10 * i, 1 if i % 2 else -1, None, 0.01 if i % 3 else 0.0, collect_obs_stats=i < 9)
-            for i in range(12)]
+    jobs = [
+        RolloutJob(i, i, 10 * i, 1 if i % 2 else -1, None, 0.01 if i % 3 else 0.0, collect_obs_stats=i < 9)
+        for i in range(12)
+    ]
     at_once = run_jobs(sims, table, ctx, jobs)
     for first, lanes in ((3, 0), (0, 4)):
         feed, asked = list(jobs[first:]), []
@@ -203,8 +272,10 @@ def test_episodes_given_away_mid_call_go_on_elsewhere_bit_for_bit(task, monkeypa
     od, ad = here.obs_dim, here.act_dim
     rng = np.random.default_rng(2)
     ctx = RolloutContext(1, rng.normal(0, 0.3, (od, ad)), 0.05, np.zeros(od), np.ones(od), reward_shift=1.0, run_seed=3)
-    jobs = [RolloutJob(i, i, 10 * i, 1 if i % 2 else -1, None, 0.01 if i % 3 else 0.0, collect_obs_stats=i < 9)
-            for i in range(12)]
+    jobs = [
+        RolloutJob(i, i, 10 * i, 1 if i % 2 else -1, None, 0.01 if i % 3 else 0.0, collect_obs_stats=i < 9)
+        for i in range(12)
+    ]
     at_once = sorted(_key(r) for r in run_jobs(here, table, ctx, jobs))
     gave = 0
     for tick, slots in ((1, 64), (6, 64), (25, 5)):
@@ -230,7 +301,9 @@ def test_an_episode_given_past_1000_steps_goes_on_bit_for_bit(monkeypatch):
     monkeypatch.setattr(rollout, "MIN_GIVE_S", 0.0)
     table = NoiseTable(0, 100_000)
     rng = np.random.default_rng(4)
-    ctx = RolloutContext(2, rng.normal(0, 0.1, (8, 2)), 0.03, rng.normal(0, 0.1, 8), np.exp(rng.normal(0, 0.3, 8)), run_seed=5)
+    ctx = RolloutContext(
+        2, rng.normal(0, 0.1, (8, 2)), 0.03, rng.normal(0, 0.1, 8), np.exp(rng.normal(0, 0.3, 8)), run_seed=5
+    )
     jobs = [RolloutJob(i, i, 10 * i, 1 if i % 2 else -1, None, 0.01 if i % 2 else 0.0) for i in range(4)]
     make = lambda: make_sims(lambda: make_env("Swimmer-v5", 1100))  # noqa: E731
     at_once = run_jobs(make(), table, ctx, jobs)
@@ -262,7 +335,9 @@ def test_a_call_reads_nothing_a_former_call_left_in_the_kept_buffers():
     buffer's first length), the results are those of fresh simulations."""
     table = NoiseTable(0, 100_000)
     rng = np.random.default_rng(4)
-    ctx = RolloutContext(2, rng.normal(0, 0.1, (8, 2)), 0.03, rng.normal(0, 0.1, 8), np.exp(rng.normal(0, 0.3, 8)), run_seed=5)
+    ctx = RolloutContext(
+        2, rng.normal(0, 0.1, (8, 2)), 0.03, rng.normal(0, 0.1, 8), np.exp(rng.normal(0, 0.3, 8)), run_seed=5
+    )
     jobs = [RolloutJob(i, i, 10 * i, 1 if i % 2 else -1, None, 0.01 if i % 2 else 0.0) for i in range(3)]
     used = make_sims(lambda: make_env("Swimmer-v5", 1100))
     run_jobs(used, table, ctx, jobs[:2])
@@ -293,7 +368,9 @@ def test_a_training_run_gives_bit_identical_mu_on_the_fast_path_and_on_gymnasium
     out = {}
     extra = ["max_episode_steps=60", "n_directions=8"] if task == "Ant-v5" else ["max_episode_steps=120"]
     for backend in ("auto", "gymnasium"):
-        learner = make_learner(algo, task, preset="paper", overrides=[f"rollout_backend={backend}", *extra], iterations=2)
+        learner = make_learner(
+            algo, task, preset="paper", overrides=[f"rollout_backend={backend}", *extra], iterations=2
+        )
         rows = train_rows(learner)
         out[backend] = (learner.strategy.mean.copy(), learner.obs_stats, strip_wall_clock(rows))
     (mu_fast, stats_fast, rows_fast), (mu_gym, stats_gym, rows_gym) = out["auto"], out["gymnasium"]
@@ -341,7 +418,11 @@ def test_hopper_and_walker_health_checks_match_gymnasiums_formulas_at_the_bounds
     from meps_dist.core.sims.tasks import upright, upright_and_bounded
 
     rng = np.random.default_rng(0)
-    s = {"healthy_z_range": (0.7, float("inf")), "healthy_angle_range": (-0.2, 0.2), "healthy_state_range": (-0.15, 100.0)}
+    s = {
+        "healthy_z_range": (0.7, float("inf")),
+        "healthy_angle_range": (-0.2, 0.2),
+        "healthy_state_range": (-0.15, 100.0),
+    }
     picks = np.array([-0.2, -0.15, -0.1, 0.0, 0.2, 0.7, 0.8, 100.0, 101.0, np.nan, np.inf])
     qpos, qvel = rng.choice(picks, (4000, 6)), rng.choice(picks, (4000, 6))
     qpos[::3, 2:], qvel[::3] = 0.0, 0.0  # many rows healthy but for z or angle
@@ -366,7 +447,11 @@ def test_the_health_check_reads_a_batch_state_as_one_array_with_the_same_result(
     from meps_dist.core.sims.tasks import _joined, upright_and_bounded
 
     rng = np.random.default_rng(1)
-    s = {"healthy_z_range": (0.7, float("inf")), "healthy_angle_range": (-0.2, 0.2), "healthy_state_range": (-100.0, 100.0)}
+    s = {
+        "healthy_z_range": (0.7, float("inf")),
+        "healthy_angle_range": (-0.2, 0.2),
+        "healthy_state_range": (-100.0, 100.0),
+    }
     state = np.zeros((500, 14))  # time, qpos (6), qvel (6), one more field
     qpos, qvel = state[:, 1:7], state[:, 7:13]
     qpos[:] = rng.choice([-0.3, 0.0, 0.1, 0.8, 1.2, 150.0, np.nan], (500, 6))

@@ -53,10 +53,18 @@ def test_the_shipped_specs_load_and_name_their_runs(name):
     if name == "entropy":
         # per-entry tasks and presets: the eq19 reading on the tasks that end early only, the authors' ARS
         by_name = {r.name: r for r in runs}
-        assert by_name["Ant-v5__ars-authors__s3"].preset == "authors" and by_name["Ant-v5__ars-authors__s3"].algo == "ars"
+        assert (
+            by_name["Ant-v5__ars-authors__s3"].preset == "authors" and by_name["Ant-v5__ars-authors__s3"].algo == "ars"
+        )
         neutral = by_name["Ant-v5__meps-neutral__entropy=eq19_scalar,reward_shift=1__s1"]
         assert neutral.preset == "paper" and neutral.train_args()[-6:] == [
-            "--set", "entropy_baseline=iteration_mean", "--set", "entropy=eq19_scalar", "--set", "reward_shift=1"]
+            "--set",
+            "entropy_baseline=iteration_mean",
+            "--set",
+            "entropy=eq19_scalar",
+            "--set",
+            "reward_shift=1",
+        ]
         assert "Swimmer-v5__meps-neutral__entropy=eq19_scalar,reward_shift=0__s5" in by_name
         assert not any(r.env_id == "Swimmer-v5" and ("eq19," in r.name or "ars" in r.name) for r in runs)
         assert len(runs) == 5 * (2 * 2 + 2 * 1 + 2)
@@ -72,8 +80,13 @@ def test_the_shipped_specs_load_and_name_their_runs(name):
         assert len(runs) == 3 * (2 * (2 + 1 + 2 + 1) + 2)
 
 
-PROTOCOL = ("eval_every_steps=50000", "eval_episodes=10", "eval_seeds=per_evaluation", "final_eval_episodes=100",
-            "budget_steps=training")
+PROTOCOL = (
+    "eval_every_steps=50000",
+    "eval_episodes=10",
+    "eval_seeds=per_evaluation",
+    "final_eval_episodes=100",
+    "budget_steps=training",
+)
 
 
 @pytest.mark.parametrize("name", sorted(path.stem for path in (SPECS / "heldout").glob("*.toml")))
@@ -86,24 +99,45 @@ def test_the_held_out_specs_run_the_registered_protocol_on_seeds_6_to_10(name):
     runs = spec.runs(Path("root"))
     assert spec.seeds == [6, 7, 8, 9, 10] and len({r.name for r in runs}) == len(runs)
     for run in runs:
-        assert run.overrides[:len(PROTOCOL)] == PROTOCOL and run.seed in range(6, 11)
+        assert run.overrides[: len(PROTOCOL)] == PROTOCOL and run.seed in range(6, 11)
         run_config, algo_config = resolve(run.algo, run.env_id, run.preset, run.overrides, timesteps=run.timesteps)
-        assert (run_config.eval_seeds, run_config.budget_steps, run_config.final_eval_episodes) == ("per_evaluation", "training", 100)
+        assert (run_config.eval_seeds, run_config.budget_steps, run_config.final_eval_episodes) == (
+            "per_evaluation",
+            "training",
+            100,
+        )
         if run.algo == "cmaes":
-            assert algo_config.mean_lr == 1.0 and algo_config.population == resolve("cmaes", run.env_id, "paper")[1].population
+            assert (
+                algo_config.mean_lr == 1.0
+                and algo_config.population == resolve("cmaes", run.env_id, "paper")[1].population
+            )
         elif run.algo == "meps" and not run.grid:  # the paper preset as it is, nothing else
             assert algo_config == resolve("meps", run.env_id, "paper")[1]
-    budgets = {"heldout-fig2": {"Swimmer-v5": 1_000_000, "HalfCheetah-v5": 5_000_000, "Hopper-v5": 3_000_000, "Ant-v5": 3_000_000},
-               "heldout-ant10m": {"Ant-v5": 10_000_000}}
-    counts = {"heldout-fig2": 4 * 5 * 5, "heldout-ant10m": 2 * 5, "heldout-fig3-alpha": 3 * 5 + 2 * 5, "heldout-fig3-v": 3 * 5 + 5}
+    budgets = {
+        "heldout-fig2": {
+            "Swimmer-v5": 1_000_000,
+            "HalfCheetah-v5": 5_000_000,
+            "Hopper-v5": 3_000_000,
+            "Ant-v5": 3_000_000,
+        },
+        "heldout-ant10m": {"Ant-v5": 10_000_000},
+    }
+    counts = {
+        "heldout-fig2": 4 * 5 * 5,
+        "heldout-ant10m": 2 * 5,
+        "heldout-fig3-alpha": 3 * 5 + 2 * 5,
+        "heldout-fig3-v": 3 * 5 + 5,
+    }
     assert len(runs) == counts[spec.name] and spec.budget == budgets.get(spec.name, {"HalfCheetah-v5": 5_000_000})
     assert all(r.logdir.parent == Path("root") / ("heldout-fig2" if r.included else spec.name) for r in runs)
 
 
 def test_a_specs_own_set_reaches_every_run_and_an_entrys_set_wins(tmp_path):
     spec = tmp_path / "s.toml"
-    spec.write_text('seeds = [1]\nset = { eval_episodes = 3, N = 9 }\n[budget]\n"HalfCheetah-v5" = 1000\n'
-                    '[[runs]]\nalgo = "ars"\n[[runs]]\nalgo = "meps"\nset = { N = 10 }\n')
+    spec.write_text(
+        'seeds = [1]\nset = { eval_episodes = 3, N = 9 }\n[budget]\n"HalfCheetah-v5" = 1000\n'
+        '[[runs]]\nalgo = "ars"\n[[runs]]\nalgo = "meps"\nset = { N = 10 }\n'
+    )
     ars, meps = load_spec(spec).runs(Path("root"))
     assert ars.overrides == ("eval_episodes=3", "N=9") and meps.overrides == ("eval_episodes=3", "N=10")
     spec.write_text('seeds = [1]\nset = 3\n[budget]\n"HalfCheetah-v5" = 1000\n[[runs]]\nalgo = "ars"\n')
@@ -150,8 +184,10 @@ def test_a_bad_spec_is_refused_before_anything_runs(tmp_path):
 
 def test_a_specs_task_kwargs_reach_the_runs_dotted_or_quoted(tmp_path):
     spec = tmp_path / "ant.toml"
-    spec.write_text('seeds = [1]\n[budget]\n"Ant-v5" = 1000\n[[runs]]\nalgo = "ars"\n'
-                    'set = { env.include_cfrc_ext_in_observation = false, "env.healthy_z_range" = [0.3, 1.0] }\n')
+    spec.write_text(
+        'seeds = [1]\n[budget]\n"Ant-v5" = 1000\n[[runs]]\nalgo = "ars"\n'
+        'set = { env.include_cfrc_ext_in_observation = false, "env.healthy_z_range" = [0.3, 1.0] }\n'
+    )
     (run,) = load_spec(spec).runs(Path("root"))
     assert run.overrides == ("env.include_cfrc_ext_in_observation=false", "env.healthy_z_range=[0.3, 1.0]")
     from meps_dist.engine.configure import resolve
@@ -173,22 +209,34 @@ def test_a_run_configured_otherwise_than_its_spec_says_is_named_not_changed(tmp_
     # a config.json written before entropy_baseline existed, when eq19 was the default reading
     from meps_dist.algorithms.meps import MEPSConfig
     import dataclasses as dc
-    old = {k: v for k, v in dc.asdict(MEPSConfig(entropy="eq19")).items() if k not in ("entropy_baseline", "fixed_delta_R")}
+
+    old = {
+        k: v for k, v in dc.asdict(MEPSConfig(entropy="eq19")).items() if k not in ("entropy_baseline", "fixed_delta_R")
+    }
     (run.logdir / "config.json").write_text(json.dumps({"run": {}, "algo": old}))
-    assert config_drift(run) == ["entropy='eq19' (spec: 'eq19_scalar')", "entropy_baseline='none' (spec: 'iteration_mean')"]
+    assert config_drift(run) == [
+        "entropy='eq19' (spec: 'eq19_scalar')",
+        "entropy_baseline='none' (spec: 'iteration_mean')",
+    ]
 
 
 def test_included_runs_are_labelled_with_the_including_specs_grid_values(tmp_path):
-    (tmp_path / "base.toml").write_text('seeds = [1]\n[budget]\n"HalfCheetah-v5" = 1000\n[[runs]]\nalgo = "meps"\n'
-                                        'grid = { alpha = [0.5] }\n[[runs]]\nalgo = "ars"\n')
+    (tmp_path / "base.toml").write_text(
+        'seeds = [1]\n[budget]\n"HalfCheetah-v5" = 1000\n[[runs]]\nalgo = "meps"\n'
+        'grid = { alpha = [0.5] }\n[[runs]]\nalgo = "ars"\n'
+    )
     top = tmp_path / "top.toml"
     # `v` is the paper's symbol for policy_std, as --set takes it; alpha is in the base run's own label already
-    top.write_text('seeds = [1]\n[budget]\n"HalfCheetah-v5" = 1000\n[[runs]]\nalgo = "meps"\n'
-                   'grid = { v = [0.1], alpha = [0.2] }\n[[include]]\nspec = "base.toml"\n')
+    top.write_text(
+        'seeds = [1]\n[budget]\n"HalfCheetah-v5" = 1000\n[[runs]]\nalgo = "meps"\n'
+        'grid = { v = [0.1], alpha = [0.2] }\n[[include]]\nspec = "base.toml"\n'
+    )
     labels = {r.display: r.label for r in load_spec(top).runs(Path("root"))}
-    assert labels == {"HalfCheetah-v5__meps__v=0.1,alpha=0.2__s1": "meps v=0.1 alpha=0.2",
-                      "base/HalfCheetah-v5__meps__alpha=0.5__s1": "meps alpha=0.5 v=0.01",
-                      "base/HalfCheetah-v5__ars__s1": "ars"}
+    assert labels == {
+        "HalfCheetah-v5__meps__v=0.1,alpha=0.2__s1": "meps v=0.1 alpha=0.2",
+        "base/HalfCheetah-v5__meps__alpha=0.5__s1": "meps alpha=0.5 v=0.01",
+        "base/HalfCheetah-v5__ars__s1": "ars",
+    }
 
 
 def test_sweep_and_report_on_the_smoke_spec(tmp_path):
@@ -197,8 +245,14 @@ def test_sweep_and_report_on_the_smoke_spec(tmp_path):
     runs = spec.runs(root)
     # one run exists already with half the budget: the sweep must extend it, not redo it
     short = runs[0]
-    first = subprocess.run([*CLI, "train", *short.train_args(), "--timesteps", "1500", "--quiet"], capture_output=True,
-                           text=True, timeout=300, cwd=REPO, env=ray_env())
+    first = subprocess.run(
+        [*CLI, "train", *short.train_args(), "--timesteps", "1500", "--quiet"],
+        capture_output=True,
+        text=True,
+        timeout=300,
+        cwd=REPO,
+        env=ray_env(),
+    )
     assert first.returncode == 0, first.stderr
     done = cli("sweep", str(SPECS / "smoke.toml"), "--root", str(root), "--max-concurrent", "2")
     assert done.returncode == 0, done.stdout[-3000:] + done.stderr[-3000:]
@@ -217,10 +271,13 @@ def test_sweep_and_report_on_the_smoke_spec(tmp_path):
     plain = tmp_path / "plain"
     args = runs[1].train_args()
     args[args.index("--logdir") + 1] = str(plain)
-    alone = subprocess.run([*CLI, "train", *args, "--quiet"],
-                           capture_output=True, text=True, timeout=300, cwd=REPO, env=ray_env())
+    alone = subprocess.run(
+        [*CLI, "train", *args, "--quiet"], capture_output=True, text=True, timeout=300, cwd=REPO, env=ray_env()
+    )
     assert alone.returncode == 0, alone.stderr
-    assert [r["train_return_mean"] for r in read_metrics(plain)] == [r["train_return_mean"] for r in read_metrics(runs[1].logdir)]
+    assert [r["train_return_mean"] for r in read_metrics(plain)] == [
+        r["train_return_mean"] for r in read_metrics(runs[1].logdir)
+    ]
     swept, trained = np.load(runs[1].logdir / "policy_final.npz"), np.load(plain / "policy_final.npz")
     assert all(np.array_equal(swept[k], trained[k]) for k in ("mu", "obs_mean", "obs_std")), list(swept.keys())
 
@@ -254,11 +311,20 @@ def test_sweep_and_report_on_the_smoke_spec(tmp_path):
     assert list(dict.fromkeys(r["run"] for r in curves)) == ["ars", "meps"]
     for label in ("ars", "meps"):
         last = [r for r in curves if r["run"] == label][-1]
-        seeds = [[(row["episodes"], row["eval_return"]) for row in read_metrics(run.logdir) if row["eval_return"] is not None]
-                 for run in runs if run.algo == label]
+        seeds = [
+            [
+                (row["episodes"], row["eval_return"])
+                for row in read_metrics(run.logdir)
+                if row["eval_return"] is not None
+            ]
+            for run in runs
+            if run.algo == label
+        ]
         assert int(last["episodes"]) == min(points[-1][0] for points in seeds) and last["seeds"] == "2"
-        ends = [np.interp(int(last["episodes"]), [p[0] for p in points], trailing_mean(np.array([p[1] for p in points]), 3))
-                for points in seeds]
+        ends = [
+            np.interp(int(last["episodes"]), [p[0] for p in points], trailing_mean(np.array([p[1] for p in points]), 3))
+            for points in seeds
+        ]
         assert float(last["mean"]) == pytest.approx(np.mean(ends), abs=0.051)
         assert float(last["std"]) == pytest.approx(np.std(ends), abs=0.051)
     json.dumps(per_seed)  # plain values only
@@ -266,9 +332,11 @@ def test_sweep_and_report_on_the_smoke_spec(tmp_path):
     # a spec that includes the smoke spec's runs runs only its own, and reports both; a run that
     # another process is training (its logdir's lock) is left alone
     combo = tmp_path / "combo.toml"
-    combo.write_text('name = "combo"\nseeds = [1]\n[budget]\n"meps_dist/LinearTarget-v0" = 3000\n[[runs]]\nalgo = "meps"\n'
-                     'set = { n_directions = 2, top_b = 2, noise_table_size = 100000 }\ngrid = { n_draws = [10, 2] }\n'
-                     f'[[include]]\nspec = "{SPECS / "smoke.toml"}"\n')
+    combo.write_text(
+        'name = "combo"\nseeds = [1]\n[budget]\n"meps_dist/LinearTarget-v0" = 3000\n[[runs]]\nalgo = "meps"\n'
+        "set = { n_directions = 2, top_b = 2, noise_table_size = 100000 }\ngrid = { n_draws = [10, 2] }\n"
+        f'[[include]]\nspec = "{SPECS / "smoke.toml"}"\n'
+    )
     held = RunDir(root / "combo" / "meps_dist-LinearTarget-v0__meps__n_draws=10__s1")
     held.path.mkdir(parents=True)
     held.lock()
@@ -282,16 +350,25 @@ def test_sweep_and_report_on_the_smoke_spec(tmp_path):
     assert partly.stdout.count("\ndone ") == 1 and "rerun once it ends" in partly.stdout
     done = cli("sweep", str(combo), "--root", str(root))
     assert done.returncode == 0 and "1 to run" in done.stdout and done.stdout.count("\ndone ") == 1, done.stdout[-3000:]
-    assert "smoke/meps_dist-LinearTarget-v0__ars__s1" in cli("sweep", str(combo), "--root", str(root), "--dry-run",
-                                                             "--only", "smoke/*__ars__*").stdout
+    assert (
+        "smoke/meps_dist-LinearTarget-v0__ars__s1"
+        in cli("sweep", str(combo), "--root", str(root), "--dry-run", "--only", "smoke/*__ars__*").stdout
+    )
     reported = cli("report", str(combo), "-o", str(tmp_path / "combo"), "--root", str(root))
     assert reported.returncode == 0, reported.stderr
     rows = list(csv.DictReader(open(tmp_path / "combo" / "summary.csv")))
     # the spec's algorithms in order, grid values as numbers (not the alphabet's 1, 10, 2)
-    assert [row["run"] for row in rows] == ["meps n_draws=1 (smoke)", "meps n_draws=2", "meps n_draws=10", "ars (smoke)"]
+    assert [row["run"] for row in rows] == [
+        "meps n_draws=1 (smoke)",
+        "meps n_draws=2",
+        "meps n_draws=10",
+        "ars (smoke)",
+    ]
     # one seed has no across-seed std (the stability measure): blank, not 0
     assert [row["final_std"] == "" for row in rows] == [False, True, True, False]
-    md_row = next(line for line in (tmp_path / "combo" / "summary.md").read_text().splitlines() if "| meps n_draws=2 |" in line)
+    md_row = next(
+        line for line in (tmp_path / "combo" / "summary.md").read_text().splitlines() if "| meps n_draws=2 |" in line
+    )
     assert md_row.split(" | ")[5] == "-", md_row  # the final std column
     smoke_meps = [float(per_seed[r.name]["final"]) for r in runs if r.algo == "meps"]
     assert float(rows[0]["final_mean"]) == pytest.approx(np.mean(smoke_meps), rel=1e-12)
@@ -302,12 +379,22 @@ def test_a_signal_stops_the_sweep_and_a_rerun_resumes(tmp_path):
     """Ctrl-C checkpoints the running run, starts no other and ends the sweep (it used to wait
     forever on the runs it had not started); the rerun resumes where it stopped."""
     spec = tmp_path / "long.toml"
-    spec.write_text('name = "long"\nseeds = [1, 2]\n[budget]\n"meps_dist/LinearTarget-v0" = 1_000_000_000\n'
-                    '[[runs]]\nalgo = "ars"\nset = { n_directions = 2, top_b = 1, noise_table_size = 100000, checkpoint_every = 2 }\n')
+    spec.write_text(
+        'name = "long"\nseeds = [1, 2]\n[budget]\n"meps_dist/LinearTarget-v0" = 1_000_000_000\n'
+        '[[runs]]\nalgo = "ars"\nset = { n_directions = 2, top_b = 1, noise_table_size = 100000, checkpoint_every = 2 '
+        "}\n"
+    )
     root = tmp_path / "runs"
     first = root / "long" / "meps_dist-LinearTarget-v0__ars__s1"
-    proc = subprocess.Popen([*CLI, "sweep", str(spec), "--root", str(root), "--max-concurrent", "1"], cwd=REPO,
-                            env=ray_env(), stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, start_new_session=True)
+    proc = subprocess.Popen(
+        [*CLI, "sweep", str(spec), "--root", str(root), "--max-concurrent", "1"],
+        cwd=REPO,
+        env=ray_env(),
+        stdout=subprocess.PIPE,
+        stderr=subprocess.STDOUT,
+        text=True,
+        start_new_session=True,
+    )
     try:
         deadline = time.monotonic() + 180
         while not list((first / "checkpoints").glob("ckpt_*")) and time.monotonic() < deadline and proc.poll() is None:
@@ -320,7 +407,10 @@ def test_a_signal_stops_the_sweep_and_a_rerun_resumes(tmp_path):
             os.killpg(proc.pid, signal.SIGKILL)
             proc.wait()
     assert proc.returncode == 128 + signal.SIGINT, out[-3000:]
-    assert "stopped   meps_dist-LinearTarget-v0__ars__s1" in out and "start     meps_dist-LinearTarget-v0__ars__s2" not in out
+    assert (
+        "stopped   meps_dist-LinearTarget-v0__ars__s1" in out
+        and "start     meps_dist-LinearTarget-v0__ars__s2" not in out
+    )
     assert "left at this sweep's pace" not in out.split("stopping the running runs")[1]  # nothing more will run
     dry = cli("sweep", str(spec), "--root", str(root), "--dry-run")
     assert dry.returncode == 0 and "2 to run (1 resume from a checkpoint)" in dry.stdout, dry.stdout + dry.stderr
@@ -335,15 +425,24 @@ def test_time_left_is_measured_per_task_and_algorithm_and_names_the_tasks_not_ti
     left = [("HalfCheetah-v5", "ars", 5_000_000)] * 4 + [("Hopper-v5", "ars", 3_000_000)]
     assert time_left(left, timed, 2) == "about 27 min left at this sweep's pace"
     assert time_left(left * 4, timed, 1) == "about 3.6 h left at this sweep's pace"
-    assert time_left([("Hopper-v5", "ars", 100), ("Hopper-v5", "ars", -50)], timed, 2) == "under a minute left at this sweep's pace"
+    assert (
+        time_left([("Hopper-v5", "ars", 100), ("Hopper-v5", "ars", -50)], timed, 2)
+        == "under a minute left at this sweep's pace"
+    )
     assert time_left(left + [("Ant-v5", "ars", 3_000_000)], timed, 2) == (
-        "about 27 min for the timed tasks, plus Ant-v5, not timed yet (no run of it finished in this sweep)")
-    assert time_left([("Ant-v5", "ars", 3_000_000)], {}, 2) == "Ant-v5, not timed yet (no run of it finished in this sweep)"
+        "about 27 min for the timed tasks, plus Ant-v5, not timed yet (no run of it finished in this sweep)"
+    )
+    assert (
+        time_left([("Ant-v5", "ars", 3_000_000)], {}, 2)
+        == "Ant-v5, not timed yet (no run of it finished in this sweep)"
+    )
     assert time_left([("Ant-v5", "ars", 1), ("Walker2d-v5", "ars", 1), ("Ant-v5", "meps", 1)], {}, 2).startswith(
-        "Ant-v5, Walker2d-v5, not timed yet (no run of them")
+        "Ant-v5, Walker2d-v5, not timed yet (no run of them"
+    )
     # the last run alone on 2 slots takes its own time, not half of it
     assert time_left([("Ant-v5", "ars", 3_000_000)], {("Ant-v5", "ars"): (1200.0, 3_000_000)}, 2) == (
-        "about 20 min left at this sweep's pace")
+        "about 20 min left at this sweep's pace"
+    )
     # each algorithm at its own pace on a task; one not timed yet at the task's pace over the timed ones
     ant = {("Ant-v5", "ars"): (1200.0, 3_000_000), ("Ant-v5", "cmaes"): (1800.0, 3_000_000)}
     assert time_left([("Ant-v5", "cmaes", 3_000_000)], ant, 2) == "about 30 min left at this sweep's pace"
@@ -359,7 +458,9 @@ def test_a_trial_looks_at_its_run_directory_again_when_it_starts(tmp_path, monke
     from meps_dist_cli.sweep import trials
 
     spec_file = tmp_path / "two.toml"
-    spec_file.write_text('name = "two"\nseeds = [1]\n[budget]\n"meps_dist/LinearTarget-v0" = 1000\n[[runs]]\nalgo = "ars"\n')
+    spec_file.write_text(
+        'name = "two"\nseeds = [1]\n[budget]\n"meps_dist/LinearTarget-v0" = 1000\n[[runs]]\nalgo = "ars"\n'
+    )
     (run,) = load_spec(spec_file).runs(tmp_path / "runs")
 
     def no_train(*args, **kwargs):
@@ -413,7 +514,7 @@ def test_a_runs_status_is_read_from_its_run_directory(tmp_path):
     assert run_status(run) == "finished"
 
 
-TINY_SEARCH = '''name = "tiny"
+TINY_SEARCH = """name = "tiny"
 seeds = [1]
 [budget]
 "meps_dist/LinearTarget-v0" = 4000
@@ -427,7 +528,7 @@ lr = { choice = [0.01, 0.05] }
 samples = 4
 grace_timesteps = 1000
 reduction_factor = 2
-'''
+"""
 
 
 def test_tune_searches_with_asha_and_writes_the_best_as_a_command_and_a_spec(tmp_path):
@@ -453,26 +554,38 @@ def test_tune_searches_with_asha_and_writes_the_best_as_a_command_and_a_spec(tmp
     # best.toml is a spec that runs the best configuration on 5 seeds
     again = load_spec(out / "best.toml")
     (entry,) = again.entries
-    assert again.seeds == [1, 2, 3, 4, 5] and entry["set"]["alpha"] == float(best["alpha"]) and entry["set"]["n_draws"] == 1
+    assert (
+        again.seeds == [1, 2, 3, 4, 5]
+        and entry["set"]["alpha"] == float(best["alpha"])
+        and entry["set"]["n_draws"] == 1
+    )
     # a rerun draws the same configurations and reads the finished trials back instead of training them
     rerun = cli("tune", str(spec), "--root", str(root), "-o", str(out))
     assert rerun.returncode == 0, rerun.stdout[-3000:] + rerun.stderr[-3000:]
-    assert sum(f"({'finished'})" in line for line in rerun.stdout.splitlines() if line.startswith("start ")) == len(finished)
+    assert sum(f"({'finished'})" in line for line in rerun.stdout.splitlines() if line.startswith("start ")) == len(
+        finished
+    )
     # ... and the trials ASHA cut stay cut (trained on, a later rung alone would judge them)
-    assert [json.loads(l)["timesteps"] for r in rows if r["finished"] != "True"
-            for l in (root / "tiny" / r["run"] / "metrics.jsonl").read_text().splitlines()[-1:]] == [
-        int(r["timesteps"]) for r in rows if r["finished"] != "True"]
+    assert [
+        json.loads(line)["timesteps"]
+        for r in rows
+        if r["finished"] != "True"
+        for line in (root / "tiny" / r["run"] / "metrics.jsonl").read_text().splitlines()[-1:]
+    ] == [int(r["timesteps"]) for r in rows if r["finished"] != "True"]
     assert all((root / "tiny" / r["run"] / "asha_cut.json").is_file() for r in rows if r["finished"] != "True")
     assert (out / "best.toml").is_file() and "Incomplete" not in (out / "results.md").read_text()
 
 
-@pytest.mark.parametrize("change, message", [
-    ('seeds = [1, 2]', "one task and one seed"),
-    ('[search]\nalpha = { log_uniform = [0.0, 1.0] }', "0 < low < high"),
-    ('[search]\nnot_a_key = { uniform = [0.0, 1.0] }', "not_a_key"),
-    ('[search]\nalpha = { normal = [0.0, 1.0] }', "log_uniform"),
-    ('[tune]\nsamples = 0', "integer >= 1"),
-])
+@pytest.mark.parametrize(
+    "change, message",
+    [
+        ("seeds = [1, 2]", "one task and one seed"),
+        ("[search]\nalpha = { log_uniform = [0.0, 1.0] }", "0 < low < high"),
+        ("[search]\nnot_a_key = { uniform = [0.0, 1.0] }", "not_a_key"),
+        ("[search]\nalpha = { normal = [0.0, 1.0] }", "log_uniform"),
+        ("[tune]\nsamples = 0", "integer >= 1"),
+    ],
+)
 def test_tune_refuses_a_bad_search_before_anything_runs(tmp_path, change, message):
     text = TINY_SEARCH
     key = change.split("\n")[-1].split(" = ")[0]

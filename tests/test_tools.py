@@ -20,8 +20,29 @@ CLI = str(Path(sys.executable).parent / "meps-dist")
 @pytest.fixture(scope="module")
 def cheetah_run(tmp_path_factory):
     logdir = tmp_path_factory.mktemp("runs") / "hc"
-    assert main(["train", "--algo", "ars", "--env", "HalfCheetah-v5", "--iterations", "2", "--quiet",
-                 "--set", "N=2", "--set", "b=1", "--set", "noise_table_size=100000", "--logdir", str(logdir)]) == 0
+    assert (
+        main(
+            [
+                "train",
+                "--algo",
+                "ars",
+                "--env",
+                "HalfCheetah-v5",
+                "--iterations",
+                "2",
+                "--quiet",
+                "--set",
+                "N=2",
+                "--set",
+                "b=1",
+                "--set",
+                "noise_table_size=100000",
+                "--logdir",
+                str(logdir),
+            ]
+        )
+        == 0
+    )
     return logdir
 
 
@@ -38,13 +59,41 @@ def test_eval_reproduces_a_final_evaluation_on_seeds_of_its_own(tmp_path, capsys
     """eval_seeds = per_evaluation: the final mean's episodes are keyed by the iteration after the
     last, and `meps-dist eval LOGDIR` plays those, not the fixed evaluation seeds."""
     logdir = tmp_path / "run"
-    assert main(["train", "--algo", "ars", "--env", "Swimmer-v5", "--iterations", "2", "--logdir", str(logdir), "--quiet",
-                 "--set", "max_episode_steps=20", "--set", "N=2", "--set", "b=1", "--set", "noise_table_size=100000",
-                 "--set", "final_eval_episodes=4", "--set", "eval_seeds=per_evaluation"]) == 0
+    assert (
+        main(
+            [
+                "train",
+                "--algo",
+                "ars",
+                "--env",
+                "Swimmer-v5",
+                "--iterations",
+                "2",
+                "--logdir",
+                str(logdir),
+                "--quiet",
+                "--set",
+                "max_episode_steps=20",
+                "--set",
+                "N=2",
+                "--set",
+                "b=1",
+                "--set",
+                "noise_table_size=100000",
+                "--set",
+                "final_eval_episodes=4",
+                "--set",
+                "eval_seeds=per_evaluation",
+            ]
+        )
+        == 0
+    )
     final = json.loads((logdir / "final_eval.json").read_text())
     capsys.readouterr()
     assert main(["eval", str(logdir)]) == 0
-    assert f"episodes: 4  return: {final['eval_return']:.1f} +/- {final['eval_return_std']:.1f}" in capsys.readouterr().out
+    assert (
+        f"episodes: 4  return: {final['eval_return']:.1f} +/- {final['eval_return_std']:.1f}" in capsys.readouterr().out
+    )
     from meps_dist.engine.evaluation import evaluate_policy, load_policy
 
     policy = load_policy(logdir)
@@ -56,10 +105,37 @@ def test_final_eval_episodes_is_settable_on_resume_and_eval_plays_them(tmp_path,
     """final_eval.json holds final_eval_episodes episodes, a resume may change how many, and
     `meps-dist eval LOGDIR` plays that many by default, with the same returns."""
     logdir = tmp_path / "run"
-    assert main(["train", "--algo", "ars", "--env", "Swimmer-v5", "--iterations", "1", "--logdir", str(logdir), "--quiet",
-                 "--set", "max_episode_steps=20", "--set", "N=2", "--set", "b=1", "--set", "noise_table_size=100000", "--set", "final_eval_episodes=3"]) == 0
+    assert (
+        main(
+            [
+                "train",
+                "--algo",
+                "ars",
+                "--env",
+                "Swimmer-v5",
+                "--iterations",
+                "1",
+                "--logdir",
+                str(logdir),
+                "--quiet",
+                "--set",
+                "max_episode_steps=20",
+                "--set",
+                "N=2",
+                "--set",
+                "b=1",
+                "--set",
+                "noise_table_size=100000",
+                "--set",
+                "final_eval_episodes=3",
+            ]
+        )
+        == 0
+    )
     assert len(json.loads((logdir / "final_eval.json").read_text())["eval_returns"]) == 3
-    assert main(["train", "--resume", str(logdir), "--iterations", "2", "--quiet", "--set", "final_eval_episodes=4"]) == 0
+    assert (
+        main(["train", "--resume", str(logdir), "--iterations", "2", "--quiet", "--set", "final_eval_episodes=4"]) == 0
+    )
     final = json.loads((logdir / "final_eval.json").read_text())
     assert final["iteration"] == 2 and len(final["eval_returns"]) == 4
     capsys.readouterr()
@@ -70,8 +146,22 @@ def test_final_eval_episodes_is_settable_on_resume_and_eval_plays_them(tmp_path,
 
 def test_eval_renders_a_video_whose_frames_change(cheetah_run, tmp_path):
     video = tmp_path / "hc.mp4"
-    proc = subprocess.run([CLI, "eval", str(cheetah_run / "policy_final.npz"), "--episodes", "2",
-                           "--max-episode-steps", "25", "--video", str(video)], capture_output=True, text=True, timeout=300)
+    proc = subprocess.run(
+        [
+            CLI,
+            "eval",
+            str(cheetah_run / "policy_final.npz"),
+            "--episodes",
+            "2",
+            "--max-episode-steps",
+            "25",
+            "--video",
+            str(video),
+        ],
+        capture_output=True,
+        text=True,
+        timeout=300,
+    )
     assert proc.returncode == 0, proc.stderr
     assert "episodes: 2" in proc.stdout and "video:" in proc.stdout
     import imageio.v2 as imageio
@@ -103,8 +193,27 @@ def _png_size(path: Path) -> tuple[int, int]:
 def test_plot_draws_runs_grouped_by_algorithm_and_task(tmp_path, capsys):
     for algo in ("meps", "ars"):
         for seed in (1, 2):
-            assert main(["train", "--algo", algo, "--env", "meps_dist/LinearTarget-v0", "--iterations", "12", "--quiet",
-                         "--seed", str(seed), "--set", "noise_table_size=100000", "--logdir", str(tmp_path / f"{algo}-{seed}")]) == 0
+            assert (
+                main(
+                    [
+                        "train",
+                        "--algo",
+                        algo,
+                        "--env",
+                        "meps_dist/LinearTarget-v0",
+                        "--iterations",
+                        "12",
+                        "--quiet",
+                        "--seed",
+                        str(seed),
+                        "--set",
+                        "noise_table_size=100000",
+                        "--logdir",
+                        str(tmp_path / f"{algo}-{seed}"),
+                    ]
+                )
+                == 0
+            )
     out = tmp_path / "fig.png"
     assert main(["plot", str(tmp_path), "-o", str(out), "--smooth", "3", "--x", "timesteps"]) == 0
     assert "plotted 4 runs of 1 tasks" in capsys.readouterr().out
@@ -122,7 +231,14 @@ def test_trailing_mean_is_right_aligned():
     np.testing.assert_allclose(trailing_mean(np.array([1.0, 3.0, 5.0, 7.0]), 2), [1.0, 2.0, 4.0, 6.0])
 
 
-ROW = {"iteration": 5, "timesteps": 500, "eval_return": 1.5, "train_return_mean": 1.0, "train_return_max": 2.0, "steps_per_s": 100.0}
+ROW = {
+    "iteration": 5,
+    "timesteps": 500,
+    "eval_return": 1.5,
+    "train_return_mean": 1.0,
+    "train_return_max": 2.0,
+    "steps_per_s": 100.0,
+}
 
 
 def test_progress_draws_a_bar_on_a_terminal_and_lines_elsewhere():

@@ -19,7 +19,8 @@ def make_ray_executor(spec, run, say):
     use_loopback_unless_joining(run.ray_address)  # before Ray is imported
     from workers.ray_executor import RayExecutor
 
-    executor = RayExecutor(spec, run.workers, run.ray_address, run.worker_timeout_s, log=say, dealing=run.dealing,
-                           score_on=run.score_on)
+    executor = RayExecutor(
+        spec, run.workers, run.ray_address, run.worker_timeout_s, log=say, dealing=run.dealing, score_on=run.score_on
+    )
     say(f"meps-dist: {executor.workers} Ray workers: " + "; ".join(w["name"] for w in executor.worker_info()))
     return executor

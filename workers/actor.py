@@ -49,8 +49,13 @@ class RolloutWorker:
     def info(self) -> dict:
         """Who and where this worker is (its pid lets tests kill it), its CPU, and whether its
         chunks can give episodes away (dealing = "steal": on the fast MuJoCo path)."""
-        return {"name": self.name, "pid": os.getpid(), "node_id": ray.get_runtime_context().get_node_id(), "cpu": cpu_info(),
-                "can_give": self.can_give}
+        return {
+            "name": self.name,
+            "pid": os.getpid(),
+            "node_id": ray.get_runtime_context().get_node_id(),
+            "cpu": cpu_info(),
+            "can_give": self.can_give,
+        }
 
     def run(self, context, jobs, feed=None, given=None, steal=None):
         """(results or a JobFailure, seconds spent computing, the results' pickled size in bytes).
@@ -71,6 +76,7 @@ class RolloutWorker:
                     return ray.get(handle.take.remote(call, token, k), timeout=FEED_TIMEOUT_S)
                 except ray.exceptions.RayError:  # the feed is gone (or hangs): the executor deals what it held
                     return []
+
         give = self._giving if steal is not None and feed is None and self.can_give else None
         if give is not None:  # (from here on a request waits for the loop, which answers it)
             with give.lock:
@@ -83,8 +89,18 @@ class RolloutWorker:
                     given, jobs = ray.get(given[0], timeout=GIVEN_TIMEOUT_S), []
                 except (ray.exceptions.RayError, ray.exceptions.GetTimeoutError):
                     given = None  # (its giver died with it: the same numbers, from the episodes' start)
-            out = run_jobs(self.sims, self.table, context, jobs, worker=self.name, more=more, lanes=lanes,
-                           more_collect=more_collect, give=give, given=given)
+            out = run_jobs(
+                self.sims,
+                self.table,
+                context,
+                jobs,
+                worker=self.name,
+                more=more,
+                lanes=lanes,
+                more_collect=more_collect,
+                give=give,
+                given=given,
+            )
             if given is not None and isinstance(out, JobFailure):
                 # NOTE: going on with what was given failed: the same jobs once more from their
                 # start, where a failure is the jobs' own (and is reported as such), not the hand-over's
@@ -133,7 +149,12 @@ class RolloutWorker:
 
     def counters(self) -> dict:
         """Cumulative seconds computing and inside the simulator, the backend and the niceness."""
-        return {"busy_s": self.busy_s, "physics_s": self.sims.physics_s, "backend": self.sims.backend, "niceness": os.nice(0)}
+        return {
+            "busy_s": self.busy_s,
+            "physics_s": self.sims.physics_s,
+            "backend": self.sims.backend,
+            "niceness": os.nice(0),
+        }
 
     def record(self) -> None:
         """Record from now on every episode (first state, actions), for ceiling(replay=True)."""
@@ -143,13 +164,19 @@ class RolloutWorker:
         """The raw simulator rate of the task on this worker's core (workers/ceiling.py):
         replaying the recorded episodes, or with random actions."""
         episodes = self.sims.recorded() if replay and isinstance(self.sims, RecordingSims) else None
-        return raw_ceiling(self.spec.env_id, seconds, max_episode_steps=self.spec.max_episode_steps, episodes=episodes,
-                           env_kwargs=self.spec.env_kwargs)
+        return raw_ceiling(
+            self.spec.env_id,
+            seconds,
+            max_episode_steps=self.spec.max_episode_steps,
+            episodes=episodes,
+            env_kwargs=self.spec.env_kwargs,
+        )
 
 
 # NOTE: the "alive" and "give" groups are a thread each beside the default one, which runs the
 # chunks one at a time
-RemoteRolloutWorker = ray.remote(num_cpus=1, max_restarts=0, max_task_retries=0,
-                                 concurrency_groups={"alive": 1, "give": 1})(RolloutWorker)
+RemoteRolloutWorker = ray.remote(
+    num_cpus=1, max_restarts=0, max_task_retries=0, concurrency_groups={"alive": 1, "give": 1}
+)(RolloutWorker)
 
 __all__ = ["RolloutWorker", "RemoteRolloutWorker", "JobFailure"]

@@ -45,12 +45,12 @@ class RecordingSims:
         qpos, qvel, first = self._open.pop(slot)
         n = int(self._steps[slot])
         if n and len(self.episodes) < MAX_RECORDED:
-            ticks = self._ticks[first - self._base:first - self._base + n]
+            ticks = self._ticks[first - self._base : first - self._base + n]
             self.episodes.append((qpos, qvel, np.array([tick[slot] for tick in ticks])))
 
     def _forget_old_ticks(self) -> None:
         first = min((t for _, _, t in self._open.values()), default=self._base + len(self._ticks))
-        del self._ticks[:first - self._base]
+        del self._ticks[: first - self._base]
         self._base = first
 
     def reset(self, slots, seeds) -> None:
@@ -111,9 +111,14 @@ def replay_order(episodes: Sequence[tuple[np.ndarray, np.ndarray, np.ndarray]], 
     return [ordered[i] for i in np.random.default_rng(seed).permutation(len(ordered))]
 
 
-def raw_ceiling(env_id: str, seconds: float, seed: int = 0, max_episode_steps: int | None = None,
-                episodes: Sequence[tuple[np.ndarray, np.ndarray, np.ndarray]] | None = None,
-                env_kwargs: dict | None = None) -> dict[str, float]:
+def raw_ceiling(
+    env_id: str,
+    seconds: float,
+    seed: int = 0,
+    max_episode_steps: int | None = None,
+    episodes: Sequence[tuple[np.ndarray, np.ndarray, np.ndarray]] | None = None,
+    env_kwargs: dict | None = None,
+) -> dict[str, float]:
     """Steps/s of raw `mj_step(model, data, nstep=frame_skip)` in a loop on this process's core.
 
     With `episodes`, (qpos, qvel, actions) each, the loop replays them in a random order, open

@@ -238,12 +238,16 @@ class RayExecutor(Executor):
         cpus = self._cluster.enter_context(cluster(address, workers))
         if cpus < 1:
             self.close()
-            raise MepsError("the Ray cluster has no CPUs for rollout workers; add a worker node (`ray start --address ...`)")
+            raise MepsError(
+                "the Ray cluster has no CPUs for rollout workers; add a worker node (`ray start --address ...`)"
+            )
         if workers > cpus:
             # NOTE: the others are Ray actors waiting for a CPU: a node that joins mid-run (or that
             # an autoscaler adds for them) starts them, and the run uses them from then on
-            log(f"meps-dist: --workers {workers} is more than the cluster's {cpus} CPUs; using {cpus} workers now, "
-                f"the other {workers - cpus} when nodes with free CPUs join")
+            log(
+                f"meps-dist: --workers {workers} is more than the cluster's {cpus} CPUs; using {cpus} workers now, "
+                f"the other {workers - cpus} when nodes with free CPUs join"
+            )
         self.bytes_sent = 0
         self.bytes_received = 0
         self.busy_s = 0.0
@@ -288,12 +292,15 @@ class RayExecutor(Executor):
     def _wait_until_ready(self, wanted: int) -> None:
         limit = max(self.worker_timeout_s, STARTUP_TIMEOUT_S)
         deadline = time.monotonic() + limit
-        while (self.workers < wanted and not all(s.ready or s.retired for s in self._slots)
-               and time.monotonic() < deadline):
+        while (
+            self.workers < wanted and not all(s.ready or s.retired for s in self._slots) and time.monotonic() < deadline
+        ):
             self._collect(timeout_s=1.0, on_chunk=None)
         if not any(s.ready for s in self._slots):
             self.close()
-            raise WorkersLostError(f"no Ray worker started within {limit:.0f} s; check the cluster's free CPUs (`ray status`)")
+            raise WorkersLostError(
+                f"no Ray worker started within {limit:.0f} s; check the cluster's free CPUs (`ray status`)"
+            )
 
     def call_workers(self, method: str, *args) -> list:
         """Call `method` on every ready worker at once and return their answers (meps-dist bench)."""
@@ -358,8 +365,9 @@ class RayExecutor(Executor):
         if isinstance(entry, _Ping):
             entry.slot.ready, entry.slot.info, entry.slot.failed_starts = True, value, 0
             if self._started:
-                self.log(f"meps-dist: {value.get('name', f'worker {entry.slot.index}')} started; "
-                         f"{self.workers} workers now")
+                self.log(
+                    f"meps-dist: {value.get('name', f'worker {entry.slot.index}')} started; {self.workers} workers now"
+                )
         elif current:
             on_chunk(entry, value)
         return True
@@ -372,14 +380,20 @@ class RayExecutor(Executor):
             if slot.failed_starts >= MAX_FAILED_STARTS:
                 # NOTE: the slot is given up, not the run: the other workers carry on
                 slot.retired = True
-                self.log(f"meps-dist: worker {slot.index} failed to start {MAX_FAILED_STARTS} times in a row; "
-                         f"giving it up. The last error: {str(exc)[-1500:]}")
+                self.log(
+                    f"meps-dist: worker {slot.index} failed to start {MAX_FAILED_STARTS} times in a row; "
+                    f"giving it up. The last error: {str(exc)[-1500:]}"
+                )
                 if all(s.retired for s in self._slots):
-                    raise WorkersLostError(f"no Ray worker could be started; the last error: {str(exc)[-1500:]}") from None
+                    raise WorkersLostError(
+                        f"no Ray worker could be started; the last error: {str(exc)[-1500:]}"
+                    ) from None
                 return
         name = slot.info.get("name", f"worker {slot.index}")
-        self.log(f"meps-dist: {name} lost ({type(exc).__name__}); its jobs run again on the other workers, "
-                 f"and a replacement starts when a CPU is free")
+        self.log(
+            f"meps-dist: {name} lost ({type(exc).__name__}); its jobs run again on the other workers, "
+            f"and a replacement starts when a CPU is free"
+        )
         self._replace(slot)
 
     # --- the executor interface ---------------------------------------------------------------
@@ -438,7 +452,9 @@ class RayExecutor(Executor):
             self._scorer_info = self._scorer.info.remote()  # (its name, for messages)
         return self._scorer
 
-    def _scorer_results(self, scorer, scored, context: RolloutContext, jobs: list, arg: _ContextArg) -> list[RolloutResult]:
+    def _scorer_results(
+        self, scorer, scored, context: RolloutContext, jobs: list, arg: _ContextArg
+    ) -> list[RolloutResult]:
         """The scorer's results for `jobs`; if it is lost, the jobs run on the workers instead."""
         while True:
             try:
@@ -447,8 +463,10 @@ class RayExecutor(Executor):
             except ray_errors.GetTimeoutError:
                 try:  # slow (a loaded machine, a long episode) or gone?
                     if ray.get(scorer.alive.remote(), timeout=ALIVE_TIMEOUT_S):
-                        self.log(f"meps-dist: the scorer has not answered for {self.worker_timeout_s:.0f} s, but is "
-                                 f"alive; waiting on")
+                        self.log(
+                            f"meps-dist: the scorer has not answered for {self.worker_timeout_s:.0f} s, but is "
+                            f"alive; waiting on"
+                        )
                         continue
                 except (ray_errors.RayError, ray_errors.GetTimeoutError):
                     pass
@@ -456,7 +474,9 @@ class RayExecutor(Executor):
             except WORKER_LOST as exc:
                 reason = type(exc).__name__
             except ray_errors.RayError as exc:  # not a lost process: a message that could not be (de)serialised, say
-                raise RolloutError(f"a Ray call to the scorer failed: {type(exc).__name__}: {str(exc)[-3000:]}") from None
+                raise RolloutError(
+                    f"a Ray call to the scorer failed: {type(exc).__name__}: {str(exc)[-3000:]}"
+                ) from None
             self._scorer_losses += 1
             name = "the scorer"
             with contextlib.suppress(Exception):
@@ -464,10 +484,15 @@ class RayExecutor(Executor):
             with contextlib.suppress(Exception):
                 ray.kill(scorer, no_restart=True)
             self._scorer = None
-            later = ("a new scorer starts at the next call" if self._scorer_losses < MAX_FAILED_STARTS else
-                     f"after {MAX_FAILED_STARTS} scorers lost in a row, the workers run them from now on")
-            self.log(f"meps-dist: {name} lost ({reason}); its {len(jobs)} evaluation episode(s) run again on "
-                     f"the workers, and {later}")
+            later = (
+                "a new scorer starts at the next call"
+                if self._scorer_losses < MAX_FAILED_STARTS
+                else f"after {MAX_FAILED_STARTS} scorers lost in a row, the workers run them from now on"
+            )
+            self.log(
+                f"meps-dist: {name} lost ({reason}); its {len(jobs)} evaluation episode(s) run again on "
+                f"the workers, and {later}"
+            )
             return self._evaluate_on_workers(context, jobs, arg)
         self._scorer_losses = 0
         self.bytes_received += size
@@ -476,7 +501,9 @@ class RayExecutor(Executor):
         self.jobs_scored += len(jobs)
         return out
 
-    def _evaluate_on_workers(self, context: RolloutContext, jobs: Sequence[RolloutJob], arg: _ContextArg) -> list[RolloutResult]:
+    def _evaluate_on_workers(
+        self, context: RolloutContext, jobs: Sequence[RolloutJob], arg: _ContextArg
+    ) -> list[RolloutResult]:
         self._call += 1
         call = self._current = _Call(self, context, jobs, arg)
         if self.dealing == "feed" and self._feed is not None:  # (experiments/dealing_ab.py switches dealing per call)
@@ -497,9 +524,11 @@ class RayExecutor(Executor):
             elif time.monotonic() - last_answer > self.worker_timeout_s:
                 busy = self._busy_and_alive()
                 if busy:  # slow, not lost (a loaded machine, long episodes): wait on, and say so
-                    self.log(f"meps-dist: no Ray worker answered for {self.worker_timeout_s:.0f} s, but {busy} of those "
-                             f"running this iteration's chunks are alive; waiting on (Ctrl-C stops the run at its "
-                             f"last checkpoint)")
+                    self.log(
+                        f"meps-dist: no Ray worker answered for {self.worker_timeout_s:.0f} s, but {busy} of those "
+                        f"running this iteration's chunks are alive; waiting on (Ctrl-C stops the run at its "
+                        f"last checkpoint)"
+                    )
                     last_answer = time.monotonic()
                     continue
                 live = sum(s.ready for s in self._slots)
@@ -525,7 +554,9 @@ class RayExecutor(Executor):
     def _busy_and_alive(self, timeout_s: float = ALIVE_TIMEOUT_S) -> int:
         """How many of the workers running a chunk of this call answer `alive` (a method with a
         thread of its own) within `timeout_s`."""
-        handles = {id(e.handle): e.handle for e in self._pending.values() if isinstance(e, _Chunk) and e.call == self._call}
+        handles = {
+            id(e.handle): e.handle for e in self._pending.values() if isinstance(e, _Chunk) and e.call == self._call
+        }
         if not handles:
             return 0
         refs = [h.alive.remote() for h in handles.values()]
@@ -548,7 +579,7 @@ class RayExecutor(Executor):
         if first * ready >= len(call.queue):
             return
         jobs = list(call.queue)
-        rest = jobs[first * ready:]
+        rest = jobs[first * ready :]
         try:
             ray.get(self._feed.put.remote(self._call, rest, ready), timeout=self.worker_timeout_s)
         except (ray_errors.RayError, ray_errors.GetTimeoutError) as exc:
@@ -581,8 +612,10 @@ class RayExecutor(Executor):
             isinstance(e, _Chunk) and e.call == self._call for e in self._pending.values()
         ):
             missing = [job for job in call.jobs if job.job_id not in call.results]
-            self.log(f"meps-dist: {len(missing)} jobs taken from the job feed were not run (the feed is gone, or a take "
-                     f"timed out or came after its worker died); dealing them directly")
+            self.log(
+                f"meps-dist: {len(missing)} jobs taken from the job feed were not run (the feed is gone, or a take "
+                f"timed out or came after its worker died); dealing them directly"
+            )
             call.queue.extend(missing)
             call.fed = 0
 
@@ -628,8 +661,12 @@ class RayExecutor(Executor):
             return
         running: dict[int, list] = {}
         for entry in self._pending.values():
-            if (isinstance(entry, _Chunk) and entry.call == self._call and id(entry.handle) not in call.asked
-                    and entry.slot.info.get("can_give")):
+            if (
+                isinstance(entry, _Chunk)
+                and entry.call == self._call
+                and id(entry.handle) not in call.asked
+                and entry.slot.info.get("can_give")
+            ):
                 node = entry.slot.info.get("node_id")
                 running.setdefault(id(entry.handle), [entry.handle, 0, node])[1] += len(entry.jobs)
         victims = sorted(running.values(), key=lambda v: -v[1])
@@ -647,13 +684,17 @@ class RayExecutor(Executor):
         the call is pending, are dealt again: those a chunk gave away when the answer that
         carried them was lost (its worker died just after, say). They run from their start, to
         the same numbers."""
-        if call.waiting() or len(call.results) >= len(call.jobs) or any(
-            isinstance(e, (_Chunk, _Give)) and e.call == self._call for e in self._pending.values()
+        if (
+            call.waiting()
+            or len(call.results) >= len(call.jobs)
+            or any(isinstance(e, (_Chunk, _Give)) and e.call == self._call for e in self._pending.values())
         ):
             return
         missing = [job for job in call.jobs if job.job_id not in call.results]
-        self.log(f"meps-dist: {len(missing)} jobs given from one worker to another were not run (the answer that "
-                 f"carried them was lost); dealing them again")
+        self.log(
+            f"meps-dist: {len(missing)} jobs given from one worker to another were not run (the answer that "
+            f"carried them was lost); dealing them again"
+        )
         call.queue.extend(missing)
 
     def _given(self, entry: _Give, ref) -> bool:

@@ -15,4 +15,15 @@ ALGORITHMS: dict[str, tuple[type, type[Strategy]]] = {
     "cmaes": (CMAESConfig, CMAES),
 }
 
-__all__ = ["ALGORITHMS", "Strategy", "MEPS", "MEPSConfig", "ARS", "ARSConfig", "VES", "VESConfig", "CMAES", "CMAESConfig"]
+__all__ = [
+    "ALGORITHMS",
+    "Strategy",
+    "MEPS",
+    "MEPSConfig",
+    "ARS",
+    "ARSConfig",
+    "VES",
+    "VESConfig",
+    "CMAES",
+    "CMAESConfig",
+]

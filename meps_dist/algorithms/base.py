@@ -68,8 +68,13 @@ class Strategy(ABC):
         """What the update maximises; by default the shaped return (reward shift applied)."""
         return np.array([r.shaped_return for r in results], dtype=np.float64)
 
-    def tell(self, iteration: int, candidates: Sequence[Candidate], results: Sequence[CandidateResult],
-             rollouts: Sequence[RolloutResult] = ()) -> dict[str, Any]:
+    def tell(
+        self,
+        iteration: int,
+        candidates: Sequence[Candidate],
+        results: Sequence[CandidateResult],
+        rollouts: Sequence[RolloutResult] = (),
+    ) -> dict[str, Any]:
         """Update mu from the results of `ask(iteration)` (and their finite `rollouts`, one per
         draw); return the update's metrics."""
         fitness = self.fitness(results)
@@ -82,8 +87,9 @@ class Strategy(ABC):
         metrics.update(self.result_metrics(results, valid, rollouts))
         return metrics
 
-    def result_metrics(self, results: Sequence[CandidateResult], valid: np.ndarray,
-                       rollouts: Sequence[RolloutResult]) -> dict[str, Any]:
+    def result_metrics(
+        self, results: Sequence[CandidateResult], valid: np.ndarray, rollouts: Sequence[RolloutResult]
+    ) -> dict[str, Any]:
         """The algorithm's own metrics of an iteration's results (none by default)."""
         return {}
 
@@ -113,6 +119,9 @@ class AntitheticStrategy(Strategy):
         """(F+, F-, eps) of the directions whose two sides are both valid; eps is (n, d) float64."""
         offsets = np.array([c.noise_offset for c in candidates[0::2]])
         keep = valid[0::2] & valid[1::2]
-        directions = np.stack([self.table.get(int(o), self.dim) for o in offsets[keep]]).astype(np.float64) if keep.any() else np.zeros((0, self.dim))
+        directions = (
+            np.stack([self.table.get(int(o), self.dim) for o in offsets[keep]]).astype(np.float64)
+            if keep.any()
+            else np.zeros((0, self.dim))
+        )
         return fitness[0::2][keep], fitness[1::2][keep], directions
-

@@ -29,7 +29,9 @@ def top_directions(fit_plus: np.ndarray, fit_minus: np.ndarray, b: int) -> np.nd
     return np.argsort(-best, kind="stable")[:b]
 
 
-def top_b_step(fit_plus: np.ndarray, fit_minus: np.ndarray, directions: np.ndarray, b: int, lr: float) -> tuple[np.ndarray, dict]:
+def top_b_step(
+    fit_plus: np.ndarray, fit_minus: np.ndarray, directions: np.ndarray, b: int, lr: float
+) -> tuple[np.ndarray, dict]:
     """The ARS update of mu (V1-t/V2-t step 7; V1/V2 with b = N):
 
         step = lr / (b * delta_R) * sum_{l <= b} (r+_(l) - r-_(l)) eps_(l)
@@ -45,7 +47,9 @@ def top_b_step(fit_plus: np.ndarray, fit_minus: np.ndarray, directions: np.ndarr
     return step, {"delta_R": delta_r, "kept_directions": int(len(keep))}
 
 
-def antithetic_gradient(fit_plus: np.ndarray, fit_minus: np.ndarray, directions: np.ndarray, sigma: float) -> np.ndarray:
+def antithetic_gradient(
+    fit_plus: np.ndarray, fit_minus: np.ndarray, directions: np.ndarray, sigma: float
+) -> np.ndarray:
     """Vanilla ES with antithetic sampling (paper eq. 7):
     grad = 1 / (2 sigma N) * sum_i (F+_i - F-_i) eps_i."""
     n = len(fit_plus)

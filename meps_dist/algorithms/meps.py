@@ -38,7 +38,8 @@ class MEPSConfig:
     fixed_delta_R: float = doc_field(100.0, "the constant that replaces delta_R when step_scale = 'fixed'")
     entropy: str = doc_field(
         "eq19_scalar",
-        "entropy term: 'eq19' n*log(v^2 s's) as written; 'eq19_scalar' log(v^2 s's) (the authors' code); 'exact' eq. 15",
+        "entropy term: 'eq19' n*log(v^2 s's) as written; 'eq19_scalar' log(v^2 s's) (the authors' code); 'exact' eq. "
+        "15",
     )
     entropy_baseline: str = doc_field(
         "iteration_mean",
@@ -76,8 +77,14 @@ class MEPS(AntitheticStrategy):
 
     def rollout_needs(self) -> RolloutNeeds:
         c = self.config
-        return RolloutNeeds(sigma=c.sigma, param_std=c.policy_std, rollouts=c.n_draws, reward_shift=c.reward_shift,
-                            normalize_obs=c.normalize_obs, entropy=c.entropy)
+        return RolloutNeeds(
+            sigma=c.sigma,
+            param_std=c.policy_std,
+            rollouts=c.n_draws,
+            reward_shift=c.reward_shift,
+            normalize_obs=c.normalize_obs,
+            entropy=c.entropy,
+        )
 
     def fitness(self, results) -> np.ndarray:
         """Line 9, G_e (eq. 19, averaged over the M draws as eq. 10): sum_t r_t + alpha * sum_t H(s_t),
@@ -120,5 +127,9 @@ class MEPS(AntitheticStrategy):
         entropy, steps = self._entropy_per_rollout(results)
         h_bar = per_step_mean(entropy[valid], steps[valid]) if valid.any() else float("nan")
         sums = np.array([r.entropy_sum for r in rollouts]) if len(rollouts) else np.array([np.nan])
-        return {"entropy_sum_mean": float(np.mean(sums)), "entropy_bonus_mean": float(self.config.alpha * np.mean(sums)),
-                "entropy_per_step": h_bar, "entropy_bonus_per_step": self.config.alpha * h_bar}
+        return {
+            "entropy_sum_mean": float(np.mean(sums)),
+            "entropy_bonus_mean": float(self.config.alpha * np.mean(sums)),
+            "entropy_per_step": h_bar,
+            "entropy_bonus_per_step": self.config.alpha * h_bar,
+        }

@@ -46,7 +46,9 @@ class VES(AntitheticStrategy):
 
     def rollout_needs(self) -> RolloutNeeds:
         c = self.config
-        return RolloutNeeds(sigma=c.sigma, rollouts=c.n_rollouts, reward_shift=c.reward_shift, normalize_obs=c.normalize_obs)
+        return RolloutNeeds(
+            sigma=c.sigma, rollouts=c.n_rollouts, reward_shift=c.reward_shift, normalize_obs=c.normalize_obs
+        )
 
     def _update(self, iteration, candidates, fitness, valid) -> dict:
         fit_plus, fit_minus, directions = self.pairs(candidates, fitness, valid)

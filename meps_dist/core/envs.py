@@ -38,8 +38,10 @@ def _registered_id(env_id: str) -> str:
     try:
         importlib.import_module(module)
     except ImportError as exc:
-        raise TaskError(f"task {env_id!r}: cannot import its module {module!r} ({exc}); it must be importable "
-                        f"in every process that runs the task (installed, or on PYTHONPATH)") from None
+        raise TaskError(
+            f"task {env_id!r}: cannot import its module {module!r} ({exc}); it must be importable "
+            f"in every process that runs the task (installed, or on PYTHONPATH)"
+        ) from None
     return task_id
 
 
@@ -131,8 +133,9 @@ def check_env_kwargs(env_id: str, env_kwargs: dict[str, Any]) -> None:
             )
 
 
-def make_env(env_id: str, max_episode_steps: int | None = None, env_kwargs: dict[str, Any] | None = None,
-             **render_kwargs) -> gym.Env:
+def make_env(
+    env_id: str, max_episode_steps: int | None = None, env_kwargs: dict[str, Any] | None = None, **render_kwargs
+) -> gym.Env:
     """gymnasium.make with a clear error for an unknown id (with close matches). `env_kwargs` are
     the task's own keyword arguments (--set env.KEY=VALUE); `render_kwargs` go to the task too
     (render_mode, width, height, camera_name for videos)."""
@@ -145,7 +148,11 @@ def make_env(env_id: str, max_episode_steps: int | None = None, env_kwargs: dict
             f"actions works, e.g. 'HalfCheetah-v5', 'Hopper-v5', 'Swimmer-v5', 'Ant-v5'."
         )
     check_env_kwargs(registered, env_kwargs or {})
-    kwargs = {"disable_env_checker": True, **(env_kwargs or {}), **{k: v for k, v in render_kwargs.items() if v is not None}}
+    kwargs = {
+        "disable_env_checker": True,
+        **(env_kwargs or {}),
+        **{k: v for k, v in render_kwargs.items() if v is not None},
+    }
     if kwargs.get("render_mode") is None:
         for key in ("width", "height", "camera_name"):
             kwargs.pop(key, None)
@@ -155,8 +162,10 @@ def make_env(env_id: str, max_episode_steps: int | None = None, env_kwargs: dict
         return gym.make(registered, **kwargs)
     except (gym.error.Error, ValueError, TypeError, ImportError, OSError, AttributeError, KeyError) as exc:
         if env_kwargs:
-            raise TaskError(f"task {env_id!r} could not be made with {env_kwargs}: {type(exc).__name__}: {exc}. "
-                            f"It accepts: {_accepted(task_parameters(registered)[0])}") from exc
+            raise TaskError(
+                f"task {env_id!r} could not be made with {env_kwargs}: {type(exc).__name__}: {exc}. "
+                f"It accepts: {_accepted(task_parameters(registered)[0])}"
+            ) from exc
         raise TaskError(f"task {env_id!r} could not be made: {type(exc).__name__}: {exc}") from exc
 
 
@@ -169,9 +178,7 @@ def describe(env: gym.Env, env_id: str) -> TaskInfo:
             f"for continuous (Box) action spaces only"
         )
     if not isinstance(obs_space, gym.spaces.Box) or len(obs_space.shape) != 1:
-        raise TaskError(
-            f"task {env_id!r} observes {obs_space}; a linear policy needs a flat Box observation vector"
-        )
+        raise TaskError(f"task {env_id!r} observes {obs_space}; a linear policy needs a flat Box observation vector")
     if len(act_space.shape) != 1:
         raise TaskError(f"task {env_id!r} has actions of shape {act_space.shape}; a flat vector is needed")
     spec_steps = env.spec.max_episode_steps if env.spec is not None else None
@@ -196,7 +203,9 @@ def task_info(env_id: str, max_episode_steps: int | None = None, env_kwargs: dic
                 env.reset(seed=0)
                 env.step(np.zeros(info.act_dim, dtype=env.action_space.dtype))
             except Exception as exc:  # noqa: BLE001 - any failure here is the kwargs' doing
-                raise TaskError(f"task {env_id!r} with {env_kwargs} fails its first step: {type(exc).__name__}: {exc}") from exc
+                raise TaskError(
+                    f"task {env_id!r} with {env_kwargs} fails its first step: {type(exc).__name__}: {exc}"
+                ) from exc
         return info
     finally:
         env.close()

@@ -16,7 +16,19 @@ from functools import lru_cache
 from pathlib import Path
 
 # Instruction-set flags worth naming in config.json (the full set is hashed into the signature).
-NOTABLE_FLAGS = ("sse4_2", "avx", "avx2", "fma", "avx512f", "avx512dq", "avx512bw", "avx512vl", "amx_tile", "asimd", "sve")
+NOTABLE_FLAGS = (
+    "sse4_2",
+    "avx",
+    "avx2",
+    "fma",
+    "avx512f",
+    "avx512dq",
+    "avx512bw",
+    "avx512vl",
+    "amx_tile",
+    "asimd",
+    "sve",
+)
 
 
 @lru_cache(maxsize=1)
@@ -36,8 +48,12 @@ def cpu_info() -> dict:
     model = model or platform.processor() or platform.machine()
     every = sorted(flags.split())
     digest = hashlib.sha256(" ".join(every).encode()).hexdigest()[:12]
-    return {"model": model, "flags": [f for f in NOTABLE_FLAGS if f in every], "signature": f"{model} / {digest}",
-            "blas": blas_kernel()}
+    return {
+        "model": model,
+        "flags": [f for f in NOTABLE_FLAGS if f in every],
+        "signature": f"{model} / {digest}",
+        "blas": blas_kernel(),
+    }
 
 
 def blas_kernel() -> str | None:
@@ -60,9 +76,13 @@ def blas_kernel() -> str | None:
 
 def mixed_cpus(infos: list[dict]) -> str | None:
     """A warning when the workers' CPUs (cpu_info of each) are of more than one type, else None."""
-    kinds = sorted({info["signature"] + (f", BLAS {info['blas']}" if info.get("blas") else "") for info in infos if info})
+    kinds = sorted(
+        {info["signature"] + (f", BLAS {info['blas']}" if info.get("blas") else "") for info in infos if info}
+    )
     if len(kinds) < 2:
         return None
-    return (f"meps-dist: warning: the workers run on {len(kinds)} CPU types ({'; '.join(kinds)}). A seed gives the "
-            f"same numbers only on one CPU type, so this run's numbers depend on which worker ran which job; "
-            f"for a reproducible run, use nodes of one CPU type")
+    return (
+        f"meps-dist: warning: the workers run on {len(kinds)} CPU types ({'; '.join(kinds)}). A seed gives the "
+        f"same numbers only on one CPU type, so this run's numbers depend on which worker ran which job; "
+        f"for a reproducible run, use nodes of one CPU type"
+    )

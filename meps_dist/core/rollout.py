@@ -60,8 +60,12 @@ def _kept(sims: Sims, name: str, shape: tuple[int, int, int], longer_ok: bool = 
     former call left in it is never read."""
     kept = sims.__dict__.setdefault("_kept_buffers", {})
     buf = kept.get(name)
-    fits = (buf is not None and buf.shape[0] >= shape[0] and buf.shape[2] == shape[2]
-            and (buf.shape[1] >= shape[1] if longer_ok else buf.shape[1] == shape[1]))
+    fits = (
+        buf is not None
+        and buf.shape[0] >= shape[0]
+        and buf.shape[2] == shape[2]
+        and (buf.shape[1] >= shape[1] if longer_ok else buf.shape[1] == shape[1])
+    )
     if not fits:
         buf = kept[name] = np.zeros((max(shape[0], sims.capacity), *shape[1:]))
     return buf[: shape[0]]
@@ -123,9 +127,16 @@ def _nbytes(value) -> int:
 
 
 def run_jobs(
-    sims: Sims, table: NoiseTable, context: RolloutContext, jobs: Sequence[RolloutJob], worker: str = "the serial executor",
-    more: Callable[[int], Sequence[RolloutJob]] | None = None, lanes: int = 0, more_collect: bool = True,
-    give: Giving | None = None, given: dict | None = None,
+    sims: Sims,
+    table: NoiseTable,
+    context: RolloutContext,
+    jobs: Sequence[RolloutJob],
+    worker: str = "the serial executor",
+    more: Callable[[int], Sequence[RolloutJob]] | None = None,
+    lanes: int = 0,
+    more_collect: bool = True,
+    give: Giving | None = None,
+    given: dict | None = None,
 ) -> list[RolloutResult] | JobFailure:
     """Run `jobs` on `sims`, results in job order; an exception becomes a JobFailure naming the
     job and the worker, with the original traceback, instead of an opaque remote error.
@@ -195,7 +206,11 @@ def run_jobs(
             b.job[slot] = next_job
             b.theta[slot] = job_theta(table, context, job, job.seeds(context.run_seed, context.iteration)[1])
             b.stochastic[slot] = job.param_std > 0
-            b.total[slot], b.steps[slot], b.sum_log_sq[slot] = running["total"][i], running["steps"][i], running["sum_log_sq"][i]
+            b.total[slot], b.steps[slot], b.sum_log_sq[slot] = (
+                running["total"][i],
+                running["steps"][i],
+                running["sum_log_sq"][i],
+            )
             rows = running["obs_rows"][i]
             if rows is not None and len(rows):
                 while b.obs_buf.shape[1] < len(rows):
@@ -219,15 +234,24 @@ def run_jobs(
         if not fresh_n and not len(order):
             return None
         # (everything is read before anything changes: a failure here leaves the call as it was)
-        fresh = jobs[len(jobs) - fresh_n:]
+        fresh = jobs[len(jobs) - fresh_n :]
         moved = [jobs[int(b.job[slot])] for slot in order]
-        out = {"fresh": fresh, "running": {
-            "jobs": moved, "steps": b.steps[order].copy(), "total": b.total[order].copy(),
-            "sum_log_sq": b.sum_log_sq[order].copy(), "sim": sims.export_slots(order),
-            "obs_rows": [b.obs_buf[slot, : b.steps[slot]].copy() if collect and job.collect_obs_stats else None
-                         for slot, job in zip(order, moved)]}}
+        out = {
+            "fresh": fresh,
+            "running": {
+                "jobs": moved,
+                "steps": b.steps[order].copy(),
+                "total": b.total[order].copy(),
+                "sum_log_sq": b.sum_log_sq[order].copy(),
+                "sim": sims.export_slots(order),
+                "obs_rows": [
+                    b.obs_buf[slot, : b.steps[slot]].copy() if collect and job.collect_obs_stats else None
+                    for slot, job in zip(order, moved)
+                ],
+            },
+        }
         out["nbytes"] = _nbytes(out["running"])
-        del jobs[len(jobs) - fresh_n:], results[len(results) - fresh_n:]
+        del jobs[len(jobs) - fresh_n :], results[len(results) - fresh_n :]
         gave.update(int(b.job[slot]) for slot in order)
         b.job[order] = -1
         return out
@@ -240,8 +264,13 @@ def run_jobs(
         entropy_rows = active & b.stochastic
         if limit is not None:
             next_limit = tick + int(limit - b.steps[active].max())
-        return (all_active, slice(0, n) if all_active else np.flatnonzero(active), entropy_rows,
-                bool(entropy_rows.any()), next_limit)
+        return (
+            all_active,
+            slice(0, n) if all_active else np.flatnonzero(active),
+            entropy_rows,
+            bool(entropy_rows.any()),
+            next_limit,
+        )
 
     def finish(slot: int) -> None:
         nonlocal current
@@ -385,4 +414,3 @@ def run_jobs(
     if gave:
         return [r for i, r in enumerate(results) if i not in gave]  # type: ignore[misc]
     return results  # type: ignore[return-value]
-

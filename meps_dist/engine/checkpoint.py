@@ -93,7 +93,9 @@ def load_latest_checkpoint(run_path: Path) -> tuple[dict[str, Any], Path, list[s
             os.replace(path, aside)
             skipped.append(f"{path.name}: {type(exc).__name__}: {exc} (kept as {aside.name})")
     detail = f" ({'; '.join(skipped)})" if skipped else ""
-    raise LogdirError(f"no usable checkpoint in {str(Path(run_path) / CHECKPOINT_DIR)!r}{detail}; the run cannot be resumed")
+    raise LogdirError(
+        f"no usable checkpoint in {str(Path(run_path) / CHECKPOINT_DIR)!r}{detail}; the run cannot be resumed"
+    )
 
 
 def restore(learner: Learner, state: dict[str, Any]) -> None:

@@ -100,8 +100,9 @@ def source_commit() -> dict[str, Any] | None:
     top = Path(__file__).resolve().parents[2]
 
     def git(*args: str) -> str:
-        return subprocess.run(["git", "-C", str(top), *args], capture_output=True, text=True, timeout=10,
-                              check=True).stdout.strip()
+        return subprocess.run(
+            ["git", "-C", str(top), *args], capture_output=True, text=True, timeout=10, check=True
+        ).stdout.strip()
 
     try:
         if not (top / ".git").exists():
@@ -127,9 +128,7 @@ def resolved_config(run: RunConfig, algo_config: Any, task: TaskInfo) -> dict[st
             "act_dim": task.act_dim,
             "max_episode_steps": run.max_episode_steps or task.max_episode_steps,
         },
-        "versions": {
-            name: _version(name) for name in ("meps-dist", "gymnasium", "mujoco", "numpy", "cma", "ray")
-        }
+        "versions": {name: _version(name) for name in ("meps-dist", "gymnasium", "mujoco", "numpy", "cma", "ray")}
         | {"python": platform.python_version()},
         "source": source_commit(),
     }

@@ -25,7 +25,9 @@ class Policy:
     env_id: str
     algo: str
     source: Path
-    run_settings: dict = field(default_factory=dict)  # seed, max_episode_steps, clip_actions, env_kwargs of the run, if known
+    run_settings: dict = field(
+        default_factory=dict
+    )  # seed, max_episode_steps, clip_actions, env_kwargs of the run, if known
 
     def act(self, obs: np.ndarray, low: np.ndarray, high: np.ndarray, clip: bool = True) -> np.ndarray:
         action = act(self.mu, normalise(obs, self.obs_mean, self.obs_std))
@@ -46,7 +48,9 @@ def load_policy(path: str | Path) -> Policy:
         if checkpoint_files(path):
             state, ckpt, _ = load_latest_checkpoint(path)
             saved = state["policy"]
-            return Policy(saved["mu"], saved["obs_mean"], saved["obs_std"], state["env_id"], state["algo"], ckpt, settings)
+            return Policy(
+                saved["mu"], saved["obs_mean"], saved["obs_std"], state["env_id"], state["algo"], ckpt, settings
+            )
         raise LogdirError(f"{str(path)!r} holds no policy ({POLICY_FINAL}, {POLICY_LAST}) and no checkpoint")
     if not path.is_file():
         raise LogdirError(f"no policy at {str(path)!r}: give a policy .npz or a run's logdir")
@@ -75,7 +79,11 @@ def _run_settings(logdir: Path) -> dict:
         run = RunDir(logdir).read_config()["run"]
     except LogdirError:
         return {}
-    settings = {k: run[k] for k in ("seed", "max_episode_steps", "clip_actions", "env_kwargs", "final_eval_episodes") if k in run}
+    settings = {
+        k: run[k]
+        for k in ("seed", "max_episode_steps", "clip_actions", "env_kwargs", "final_eval_episodes")
+        if k in run
+    }
     if "env_kwargs" in settings:
         settings["env_kwargs"] = env_kwargs_from_json(settings["env_kwargs"])
     if run.get("eval_seeds") == "per_evaluation":
@@ -104,7 +112,8 @@ def _write_video(frames: list[np.ndarray], path: Path, fps: float) -> None:
 def _check_shape(policy: Policy, env_id: str, obs_dim: int, act_dim: int) -> None:
     if policy.mu.shape != (obs_dim, act_dim) or policy.obs_mean.shape != (obs_dim,):
         raise TaskError(
-            f"the policy in {str(policy.source)!r} maps {policy.mu.shape[0]} observations to {policy.mu.shape[1]} actions, "
+            f"the policy in {str(policy.source)!r} maps {policy.mu.shape[0]} observations to {policy.mu.shape[1]} "
+            "actions, "
             f"but {env_id!r} observes {obs_dim} and acts with {act_dim}; it was trained on {policy.env_id!r}"
         )
 
@@ -135,10 +144,18 @@ def evaluate_policy(
     sims = make_sims(lambda: make_env(env_id, max_episode_steps, env_kwargs))
     try:
         _check_shape(policy, env_id, sims.obs_dim, sims.act_dim)
-        context = RolloutContext(iteration=0, mu=policy.mu, sigma=0.0, obs_mean=policy.obs_mean, obs_std=policy.obs_std,
-                                 clip_actions=clip_actions, run_seed=seed)
-        results = run_jobs(sims, NoiseTable(0, 1), context, eval_jobs(seed, episodes, iteration=iteration),
-                           worker="this process")
+        context = RolloutContext(
+            iteration=0,
+            mu=policy.mu,
+            sigma=0.0,
+            obs_mean=policy.obs_mean,
+            obs_std=policy.obs_std,
+            clip_actions=clip_actions,
+            run_seed=seed,
+        )
+        results = run_jobs(
+            sims, NoiseTable(0, 1), context, eval_jobs(seed, episodes, iteration=iteration), worker="this process"
+        )
     finally:
         sims.close()
     if isinstance(results, JobFailure):
@@ -146,7 +163,9 @@ def evaluate_policy(
     out = [(r.env_return, r.steps) for r in results]
     if video is not None:
         first_seed = eval_seed(seed, 0) if iteration is None else evaluation_seed(seed, iteration, 0)
-        _record_video(policy, env_id, max_episode_steps, env_kwargs, first_seed, clip_actions, Path(video), width, height)
+        _record_video(
+            policy, env_id, max_episode_steps, env_kwargs, first_seed, clip_actions, Path(video), width, height
+        )
     return out
 
 
@@ -156,8 +175,15 @@ def _record_video(policy, env_id, max_episode_steps, env_kwargs, env_seed, clip_
     try:
         # NOTE: gymnasium 1.4 renders with a free camera that does not follow HalfCheetah unless a
         # camera is named; the MuJoCo tasks' "track" camera follows the body (absent: free camera)
-        env = make_env(env_id, max_episode_steps, env_kwargs, render_mode="rgb_array", width=width, height=height,
-                       camera_name="track")
+        env = make_env(
+            env_id,
+            max_episode_steps,
+            env_kwargs,
+            render_mode="rgb_array",
+            width=width,
+            height=height,
+            camera_name="track",
+        )
     except TaskError:
         env = make_env(env_id, max_episode_steps, env_kwargs, render_mode="rgb_array", width=width, height=height)
 
@@ -166,7 +192,8 @@ def _record_video(policy, env_id, max_episode_steps, env_kwargs, env_seed, clip_
             return env.render()
         except Exception as exc:  # noqa: BLE001 - a missing GL library surfaces here
             raise TaskError(
-                f"offscreen rendering failed with MUJOCO_GL={os.environ.get('MUJOCO_GL')!r}: {type(exc).__name__}: {exc}. "
+                f"offscreen rendering failed with MUJOCO_GL={os.environ.get('MUJOCO_GL')!r}: {type(exc).__name__}: "
+                f"{exc}. "
                 f"Install EGL (Debian: libegl1) or set MUJOCO_GL=osmesa"
             ) from None
 

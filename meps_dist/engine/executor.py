@@ -43,7 +43,11 @@ class WorkerSpec:
             kind, why = fast_path_for(env)
         finally:
             env.close()
-        return f"meps-dist: rollouts on the fast MuJoCo path ({kind})" if kind else f"meps-dist: rollouts step through gymnasium: {why}"
+        return (
+            f"meps-dist: rollouts on the fast MuJoCo path ({kind})"
+            if kind
+            else f"meps-dist: rollouts step through gymnasium: {why}"
+        )
 
 
 class Executor(ABC):
@@ -59,8 +63,7 @@ class Executor(ABC):
     busy_s: float = 0.0
 
     @abstractmethod
-    def evaluate(self, context: RolloutContext, jobs: Sequence[RolloutJob]) -> list[RolloutResult]:
-        ...
+    def evaluate(self, context: RolloutContext, jobs: Sequence[RolloutJob]) -> list[RolloutResult]: ...
 
     def worker_info(self) -> list[dict]:
         """name, pid and CPU (core/machine.cpu_info) of every worker."""

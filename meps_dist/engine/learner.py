@@ -148,7 +148,9 @@ class Learner:
 
     def __post_init__(self):
         strategy_cls = ALGORITHMS[self.run.algo][1]
-        self.strategy = strategy_cls(self.algo_config, (self.task.obs_dim, self.task.act_dim), self.run.seed, self.table)
+        self.strategy = strategy_cls(
+            self.algo_config, (self.task.obs_dim, self.task.act_dim), self.run.seed, self.table
+        )
         self.obs_stats = ObsStats.empty(self.task.obs_dim)
         self.counters = Counters()
 
@@ -292,7 +294,9 @@ class Learner:
             "steps_per_s": steps / iteration_s if iteration_s > 0 else None,
             # the share of worker time spent waiting while the rollouts of this iteration ran
             # (workers as the executor counts them at the end: clamped where workers came or went)
-            "idle_fraction": min(1.0, max(0.0, 1.0 - (executor.busy_s - busy0) / (max(executor.workers, 1) * (t_rollouts - t_ask))))
+            "idle_fraction": min(
+                1.0, max(0.0, 1.0 - (executor.busy_s - busy0) / (max(executor.workers, 1) * (t_rollouts - t_ask)))
+            )
             if t_rollouts > t_ask
             else None,
             "bytes_sent": executor.bytes_sent - sent0,

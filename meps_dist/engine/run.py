@@ -69,15 +69,28 @@ class TrainResult:
 
     def summary(self) -> str:
         """The line `train` and a sweep trial end with: counters, wall time and the final mean's score."""
-        scored = (f"; final mean: eval return {self.final_eval['eval_return']:.1f} over "
-                  f"{len(self.final_eval['eval_returns'])} episodes" if self.final_eval else "")
-        return (f"done: {self.iterations} iterations, {self.timesteps:,} steps, {self.episodes:,} episodes in "
-                f"{self.wall_s:.0f} s{scored}")
+        scored = (
+            f"; final mean: eval return {self.final_eval['eval_return']:.1f} over "
+            f"{len(self.final_eval['eval_returns'])} episodes"
+            if self.final_eval
+            else ""
+        )
+        return (
+            f"done: {self.iterations} iterations, {self.timesteps:,} steps, {self.episodes:,} episodes in "
+            f"{self.wall_s:.0f} s{scored}"
+        )
 
 
-def create(algo: str, env_id: str, preset: str | None = None, overrides: Sequence[str] = (),
-           logdir: str | Path | None = None, overwrite: bool = False, command: Sequence[str] | None = None,
-           **run_fields: Any) -> Session:
+def create(
+    algo: str,
+    env_id: str,
+    preset: str | None = None,
+    overrides: Sequence[str] = (),
+    logdir: str | Path | None = None,
+    overwrite: bool = False,
+    command: Sequence[str] | None = None,
+    **run_fields: Any,
+) -> Session:
     """A new run, every input checked before any work starts (ConfigError, TaskError, LogdirError)."""
     run, algo_config = resolve(algo, env_id, preset, overrides, **run_fields)
     task = task_info(run.env_id, run.max_episode_steps, run.env_kwargs)
@@ -88,8 +101,13 @@ def create(algo: str, env_id: str, preset: str | None = None, overrides: Sequenc
     return Session(run, algo_config, task, run_dir, config)
 
 
-def resume(logdir: str | Path, algo: str | None = None, env_id: str | None = None, overrides: Sequence[str] = (),
-           **run_fields: Any) -> Session:
+def resume(
+    logdir: str | Path,
+    algo: str | None = None,
+    env_id: str | None = None,
+    overrides: Sequence[str] = (),
+    **run_fields: Any,
+) -> Session:
     """The run in `logdir`, to continue from its latest checkpoint with a budget and an executor
     given anew (see configure.resolve for what else may change)."""
     run_dir = RunDir.open_existing(logdir)
@@ -100,34 +118,48 @@ def resume(logdir: str | Path, algo: str | None = None, env_id: str | None = Non
         raise type(exc)(f"{str(run_dir.path)!r}: {exc}") from None
     state, path, skipped = load_latest_checkpoint(run_dir.path)
     if (state["algo"], state["env_id"]) != (run.algo, run.env_id):
-        raise LogdirError(f"checkpoint {path.name} is of a {state['algo']} run on {state['env_id']}, but config.json is "
-                          f"{run.algo} on {run.env_id}; the run directory is inconsistent")
+        raise LogdirError(
+            f"checkpoint {path.name} is of a {state['algo']} run on {state['env_id']}, but config.json is "
+            f"{run.algo} on {run.env_id}; the run directory is inconsistent"
+        )
     counters = state["counters"]
     if run.budget_spent(counters):
         what = "finished" if run_dir.finished() else "at its budget"
         raise MepsError(
-            f"the run in {str(run_dir.path)!r} is {what} (iteration {counters['iteration']}, {counters['timesteps']:,} steps); "
+            f"the run in {str(run_dir.path)!r} is {what} (iteration {counters['iteration']}, {counters['timesteps']:,} "
+            "steps); "
             f"pass a larger --iterations or --timesteps to continue it"
         )
     task = task_info(run.env_id, run.max_episode_steps, run.env_kwargs)
     config["run"] = run_json(run)
-    resumed_from = (f"meps-dist: resuming {run_dir.path} from {path.name} (iteration {counters['iteration']}, "
-                    f"{counters['timesteps']:,} steps)")
+    resumed_from = (
+        f"meps-dist: resuming {run_dir.path} from {path.name} (iteration {counters['iteration']}, "
+        f"{counters['timesteps']:,} steps)"
+    )
     return Session(run, algo_config, task, run_dir, config, state, skipped, resumed_from)
 
 
 def build_learner(run: RunConfig, algo_config: Any, task: TaskInfo, say: Say = silent) -> Learner:
     """The learner of a run on its executor (a cluster that cannot be reached fails here)."""
     table = NoiseTable(run.noise_seed, run.noise_table_size)
-    spec = WorkerSpec(run.env_id, run.noise_seed, run.noise_table_size, run.max_episode_steps, run.rollout_backend,
-                      run.env_kwargs)
-    say(spec.backend_note() if run.rollout_backend == "auto" else
-        "meps-dist: rollouts step through gymnasium (rollout_backend=gymnasium)")
+    spec = WorkerSpec(
+        run.env_id, run.noise_seed, run.noise_table_size, run.max_episode_steps, run.rollout_backend, run.env_kwargs
+    )
+    say(
+        spec.backend_note()
+        if run.rollout_backend == "auto"
+        else "meps-dist: rollouts step through gymnasium (rollout_backend=gymnasium)"
+    )
     return Learner(run, algo_config, task, make_executor(run, spec, table, say), table)
 
 
-def train(session: Session, on_row: Callable[[dict], None] | None = None, say: Say = silent,
-          should_stop: Callable[[], bool] | None = None, on_ready: Callable[[], None] | None = None) -> TrainResult:
+def train(
+    session: Session,
+    on_row: Callable[[dict], None] | None = None,
+    say: Say = silent,
+    should_stop: Callable[[], bool] | None = None,
+    on_ready: Callable[[], None] | None = None,
+) -> TrainResult:
     """Train the session's run until its budget is spent or `should_stop()` says so (checked
     between iterations). Metrics rows go to metrics.jsonl, TensorBoard and `on_row`; a checkpoint
     every run.checkpoint_every iterations and at the end. If anything raises, the last whole
@@ -156,23 +188,33 @@ class _Training:
             restore(learner, session.state)
             kept = self.run_dir.truncate_metrics(learner.counters.iteration)
             if kept < learner.counters.iteration:  # rows are fsynced before each checkpoint: edited, or another disk
-                say(f"meps-dist: warning: {METRICS} in {self.run_dir.path} has {kept} rows for the checkpoint's "
-                    f"{learner.counters.iteration} iterations; the run goes on from the checkpoint, the missing rows stay missing")
+                say(
+                    f"meps-dist: warning: {METRICS} in {self.run_dir.path} has {kept} rows for the checkpoint's "
+                    f"{learner.counters.iteration} iterations; the run goes on from the checkpoint, the missing rows "
+                    "stay missing"
+                )
             self.run_dir.unfinish()  # an extended run is not finished until it ends again
         else:
             self.run_dir.clear()  # --overwrite: the old run goes only now that the new one can start
         workers = learner.executor.worker_info()
-        session.config["machine"] = {"learner": cpu_info(), "workers": [{k: w.get(k) for k in ("name", "cpu")} for w in workers]}
+        session.config["machine"] = {
+            "learner": cpu_info(),
+            "workers": [{k: w.get(k) for k in ("name", "cpu")} for w in workers],
+        }
         warning = mixed_cpus([w.get("cpu") for w in workers])
         if warning:
             say(warning)
         self.run_dir.write_config(session.config)
-        self.tensorboard = TensorBoardWriter(self.run_dir.path, purge_step=session.start["timesteps"] + 1 if session.state else None)
+        self.tensorboard = TensorBoardWriter(
+            self.run_dir.path, purge_step=session.start["timesteps"] + 1 if session.state else None
+        )
         if not session.state:
             self.tensorboard.config(session.config)
         run = self.run
-        say(f"meps-dist: {run.algo} on {run.env_id}, seed {run.seed}, preset {run.preset or 'none'}; "
-            f"logdir {self.run_dir.path} (tensorboard --logdir {self.run_dir.path})")
+        say(
+            f"meps-dist: {run.algo} on {run.env_id}, seed {run.seed}, preset {run.preset or 'none'}; "
+            f"logdir {self.run_dir.path} (tensorboard --logdir {self.run_dir.path})"
+        )
 
     def checkpoint(self) -> None:
         self.run_dir.sync_metrics()
@@ -221,8 +263,16 @@ class _Training:
         else:  # stopped between iterations: policy_last.npz, and `--resume` continues it
             self.save_policy(POLICY_LAST)
         c = learner.counters
-        return TrainResult(self.run_dir.path, finished, c.iteration, c.timesteps, c.episodes,
-                           time.perf_counter() - t0, final, self.rows)
+        return TrainResult(
+            self.run_dir.path,
+            finished,
+            c.iteration,
+            c.timesteps,
+            c.episodes,
+            time.perf_counter() - t0,
+            final,
+            self.rows,
+        )
 
     def save_stop_state(self) -> None:
         """A checkpoint and policy_last.npz of the last whole iteration, when a run stops on an
@@ -234,18 +284,26 @@ class _Training:
             self.save_policy(POLICY_LAST)
         except LogdirError as exc:
             newest = checkpoint_files(self.run_dir.path)
-            fallback = f"the newest checkpoint is {newest[0].name}" if newest else "there is no checkpoint to resume from"
-            self.say(f"meps-dist: the run stopped after iteration {iteration}, and its stop checkpoint or {POLICY_LAST} "
-                     f"could not be written ({exc.__cause__ or exc}); {fallback}")
+            fallback = (
+                f"the newest checkpoint is {newest[0].name}" if newest else "there is no checkpoint to resume from"
+            )
+            self.say(
+                f"meps-dist: the run stopped after iteration {iteration}, and its stop checkpoint or {POLICY_LAST} "
+                f"could not be written ({exc.__cause__ or exc}); {fallback}"
+            )
             return
-        self.say(f"meps-dist: the run stopped after iteration {iteration}; metrics, checkpoint and {POLICY_LAST} "
-                 f"are in {self.run_dir.path}")
+        self.say(
+            f"meps-dist: the run stopped after iteration {iteration}; metrics, checkpoint and {POLICY_LAST} "
+            f"are in {self.run_dir.path}"
+        )
 
     def final_evaluation(self) -> dict | None:
         """The final mean's evaluation; a failure of it is reported, and the run still ends finished."""
         try:
             return self.learner.final_evaluation()
         except MepsError as exc:
-            self.say(f"meps-dist: the final evaluation failed ({exc}); the run is finished and saved: "
-                     f"score its policy with `meps-dist eval {self.run_dir.path}`")
+            self.say(
+                f"meps-dist: the final evaluation failed ({exc}); the run is finished and saved: "
+                f"score its policy with `meps-dist eval {self.run_dir.path}`"
+            )
             return None

@@ -88,7 +88,8 @@ def writing(run_path: Path, what: str, tmp: Path | None = None):
         full = exc.errno in (errno.ENOSPC, errno.EDQUOT)
         raise LogdirError(
             f"cannot write {what} in {str(run_path)!r} ({exc.strerror or exc}){': the disk is full' if full else ''}. "
-            f"The checkpoints written before stay loadable: {'free space' if full else 'fix the disk or its permissions'}, "
+            "The checkpoints written before stay loadable: "
+            f"{'free space' if full else 'fix the disk or its permissions'}, "
             f"then `meps-dist train --resume {run_path}`"
         ) from exc
 
@@ -117,8 +118,9 @@ class RunDir:
         process that trains into it (two writers would interleave their metrics and checkpoints)."""
         fh, holder = _take_lock(self.path)
         if holder:
-            raise LogdirError(f"{holder} is training into {str(self.path)!r}; wait for it to end, or choose another "
-                              f"--logdir")
+            raise LogdirError(
+                f"{holder} is training into {str(self.path)!r}; wait for it to end, or choose another --logdir"
+            )
         if fh is None:
             return
         fh.seek(0)
@@ -151,7 +153,9 @@ class RunDir:
             probe.write_text("ok")
             probe.unlink()
         except OSError as exc:
-            raise LogdirError(f"cannot write to logdir {str(path)!r}: {exc.strerror or exc}; choose another --logdir") from None
+            raise LogdirError(
+                f"cannot write to logdir {str(path)!r}: {exc.strerror or exc}; choose another --logdir"
+            ) from None
         return cls(path)
 
     def clear(self) -> None:
@@ -188,8 +192,9 @@ class RunDir:
         if not rows or not isinstance(run, dict):
             return False
         last = rows[-1]
-        return ((run.get("iterations") is not None and last.get("iteration", 0) >= run["iterations"])
-                or (run.get("timesteps") is not None and last.get("timesteps", 0) >= run["timesteps"]))
+        return (run.get("iterations") is not None and last.get("iteration", 0) >= run["iterations"]) or (
+            run.get("timesteps") is not None and last.get("timesteps", 0) >= run["timesteps"]
+        )
 
     def unfinish(self) -> None:
         """A finished run about to be extended: until it ends again it has no final policy or evaluation."""

@@ -100,8 +100,9 @@ class MeanCurve:
     runs: int
 
 
-def mean_curves(runs: Sequence[RunData], run_labels: Sequence[str], x: str = "episodes", smooth: int = 50,
-                points: int = 200) -> list[MeanCurve]:
+def mean_curves(
+    runs: Sequence[RunData], run_labels: Sequence[str], x: str = "episodes", smooth: int = 50, points: int = 200
+) -> list[MeanCurve]:
     """Per task and label (each in order of first appearance), the runs' MeanCurve."""
     out = []
     for task in dict.fromkeys(r.env_id for r in runs):
@@ -120,8 +121,15 @@ def mean_curves(runs: Sequence[RunData], run_labels: Sequence[str], x: str = "ep
     return out
 
 
-def plot_runs(runs: Sequence[RunData], out: str | Path, x: str = "episodes", smooth: int = 50,
-              group_by: Sequence[str] = (), title: str | None = None, labels: Sequence[str] | None = None) -> Path:
+def plot_runs(
+    runs: Sequence[RunData],
+    out: str | Path,
+    x: str = "episodes",
+    smooth: int = 50,
+    group_by: Sequence[str] = (),
+    title: str | None = None,
+    labels: Sequence[str] | None = None,
+) -> Path:
     """One panel per task, one line per label: the mean over the runs with a band of one std.
     Labels are the algorithm and group_by values, panels and legends sorted; or `labels`, one per
     run, and then panels and legends in the runs' order."""
@@ -142,7 +150,13 @@ def plot_runs(runs: Sequence[RunData], out: str | Path, x: str = "episodes", smo
         panel = sorted((c for c in lines if c.task == task), key=lambda c: names.index(c.label))
         for line in panel:
             color = colors[line.label]
-            ax.plot(line.x, line.mean, lw=1.4, color=color, label=f"{line.label} ({line.runs} seed{'s' if line.runs > 1 else ''})")
+            ax.plot(
+                line.x,
+                line.mean,
+                lw=1.4,
+                color=color,
+                label=f"{line.label} ({line.runs} seed{'s' if line.runs > 1 else ''})",
+            )
             if line.runs > 1:
                 ax.fill_between(line.x, line.mean - line.std, line.mean + line.std, color=color, alpha=0.2, lw=0)
         ends = [float(c.x[-1]) for c in panel if c.x.size and c.x[-1] > 0]

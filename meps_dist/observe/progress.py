@@ -24,9 +24,17 @@ def _duration(seconds: float | None) -> str:
 class Progress:
     """Call `update(row)` after every iteration and `close()` at the end."""
 
-    def __init__(self, iterations: int | None, timesteps: int | None, stream: TextIO | None = None,
-                 quiet: bool = False, tty: bool | None = None, every_s: float = 10.0,
-                 start_iteration: int = 0, start_timesteps: int = 0):
+    def __init__(
+        self,
+        iterations: int | None,
+        timesteps: int | None,
+        stream: TextIO | None = None,
+        quiet: bool = False,
+        tty: bool | None = None,
+        every_s: float = 10.0,
+        start_iteration: int = 0,
+        start_timesteps: int = 0,
+    ):
         self.iterations, self.timesteps = iterations, timesteps
         self.stream = stream or sys.stdout
         self.quiet = quiet

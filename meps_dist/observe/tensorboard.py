@@ -55,7 +55,9 @@ class TensorBoardWriter:
     def __init__(self, logdir: str | Path, purge_step: int | None = None):
         self.writer = EventFileWriter(str(logdir), flush_secs=10)
         if purge_step is not None:
-            self._event(event_pb2.Event(step=purge_step, session_log=event_pb2.SessionLog(status=event_pb2.SessionLog.START)))
+            self._event(
+                event_pb2.Event(step=purge_step, session_log=event_pb2.SessionLog(status=event_pb2.SessionLog.START))
+            )
 
     def _event(self, event: event_pb2.Event) -> None:
         event.wall_time = event.wall_time or time.time()
@@ -73,9 +75,13 @@ class TensorBoardWriter:
         self._summary(summary_pb2.Summary(value=values), step)
 
     def text(self, tag: str, markdown: str, step: int = 0) -> None:
-        tensor = TensorProto(dtype=7, string_val=[markdown.encode()], tensor_shape=TensorShapeProto(dim=[TensorShapeProto.Dim(size=1)]))  # 7 = DT_STRING
+        tensor = TensorProto(
+            dtype=7, string_val=[markdown.encode()], tensor_shape=TensorShapeProto(dim=[TensorShapeProto.Dim(size=1)])
+        )  # 7 = DT_STRING
         metadata = summary_pb2.SummaryMetadata(plugin_data=summary_pb2.SummaryMetadata.PluginData(plugin_name="text"))
-        self._summary(summary_pb2.Summary(value=[summary_pb2.Summary.Value(tag=tag, metadata=metadata, tensor=tensor)]), step)
+        self._summary(
+            summary_pb2.Summary(value=[summary_pb2.Summary.Value(tag=tag, metadata=metadata, tensor=tensor)]), step
+        )
 
     def config(self, config: dict[str, Any]) -> None:
         """The resolved config as a markdown table (text) and as hparams (scalars, strings, bools)."""
@@ -84,7 +90,12 @@ class TensorBoardWriter:
         self.text("config/resolved", table)
         hparams = {k: v for k, v in flat.items() if isinstance(v, (bool, int, float, str))}
         infos = [
-            api_pb2.HParamInfo(name=k, type={bool: api_pb2.DATA_TYPE_BOOL, str: api_pb2.DATA_TYPE_STRING}.get(type(v), api_pb2.DATA_TYPE_FLOAT64))
+            api_pb2.HParamInfo(
+                name=k,
+                type={bool: api_pb2.DATA_TYPE_BOOL, str: api_pb2.DATA_TYPE_STRING}.get(
+                    type(v), api_pb2.DATA_TYPE_FLOAT64
+                ),
+            )
             for k, v in hparams.items()
         ]
         metrics = [api_pb2.MetricInfo(name=api_pb2.MetricName(tag=tag)) for tag in ("eval/return", "train/return_mean")]
@@ -101,7 +112,10 @@ class TensorBoardWriter:
                 session.session_start_info.hparams[key].string_value = value
             else:
                 session.session_start_info.hparams[key].number_value = float(value)
-        for tag, data in ((hparams_metadata.EXPERIMENT_TAG, experiment), (hparams_metadata.SESSION_START_INFO_TAG, session)):
+        for tag, data in (
+            (hparams_metadata.EXPERIMENT_TAG, experiment),
+            (hparams_metadata.SESSION_START_INFO_TAG, session),
+        ):
             meta = summary_pb2.SummaryMetadata(
                 plugin_data=summary_pb2.SummaryMetadata.PluginData(
                     plugin_name=hparams_metadata.PLUGIN_NAME, content=data.SerializeToString()

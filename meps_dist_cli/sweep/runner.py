@@ -29,9 +29,13 @@ from meps_dist_cli.sweep.status import config_drift, format_row, run_status, run
 from meps_dist.errors import ConfigError, MepsError
 
 # Tune's own console output and result files are not the sweep's: the run directories are.
-TUNE_ENV = {"TUNE_DISABLE_AUTO_CALLBACK_LOGGERS": "1", "TUNE_DISABLE_SIGINT_HANDLER": "1", "RAY_AIR_NEW_OUTPUT": "0",
-            "TUNE_DISABLE_STRICT_METRIC_CHECKING": "1",
-            "TUNE_WARN_EXCESSIVE_EXPERIMENT_CHECKPOINT_SYNC_THRESHOLD_S": "100000"}
+TUNE_ENV = {
+    "TUNE_DISABLE_AUTO_CALLBACK_LOGGERS": "1",
+    "TUNE_DISABLE_SIGINT_HANDLER": "1",
+    "RAY_AIR_NEW_OUTPUT": "0",
+    "TUNE_DISABLE_STRICT_METRIC_CHECKING": "1",
+    "TUNE_WARN_EXCESSIVE_EXPERIMENT_CHECKPOINT_SYNC_THRESHOLD_S": "100000",
+}
 
 
 def _cluster(address: str | None, say: Callable[[str], None], what: str = "sweep") -> tuple[str, int, bool]:
@@ -91,8 +95,10 @@ class StopFile:
             self.signals.append(signum)
             raise KeyboardInterrupt
         self.signals.append(signum)
-        self.say(f"{self.what}: {signal.Signals(signum).name}: stopping the running runs (they checkpoint); rerun the "
-                 f"same command to resume")
+        self.say(
+            f"{self.what}: {signal.Signals(signum).name}: stopping the running runs (they checkpoint); rerun the "
+            f"same command to resume"
+        )
         open(self.path, "w").close()
 
     @property
@@ -109,8 +115,14 @@ class _Reporter:
     """The sweep's lines as trials start and end, its pace, and its stop rule: once a signal came
     and no trial trains any more, the pending trials are dropped, not started."""
 
-    def __init__(self, todo: list[RunSpec], statuses: dict[Path, str], concurrent: int, stop: StopFile,
-                 say: Callable[[str], None]):
+    def __init__(
+        self,
+        todo: list[RunSpec],
+        statuses: dict[Path, str],
+        concurrent: int,
+        stop: StopFile,
+        say: Callable[[str], None],
+    ):
         self.todo, self.statuses, self.concurrent, self.stop, self.say = todo, statuses, concurrent, stop, say
         self.started: dict[str, float] = {}
         self.ended: set[int] = set()
@@ -176,22 +188,34 @@ class _Reporter:
     def progress(self) -> str:
         left = self.left()
         running = len(self.started)
-        steps = [(r.env_id, r.algo, r.timesteps - (run_summary(r)["timesteps"]
-                                                   if run_status(r) in ("resume", "extend") else 0)) for r in left]
+        steps = [
+            (
+                r.env_id,
+                r.algo,
+                r.timesteps - (run_summary(r)["timesteps"] if run_status(r) in ("resume", "extend") else 0),
+            )
+            for r in left
+        ]
         waiting = len(left) - running
-        return (f"sweep: {len(self.done)} of {len(self.todo)} done{f', {len(self.failed)} failed' if self.failed else ''}"
-                f"{f', {len(self.busy)} busy' if self.busy else ''}, {running} running, {waiting} waiting; "
-                f"{time_left(steps, self.timed, self.concurrent)}")
+        return (
+            f"sweep: {len(self.done)} of {len(self.todo)} done{f', {len(self.failed)} failed' if self.failed else ''}"
+            f"{f', {len(self.busy)} busy' if self.busy else ''}, {running} running, {waiting} waiting; "
+            f"{time_left(steps, self.timed, self.concurrent)}"
+        )
 
     def result(self) -> int:
         if self.stop.set:
             return 128 + self.stop.signals[0]
         if self.failed:
-            self.say(f"sweep: {len(self.failed)} run(s) failed: {', '.join(self.failed)}; their train.log says why; "
-                     f"rerun to retry them")
+            self.say(
+                f"sweep: {len(self.failed)} run(s) failed: {', '.join(self.failed)}; their train.log says why; "
+                f"rerun to retry them"
+            )
         if self.busy:
-            self.say(f"sweep: {len(self.busy)} run(s) were being trained by another process: {', '.join(self.busy)}; "
-                     f"rerun once it ends")
+            self.say(
+                f"sweep: {len(self.busy)} run(s) were being trained by another process: {', '.join(self.busy)}; "
+                f"rerun once it ends"
+            )
         return 1 if self.failed or self.busy else 0
 
 
@@ -229,8 +253,17 @@ def _stopper(reporter: _Reporter):
     return AfterSignal()
 
 
-def run_trials(trainable, resources, param_space: dict, concurrent: int, callbacks: list, stopper, name: str,
-               reuse_actors: bool = True, **tune_config: Any):
+def run_trials(
+    trainable,
+    resources,
+    param_space: dict,
+    concurrent: int,
+    callbacks: list,
+    stopper,
+    name: str,
+    reuse_actors: bool = True,
+    **tune_config: Any,
+):
     """Tune's fit of `trainable` over `param_space` with these resources per trial; Tune's state
     in a scratch directory, removed after."""
     from ray import tune
@@ -244,52 +277,93 @@ def run_trials(trainable, resources, param_space: dict, concurrent: int, callbac
             tune.with_resources(trainable, resources),
             param_space=param_space,
             # (a search algorithm limits its own concurrency: Tune ignores max_concurrent_trials then)
-            tune_config=tune.TuneConfig(max_concurrent_trials=None if "search_alg" in tune_config else concurrent,
-                                        reuse_actors=reuse_actors, **tune_config),
-            run_config=tune.RunConfig(name=name, storage_path=storage, verbose=0, callbacks=callbacks, stop=stopper,
-                                      failure_config=tune.FailureConfig(max_failures=0),
-                                      checkpoint_config=tune.CheckpointConfig(checkpoint_at_end=False)),
+            tune_config=tune.TuneConfig(
+                max_concurrent_trials=None if "search_alg" in tune_config else concurrent,
+                reuse_actors=reuse_actors,
+                **tune_config,
+            ),
+            run_config=tune.RunConfig(
+                name=name,
+                storage_path=storage,
+                verbose=0,
+                callbacks=callbacks,
+                stop=stopper,
+                failure_config=tune.FailureConfig(max_failures=0),
+                checkpoint_config=tune.CheckpointConfig(checkpoint_at_end=False),
+            ),
         )
         return tuner.fit()
     finally:
         shutil.rmtree(storage, ignore_errors=True)
 
 
-def _announce(spec: Spec, root: Path, runs: list[RunSpec], statuses: dict[Path, str], say: Callable[[str], None]) -> None:
+def _announce(
+    spec: Spec, root: Path, runs: list[RunSpec], statuses: dict[Path, str], say: Callable[[str], None]
+) -> None:
     """What the sweep found: runs selected, finished and to run; runs configured otherwise than the spec says."""
     todo = [r for r in runs if statuses[r.logdir] != "finished"]
     included = sum(r.included for r in runs)
-    say(f"sweep {spec.name}: {len(runs)} runs selected{f' ({included} included from other specs)' if included else ''}, "
+    say(
+        f"sweep {spec.name}: {len(runs)} runs "
+        f"selected{f' ({included} included from other specs)' if included else ''}, "
         f"{len(runs) - len(todo)} finished, {len(todo)} to run "
-        f"({sum(statuses[r.logdir] in ('resume', 'extend') for r in todo)} resume from a checkpoint); logdirs under {root / spec.name}"
-        + (f" (included runs: under {root}/<their spec>)" if included else ""))
+        f"({sum(statuses[r.logdir] in ('resume', 'extend') for r in todo)} resume from a checkpoint); logdirs under "
+        f"{root / spec.name}" + (f" (included runs: under {root}/<their spec>)" if included else "")
+    )
     for r in runs:
         if statuses[r.logdir] != "new":
             drift = config_drift(r)
             if drift:
-                say(f"sweep: note: {r.display} was configured with {', '.join(drift)}, not as the spec resolves it today; "
-                    f"it {'stays' if statuses[r.logdir] == 'finished' else 'continues'} as configured (remove its logdir to run it anew)")
+                say(
+                    f"sweep: note: {r.display} was configured with {', '.join(drift)}, not as the spec resolves it "
+                    "today; "
+                    f"it {'stays' if statuses[r.logdir] == 'finished' else 'continues'} as configured (remove its "
+                    "logdir to run it anew)"
+                )
 
 
-def _concurrency(cpus: int, workers_per_run: int, max_concurrent: int | None, say: Callable[[str], None],
-                 what: str = "sweep", unit: str = "run(s)") -> int:
+def _concurrency(
+    cpus: int,
+    workers_per_run: int,
+    max_concurrent: int | None,
+    say: Callable[[str], None],
+    what: str = "sweep",
+    unit: str = "run(s)",
+) -> int:
     if cpus < workers_per_run:
         raise MepsError(f"the cluster has {cpus} CPUs, fewer than --workers-per-run {workers_per_run}")
     limit = max(1, cpus // workers_per_run)
     concurrent = min(max_concurrent or limit, limit)
     if max_concurrent and max_concurrent > limit:
-        say(f"{what}: --max-concurrent {max_concurrent} would oversubscribe {cpus} CPUs at {workers_per_run} worker(s) a run; using {limit}")
+        say(
+            f"{what}: --max-concurrent {max_concurrent} would oversubscribe {cpus} CPUs at {workers_per_run} worker(s) "
+            f"a run; using {limit}"
+        )
     say(f"{what}: {concurrent} {unit} at a time, {workers_per_run} Ray worker(s) each")
     return concurrent
 
 
-def sweep(spec: Spec, root: Path, only: Sequence[str] = (), max_concurrent: int | None = None, workers_per_run: int = 1,
-          address: str | None = None, dry_run: bool = False, say: Callable[[str], None] = print) -> int:
+def sweep(
+    spec: Spec,
+    root: Path,
+    only: Sequence[str] = (),
+    max_concurrent: int | None = None,
+    workers_per_run: int = 1,
+    address: str | None = None,
+    dry_run: bool = False,
+    say: Callable[[str], None] = print,
+) -> int:
     """Run the spec's runs; returns 0 when every selected run finished, 1 if some failed or were
     being trained by another process (their logdir's lock), 128+n on a signal."""
-    runs = [r for r in spec.runs(root) if not only or any(fnmatch.fnmatch(r.name, p) or fnmatch.fnmatch(r.display, p) for p in only)]
+    runs = [
+        r
+        for r in spec.runs(root)
+        if not only or any(fnmatch.fnmatch(r.name, p) or fnmatch.fnmatch(r.display, p) for p in only)
+    ]
     if not runs:
-        raise ConfigError(f"no run of {spec.name} matches --only {' '.join(only)}; names look like {spec.runs(root)[0].name}")
+        raise ConfigError(
+            f"no run of {spec.name} matches --only {' '.join(only)}; names look like {spec.runs(root)[0].name}"
+        )
     statuses = {r.logdir: run_status(r) for r in runs}
     todo = [r for r in runs if statuses[r.logdir] != "finished"]
     _announce(spec, root, runs, statuses, say)
@@ -309,10 +383,19 @@ def sweep(spec: Spec, root: Path, only: Sequence[str] = (), max_concurrent: int 
         with StopFile(say) as stop:
             reporter = _Reporter(todo, statuses, concurrent, stop, say)
             absolute = [dataclasses.replace(r, logdir=r.logdir.resolve()) for r in todo]  # a trial's cwd is Tune's
-            trainable = tune.with_parameters(trials.sweep_trial, runs=absolute, workers=workers_per_run, stop_file=stop.path)
+            trainable = tune.with_parameters(
+                trials.sweep_trial, runs=absolute, workers=workers_per_run, stop_file=stop.path
+            )
             try:
-                run_trials(trainable, trial_resources(workers_per_run), {"run": tune.grid_search(list(range(len(todo))))},
-                           concurrent, [tune_callback(reporter)], _stopper(reporter), f"sweep-{spec.name}")
+                run_trials(
+                    trainable,
+                    trial_resources(workers_per_run),
+                    {"run": tune.grid_search(list(range(len(todo))))},
+                    concurrent,
+                    [tune_callback(reporter)],
+                    _stopper(reporter),
+                    f"sweep-{spec.name}",
+                )
             except KeyboardInterrupt:  # a second signal
                 say("sweep: stopped at once; each run's last checkpoint stands; rerun the same command to resume")
     finally:

@@ -27,8 +27,16 @@ from pathlib import Path
 from typing import Any, Callable
 
 from meps_dist_cli.sweep import trials
-from meps_dist_cli.sweep.runner import (StopFile, _cluster, _concurrency, _stopper, run_trials, trial_resources,
-                                        tune_callback, tune_error)
+from meps_dist_cli.sweep.runner import (
+    StopFile,
+    _cluster,
+    _concurrency,
+    _stopper,
+    run_trials,
+    trial_resources,
+    tune_callback,
+    tune_error,
+)
 from meps_dist_cli.sweep.spec import RunSpec, Spec, _format_value
 from meps_dist_cli.sweep.status import run_status
 from meps_dist.errors import ConfigError, MepsError
@@ -45,19 +53,29 @@ def check_search(spec: Spec) -> RunSpec:
     from meps_dist.engine.configure import resolve
 
     if not spec.search:
-        raise ConfigError(f"{spec.path}: `meps-dist tune` needs a [search] table, e.g. [search] alpha = {{ log_uniform = [0.001, 1.0] }}")
+        raise ConfigError(
+            f"{spec.path}: `meps-dist tune` needs a [search] table, e.g. [search] alpha = "
+            f"{{ log_uniform = [0.001, 1.0] }}"
+        )
     if len(spec.budget) != 1 or len(spec.entries) != 1 or len(spec.seeds) != 1 or spec.includes:
-        raise ConfigError(f"{spec.path}: a search trains one [[runs]] entry on one task and one seed (it has "
-                          f"{len(spec.entries)} entries, {len(spec.budget)} tasks, {len(spec.seeds)} seeds"
-                          f"{', includes' if spec.includes else ''}); run the best configuration on more seeds "
-                          f"with `meps-dist sweep` on the best.toml it writes")
+        raise ConfigError(
+            f"{spec.path}: a search trains one [[runs]] entry on one task and one seed (it has "
+            f"{len(spec.entries)} entries, {len(spec.budget)} tasks, {len(spec.seeds)} seeds"
+            f"{', includes' if spec.includes else ''}); run the best configuration on more seeds "
+            f"with `meps-dist sweep` on the best.toml it writes"
+        )
     (base,) = spec.own_runs(Path("."))
     for key, dist in spec.search.items():
-        (kind, values), = dist.items()
-        for value in (values if kind == "choice" else values[:2]):
+        ((kind, values),) = dist.items()
+        for value in values if kind == "choice" else values[:2]:
             try:
-                resolve(base.algo, base.env_id, base.preset, [*base.overrides, f"{key}={_format_value(value)}"],
-                        timesteps=base.timesteps)
+                resolve(
+                    base.algo,
+                    base.env_id,
+                    base.preset,
+                    [*base.overrides, f"{key}={_format_value(value)}"],
+                    timesteps=base.timesteps,
+                )
             except MepsError as exc:
                 raise ConfigError(f"{spec.path}: [search] {key} = {value!r}: {exc}") from None
     return base
@@ -66,8 +84,12 @@ def check_search(spec: Spec) -> RunSpec:
 def param_space(search: dict[str, dict[str, list]]) -> dict[str, Any]:
     from ray import tune
 
-    make = {"log_uniform": lambda v: tune.loguniform(v[0], v[1]), "uniform": lambda v: tune.uniform(v[0], v[1]),
-            "integer": lambda v: tune.randint(v[0], v[1] + 1), "choice": lambda v: tune.choice(v)}
+    make = {
+        "log_uniform": lambda v: tune.loguniform(v[0], v[1]),
+        "uniform": lambda v: tune.uniform(v[0], v[1]),
+        "integer": lambda v: tune.randint(v[0], v[1] + 1),
+        "choice": lambda v: tune.choice(v),
+    }
     return {key: make[kind](values) for key, dist in search.items() for kind, values in dist.items()}
 
 
@@ -81,18 +103,24 @@ def trial_run(base: RunSpec, root: Path, spec_name: str, index: int, drawn: dict
     values = tuple((k, _rounded(v)) for k, v in drawn.items())
     tag = hashlib.sha1(json.dumps(values).encode()).hexdigest()[:6]
     name = "__".join([base.env_id.replace("/", "-"), base.algo, f"trial{index:03d}-{tag}", f"s{base.seed}"])
-    return dataclasses.replace(base, name=name, logdir=root / spec_name / name, grid=values,
-                               overrides=(*base.overrides, *(f"{k}={_format_value(v)}" for k, v in values)),
-                               label=" ".join(f"{k}={v}" for k, v in values))
+    return dataclasses.replace(
+        base,
+        name=name,
+        logdir=root / spec_name / name,
+        grid=values,
+        overrides=(*base.overrides, *(f"{k}={_format_value(v)}" for k, v in values)),
+        label=" ".join(f"{k}={v}" for k, v in values),
+    )
 
 
 def rung_levels(grace: int, factor: int, budget: int) -> list[int]:
     """ASHA's rungs in environment steps: grace * factor**k below the budget (one bracket)."""
-    return [grace * factor ** k for k in range(64) if grace * factor ** k < budget]
+    return [grace * factor**k for k in range(64) if grace * factor**k < budget]
 
 
-def search_trial(config: dict, base: RunSpec, root: str, spec_name: str, workers: int, stop_file: str,
-                 rungs: list[int]) -> dict:
+def search_trial(
+    config: dict, base: RunSpec, root: str, spec_name: str, workers: int, stop_file: str, rungs: list[int]
+) -> dict:
     """The search's Tune trainable: train one drawn configuration, reporting its evaluations.
 
     A report is a round trip to Tune's driver that the training waits on (Tune's function API),
@@ -157,9 +185,12 @@ def final_of(run: RunSpec) -> dict[str, Any]:
     except (OSError, ValueError):
         rows = []
     evals = [r["eval_return"] for r in rows if r.get("eval_return") is not None]
-    return {"timesteps": rows[-1]["timesteps"] if rows else 0, "last_eval": evals[-1] if evals else None,
-            "final": _mean(evals[-FINAL_EVALS:]) if evals else None,
-            "finished": RunDir(run.logdir).finished()}
+    return {
+        "timesteps": rows[-1]["timesteps"] if rows else 0,
+        "last_eval": evals[-1] if evals else None,
+        "final": _mean(evals[-FINAL_EVALS:]) if evals else None,
+        "finished": RunDir(run.logdir).finished(),
+    }
 
 
 def _score(row: dict[str, Any]) -> float:
@@ -167,8 +198,9 @@ def _score(row: dict[str, Any]) -> float:
     return final if final is not None and math.isfinite(final) else -math.inf
 
 
-def write_results(spec: Spec, base: RunSpec, rows: list[dict[str, Any]], out: Path, command: str,
-                  incomplete: str | None = None) -> tuple[dict | None, str]:
+def write_results(
+    spec: Spec, base: RunSpec, rows: list[dict[str, Any]], out: Path, command: str, incomplete: str | None = None
+) -> tuple[dict | None, str]:
     """results.csv, results.md and best.toml in `out`; returns the best row and its train command.
     An incomplete search (`incomplete` says why) gets its table and no best."""
     out.mkdir(parents=True, exist_ok=True)
@@ -181,34 +213,69 @@ def write_results(spec: Spec, base: RunSpec, rows: list[dict[str, Any]], out: Pa
             writer.writerow({k: r[k] for k in writer.fieldnames})
     best = None if incomplete else next((r for r in rows if r["finished"] and _score(r) > -math.inf), None)
     fmt = lambda v: "-" if v is None else f"{v:,.1f}"  # noqa: E731
-    lines = [f"# {spec.name}: {base.algo} on {base.env_id}, {len(rows)} trials", "",
-             f"Written by `{command}`. Each trial is a training run of {base.timesteps:,} steps (seed {base.seed}) "
-             f"with the values drawn; ASHA stopped the trials that trailed at its rungs (`finished` no). `final` is "
-             f"the mean of a run's last {FINAL_EVALS} evaluations, as in `meps-dist report`; the best is the finished "
-             f"trial with the highest. Fixed settings: preset {base.preset or 'none'}"
-             f"{', ' + ', '.join(base.overrides) if base.overrides else ''}.", "",
-             "| trial | " + " | ".join(keys) + " | steps | finished | last eval | final |",
-             "|---:|" + "---:|" * len(keys) + "---:|---|---:|---:|"]
+    lines = [
+        f"# {spec.name}: {base.algo} on {base.env_id}, {len(rows)} trials",
+        "",
+        f"Written by `{command}`. Each trial is a training run of {base.timesteps:,} steps (seed {base.seed}) "
+        f"with the values drawn; ASHA stopped the trials that trailed at its rungs (`finished` no). `final` is "
+        f"the mean of a run's last {FINAL_EVALS} evaluations, as in `meps-dist report`; the best is the finished "
+        f"trial with the highest. Fixed settings: preset {base.preset or 'none'}"
+        f"{', ' + ', '.join(base.overrides) if base.overrides else ''}.",
+        "",
+        "| trial | " + " | ".join(keys) + " | steps | finished | last eval | final |",
+        "|---:|" + "---:|" * len(keys) + "---:|---|---:|---:|",
+    ]
     for r in rows:
-        lines.append(f"| {r['trial']} | " + " | ".join(str(r[k]) for k in keys) +
-                     f" | {r['timesteps']:,} | {'yes' if r['finished'] else 'no'} | {fmt(r['last_eval'])} | {fmt(r['final'])} |")
+        lines.append(
+            f"| {r['trial']} | "
+            + " | ".join(str(r[k]) for k in keys)
+            + f" | {r['timesteps']:,} | {'yes' if r['finished'] else 'no'} | {fmt(r['last_eval'])} | {fmt(r['final'])} "
+            "|"
+        )
     train = ""
     if best is not None:
         sets = " ".join(f"--set {k}={_format_value(best[k])}" for k in keys)
         fixed = " ".join(f"--set {o}" for o in base.overrides)
-        train = (f"meps-dist train --algo {base.algo} --env {base.env_id}" + (f" --preset {base.preset}" if base.preset else "")
-                 + f" --timesteps {base.timesteps}" + (f" {fixed}" if fixed else "") + f" {sets}")
-        lines += ["", f"Best: trial {best['trial']}, final {fmt(best['final'])}:", "", f"    {train}", "",
-                  "On 5 seeds: `meps-dist sweep best.toml` (written beside this file)."]
-        entry_set = {**{o.split("=", 1)[0]: o.split("=", 1)[1] for o in base.overrides},
-                     **{k: best[k] for k in keys}}
-        toml = [f"# The best of {len(rows)} trials of `{command}`: trial {best['trial']}, final {fmt(best['final'])}",
-                f"# at {base.timesteps:,} steps on seed {base.seed}. A spec: `meps-dist sweep best.toml` runs it on 5 seeds.",
-                f'name = "{spec.name}-best"', f'description = "the best configuration of {spec.name}"',
-                "seeds = [1, 2, 3, 4, 5]"] + ([f'preset = "{base.preset}"'] if base.preset else []) + [
-                "", "[budget]", f'"{base.env_id}" = {base.timesteps}', "", "[[runs]]", f'algo = "{base.algo}"',
-                "set = { " + ", ".join(f"{k} = {json.dumps(v) if not isinstance(v, str) else _toml_value(v)}"
-                                       for k, v in entry_set.items()) + " }"]
+        train = (
+            f"meps-dist train --algo {base.algo} --env {base.env_id}"
+            + (f" --preset {base.preset}" if base.preset else "")
+            + f" --timesteps {base.timesteps}"
+            + (f" {fixed}" if fixed else "")
+            + f" {sets}"
+        )
+        lines += [
+            "",
+            f"Best: trial {best['trial']}, final {fmt(best['final'])}:",
+            "",
+            f"    {train}",
+            "",
+            "On 5 seeds: `meps-dist sweep best.toml` (written beside this file).",
+        ]
+        entry_set = {**{o.split("=", 1)[0]: o.split("=", 1)[1] for o in base.overrides}, **{k: best[k] for k in keys}}
+        toml = (
+            [
+                f"# The best of {len(rows)} trials of `{command}`: trial {best['trial']}, final {fmt(best['final'])}",
+                f"# at {base.timesteps:,} steps on seed {base.seed}. A spec: `meps-dist sweep best.toml` runs it on 5 "
+                "seeds.",
+                f'name = "{spec.name}-best"',
+                f'description = "the best configuration of {spec.name}"',
+                "seeds = [1, 2, 3, 4, 5]",
+            ]
+            + ([f'preset = "{base.preset}"'] if base.preset else [])
+            + [
+                "",
+                "[budget]",
+                f'"{base.env_id}" = {base.timesteps}',
+                "",
+                "[[runs]]",
+                f'algo = "{base.algo}"',
+                "set = { "
+                + ", ".join(
+                    f"{k} = {json.dumps(v) if not isinstance(v, str) else _toml_value(v)}" for k, v in entry_set.items()
+                )
+                + " }",
+            ]
+        )
         (out / "best.toml").write_text("\n".join(toml) + "\n")
     elif incomplete:
         lines += ["", f"**Incomplete** ({incomplete}): no best configuration yet; rerun the command to continue."]
@@ -226,8 +293,16 @@ def _toml_value(text: str) -> str:
         return json.dumps(text)
 
 
-def search(spec: Spec, root: Path, out: Path | None, workers_per_run: int = 1, max_concurrent: int | None = None,
-           address: str | None = None, say: Callable[[str], None] = print, command: str = "meps-dist tune") -> int:
+def search(
+    spec: Spec,
+    root: Path,
+    out: Path | None,
+    workers_per_run: int = 1,
+    max_concurrent: int | None = None,
+    address: str | None = None,
+    say: Callable[[str], None] = print,
+    command: str = "meps-dist tune",
+) -> int:
     from ray import tune
     from ray.tune.schedulers import ASHAScheduler
     from ray.tune.search.basic_variant import BasicVariantGenerator
@@ -239,27 +314,50 @@ def search(spec: Spec, root: Path, out: Path | None, workers_per_run: int = 1, m
     factor = spec.tune.get("reduction_factor", 3)
     if grace > base.timesteps:
         raise ConfigError(f"{spec.path}: [tune] grace_timesteps {grace:,} is more than the budget {base.timesteps:,}")
-    say(f"tune {spec.name}: {samples} trials of {base.algo} on {base.env_id} ({base.timesteps:,} steps, seed {base.seed}) "
+    say(
+        f"tune {spec.name}: {samples} trials of {base.algo} on {base.env_id} ({base.timesteps:,} steps, seed "
+        f"{base.seed}) "
         f"over {', '.join(spec.search)}; ASHA on {METRIC} from {grace:,} steps, keeping 1/{factor} at each rung; "
-        f"logdirs under {root / spec.name}")
+        f"logdirs under {root / spec.name}"
+    )
     _, cpus, started = _cluster(address, say, "tune")
     try:
         concurrent = _concurrency(cpus, workers_per_run, max_concurrent, say, "tune", "trial(s)")
         with StopFile(say, "tune") as stop:
             reporter = _SearchReporter(base, root, spec.name, say, stop)
-            trainable = tune.with_parameters(search_trial, base=base, root=str(root), spec_name=spec.name,
-                                             workers=workers_per_run, stop_file=stop.path,
-                                             rungs=rung_levels(grace, factor, base.timesteps))
-            scheduler = ASHAScheduler(time_attr=TIME_ATTR, metric=METRIC, mode="max", max_t=base.timesteps,
-                                      grace_period=grace, reduction_factor=factor)
+            trainable = tune.with_parameters(
+                search_trial,
+                base=base,
+                root=str(root),
+                spec_name=spec.name,
+                workers=workers_per_run,
+                stop_file=stop.path,
+                rungs=rung_levels(grace, factor, base.timesteps),
+            )
+            scheduler = ASHAScheduler(
+                time_attr=TIME_ATTR,
+                metric=METRIC,
+                mode="max",
+                max_t=base.timesteps,
+                grace_period=grace,
+                reduction_factor=factor,
+            )
             try:
-                run_trials(trainable, trial_resources(workers_per_run), param_space(spec.search), concurrent,
-                           # NOTE: no actor reuse: a trial ASHA cuts unwinds (its stop checkpoint)
-                           # while Tune would already hand its actor to the next trial
-                           [tune_callback(reporter)], _stopper(reporter), f"tune-{spec.name}", reuse_actors=False,
-                           num_samples=samples,
-                           scheduler=scheduler,
-                           search_alg=BasicVariantGenerator(max_concurrent=concurrent, random_state=base.seed))
+                run_trials(
+                    trainable,
+                    trial_resources(workers_per_run),
+                    param_space(spec.search),
+                    concurrent,
+                    # NOTE: no actor reuse: a trial ASHA cuts unwinds (its stop checkpoint)
+                    # while Tune would already hand its actor to the next trial
+                    [tune_callback(reporter)],
+                    _stopper(reporter),
+                    f"tune-{spec.name}",
+                    reuse_actors=False,
+                    num_samples=samples,
+                    scheduler=scheduler,
+                    search_alg=BasicVariantGenerator(max_concurrent=concurrent, random_state=base.seed),
+                )
             except KeyboardInterrupt:
                 say("tune: stopped at once; each trial's last checkpoint stands; rerun the same command to continue")
     finally:
@@ -267,25 +365,33 @@ def search(spec: Spec, root: Path, out: Path | None, workers_per_run: int = 1, m
             from workers.cluster import shutdown
 
             shutdown()
-    rows = [dict(trial=i, **{k: v for k, v in run.grid}, run=run.name, **final_of(run))
-            for i, run in sorted(reporter.runs.items())]
+    rows = [
+        dict(trial=i, **{k: v for k, v in run.grid}, run=run.name, **final_of(run))
+        for i, run in sorted(reporter.runs.items())
+    ]
     where = out or root / spec.name
     missing = [] if stop.set else [f"trial {i}: {why}" for i, why in sorted(reporter.failed.items())]
     if len(rows) < samples and not stop.set:
         missing.append(f"{samples - len(rows)} trial(s) never started")
     if stop.set or missing:  # a partial search: its table, but no best that the rest could beat
         write_results(spec, base, rows, where, command, incomplete="; ".join(missing) or "stopped by a signal")
-        say(f"tune {spec.name}: incomplete ({'; '.join(missing) or 'stopped by a signal'}); {len(rows)} trials in "
-            f"{where / 'results.md'}, no best.toml; rerun the same command to continue")
+        say(
+            f"tune {spec.name}: incomplete ({'; '.join(missing) or 'stopped by a signal'}); {len(rows)} trials in "
+            f"{where / 'results.md'}, no best.toml; rerun the same command to continue"
+        )
         return 128 + stop.signals[0] if stop.set else 1
     best, train = write_results(spec, base, rows, where, command)
-    say(f"tune {spec.name}: {len(rows)} trials, {sum(r['finished'] for r in rows)} spent the whole budget; "
-        f"results in {where / 'results.md'}")
+    say(
+        f"tune {spec.name}: {len(rows)} trials, {sum(r['finished'] for r in rows)} spent the whole budget; "
+        f"results in {where / 'results.md'}"
+    )
     if best is None:
         say("tune: no trial spent the whole budget, so there is no best configuration; rerun to continue the trials")
         return 1
-    say(f"tune: best: trial {best['trial']}, final eval return {best['final']:,.1f}:\n  {train}\n"
-        f"  (and on 5 seeds: meps-dist sweep {where / 'best.toml'})")
+    say(
+        f"tune: best: trial {best['trial']}, final eval return {best['final']:,.1f}:\n  {train}\n"
+        f"  (and on 5 seeds: meps-dist sweep {where / 'best.toml'})"
+    )
     return 0
 
 

@@ -45,7 +45,20 @@ from typing import Any
 
 from meps_dist.errors import ConfigError, MepsError
 
-SPEC_KEYS = {"name", "description", "seeds", "preset", "set", "budget", "runs", "include", "plot", "root", "search", "tune"}
+SPEC_KEYS = {
+    "name",
+    "description",
+    "seeds",
+    "preset",
+    "set",
+    "budget",
+    "runs",
+    "include",
+    "plot",
+    "root",
+    "search",
+    "tune",
+}
 SEARCH_KINDS = {"log_uniform", "uniform", "integer", "choice"}
 TUNE_KEYS = {"samples", "grace_timesteps", "reduction_factor"}
 INCLUDE_KEYS = {"spec", "only"}
@@ -95,8 +108,18 @@ class RunSpec:
         return f"{self.spec}/{self.name}" if self.included else self.name
 
     def train_args(self) -> list[str]:
-        args = ["--algo", self.algo, "--env", self.env_id, "--seed", str(self.seed), "--timesteps", str(self.timesteps),
-                "--logdir", str(self.logdir)]
+        args = [
+            "--algo",
+            self.algo,
+            "--env",
+            self.env_id,
+            "--seed",
+            str(self.seed),
+            "--timesteps",
+            str(self.timesteps),
+            "--logdir",
+            str(self.logdir),
+        ]
         if self.preset:
             args += ["--preset", self.preset]
         for override in self.overrides:
@@ -153,12 +176,21 @@ class Spec:
                     for seed in self.seeds:
                         parts = [env_id.replace("/", "-"), label or entry["algo"], *([tag] if tag else []), f"s{seed}"]
                         name = "__".join(parts)
-                        out.append(RunSpec(
-                            name=name, env_id=env_id, algo=entry["algo"], seed=seed, timesteps=timesteps,
-                            overrides=tuple(fixed + [f"{k}={_format_value(v)}" for k, v in combo]), grid=combo,
-                            preset=preset, logdir=root / self.name / name, spec=self.name,
-                            label=" ".join([label or entry["algo"], *(f"{k}={v}" for k, v in combo)]),
-                        ))
+                        out.append(
+                            RunSpec(
+                                name=name,
+                                env_id=env_id,
+                                algo=entry["algo"],
+                                seed=seed,
+                                timesteps=timesteps,
+                                overrides=tuple(fixed + [f"{k}={_format_value(v)}" for k, v in combo]),
+                                grid=combo,
+                                preset=preset,
+                                logdir=root / self.name / name,
+                                spec=self.name,
+                                label=" ".join([label or entry["algo"], *(f"{k}={v}" for k, v in combo)]),
+                            )
+                        )
         return out
 
 
@@ -181,17 +213,25 @@ def _bad(path: Path, message: str) -> ConfigError:
 def _check_entries(path: Path, budget: dict[str, Any], entries: list[dict[str, Any]]) -> None:
     for entry in entries:
         if set(entry) - RUN_KEYS or "algo" not in entry:
-            raise _bad(path, f"a [[runs]] entry has `algo` and optionally {sorted(RUN_KEYS - {'algo'})}; got {sorted(entry)}")
-        if "label" in entry and not (isinstance(entry["label"], str) and entry["label"].strip()
-                                     and "__" not in entry["label"] and "/" not in entry["label"]):
+            raise _bad(
+                path, f"a [[runs]] entry has `algo` and optionally {sorted(RUN_KEYS - {'algo'})}; got {sorted(entry)}"
+            )
+        if "label" in entry and not (
+            isinstance(entry["label"], str)
+            and entry["label"].strip()
+            and "__" not in entry["label"]
+            and "/" not in entry["label"]
+        ):
             raise _bad(path, f"a [[runs]] `label` is a non-empty name without '__' or '/', got {entry['label']!r}")
         grid = entry.get("grid", {})
         if not all(isinstance(v, list) and v for v in grid.values()):
             raise _bad(path, f"`grid` values must be non-empty lists, got {grid}")
         tasks = entry.get("tasks", list(budget))
         if not isinstance(tasks, list) or not tasks or set(tasks) - set(budget):
-            raise _bad(path, f"a [[runs]] `tasks` is a non-empty list of the [budget]'s tasks ({', '.join(budget)}), "
-                             f"got {tasks!r}")
+            raise _bad(
+                path,
+                f"a [[runs]] `tasks` is a non-empty list of the [budget]'s tasks ({', '.join(budget)}), got {tasks!r}",
+            )
         if not isinstance(entry.get("preset", ""), str):
             raise _bad(path, f"a [[runs]] `preset` is a preset's name, got {entry['preset']!r}")
 
@@ -227,20 +267,33 @@ def _check_search(path: Path, search: Any, tune: Any) -> None:
         raise _bad(path, f"[search] maps --set keys to distributions, got {search!r}")
     for key, dist in search.items():
         if not (isinstance(dist, dict) and len(dist) == 1 and set(dist) <= SEARCH_KINDS):
-            raise _bad(path, f"[search] {key}: one of {sorted(SEARCH_KINDS)}, e.g. {key} = {{ log_uniform = [0.001, 1.0] }}; "
-                             f"got {dist!r}")
-        (kind, values), = dist.items()
+            raise _bad(
+                path,
+                f"[search] {key}: one of {sorted(SEARCH_KINDS)}, e.g. {key} = {{ log_uniform = [0.001, 1.0] }}; "
+                f"got {dist!r}",
+            )
+        ((kind, values),) = dist.items()
         if not isinstance(values, list) or not values:
             raise _bad(path, f"[search] {key}: {kind} takes a non-empty list, got {values!r}")
         if kind != "choice":
             numbers = len(values) == 2 and all(isinstance(v, (int, float)) and not isinstance(v, bool) for v in values)
-            if not numbers or not values[0] < values[1] or (kind == "log_uniform" and values[0] <= 0) or (
-                    kind == "integer" and not all(isinstance(v, int) for v in values)):
-                what = {"log_uniform": "[low, high] with 0 < low < high", "uniform": "[low, high] with low < high",
-                        "integer": "[low, high], integers with low < high (both included)"}[kind]
+            if (
+                not numbers
+                or not values[0] < values[1]
+                or (kind == "log_uniform" and values[0] <= 0)
+                or (kind == "integer" and not all(isinstance(v, int) for v in values))
+            ):
+                what = {
+                    "log_uniform": "[low, high] with 0 < low < high",
+                    "uniform": "[low, high] with low < high",
+                    "integer": "[low, high], integers with low < high (both included)",
+                }[kind]
                 raise _bad(path, f"[search] {key}: {kind} takes {what}, got {values!r}")
-    if not isinstance(tune, dict) or set(tune) - TUNE_KEYS or not all(
-            isinstance(v, int) and not isinstance(v, bool) and v >= 1 for v in tune.values()):
+    if (
+        not isinstance(tune, dict)
+        or set(tune) - TUNE_KEYS
+        or not all(isinstance(v, int) and not isinstance(v, bool) and v >= 1 for v in tune.values())
+    ):
         raise _bad(path, f"[tune] takes {sorted(TUNE_KEYS)}, each an integer >= 1; got {tune!r}")
     if tune.get("reduction_factor", 3) < 2:
         raise _bad(path, f"[tune] reduction_factor must be >= 2, got {tune['reduction_factor']}")
@@ -249,8 +302,11 @@ def _check_search(path: Path, search: Any, tune: Any) -> None:
 def _load_include(path: Path, name: str, item: Any, including: bool) -> tuple[Spec, list[str]]:
     """An [[include]] entry: the other spec, checked, and its run-name globs."""
     if not isinstance(item, dict) or set(item) - INCLUDE_KEYS or "spec" not in item:
-        raise _bad(path, f"an [[include]] entry has `spec` (a path relative to this spec) and optionally `only` "
-                         f"(a list of run-name globs); got {item}")
+        raise _bad(
+            path,
+            f"an [[include]] entry has `spec` (a path relative to this spec) and optionally `only` "
+            f"(a list of run-name globs); got {item}",
+        )
     only = item.get("only", ["*"])
     if not isinstance(only, list) or not only or not all(isinstance(p, str) for p in only):
         raise _bad(path, f"[[include]] `only` must be a non-empty list of run-name globs, got {only!r}")
@@ -264,11 +320,17 @@ def _load_include(path: Path, name: str, item: Any, including: bool) -> tuple[Sp
     except ConfigError as exc:
         raise _bad(path, f"[[include]] of {item['spec']}: {exc}") from None
     if other.name == name:
-        raise _bad(path, f"[[include]] of {item['spec']}: it has this spec's name {other.name!r}, so their runs would "
-                         f"share one directory; give one of them another `name`")
+        raise _bad(
+            path,
+            f"[[include]] of {item['spec']}: it has this spec's name {other.name!r}, so their runs would "
+            f"share one directory; give one of them another `name`",
+        )
     if not any(fnmatch.fnmatch(r.name, p) for r in other.own_runs(Path(".")) for p in only):
-        raise _bad(path, f"[[include]] of {item['spec']}: no run matches {only}; its runs look like "
-                         f"{other.own_runs(Path('.'))[0].name}")
+        raise _bad(
+            path,
+            f"[[include]] of {item['spec']}: no run matches {only}; its runs look like "
+            f"{other.own_runs(Path('.'))[0].name}",
+        )
     return other, only
 
 
@@ -287,16 +349,27 @@ def load_spec(path: str | Path, _including: bool = True) -> Spec:
     name = str(data.get("name") or path.stem)
     includes = [_load_include(path, name, item, _including) for item in data.get("include", [])]
     spec = Spec(
-        name=name, path=path, description=str(data.get("description", "")),
-        seeds=data["seeds"], preset=data.get("preset"), budget=dict(data["budget"]), entries=data["runs"],
-        plot=dict(data.get("plot", {})), includes=includes, search=dict(data.get("search", {})),
-        tune=dict(data.get("tune", {})), settings=dict(data.get("set", {})),
+        name=name,
+        path=path,
+        description=str(data.get("description", "")),
+        seeds=data["seeds"],
+        preset=data.get("preset"),
+        budget=dict(data["budget"]),
+        entries=data["runs"],
+        plot=dict(data.get("plot", {})),
+        includes=includes,
+        search=dict(data.get("search", {})),
+        tune=dict(data.get("tune", {})),
+        settings=dict(data.get("set", {})),
     )
     names = [r.name for r in spec.own_runs(Path("."))]
     twice = sorted({n for n in names if names.count(n) > 1})
     if twice:
-        raise _bad(path, f"two [[runs]] entries give runs the same name, so they would share a logdir "
-                         f"({', '.join(twice[:3])}{', ...' if len(twice) > 3 else ''}); give one of them a `label`")
+        raise _bad(
+            path,
+            f"two [[runs]] entries give runs the same name, so they would share a logdir "
+            f"({', '.join(twice[:3])}{', ...' if len(twice) > 3 else ''}); give one of them a `label`",
+        )
     check_runs(spec)
     return spec
 

@@ -57,15 +57,25 @@ def run_summary(run: RunSpec) -> dict[str, Any]:
     from meps_dist.engine.run_dir import RunDir
 
     rundir = RunDir(run.logdir)
-    out: dict[str, Any] = {"iterations": 0, "timesteps": 0, "eval_return": None, "final_eval": None, "wall_time_s": None}
+    out: dict[str, Any] = {
+        "iterations": 0,
+        "timesteps": 0,
+        "eval_return": None,
+        "final_eval": None,
+        "wall_time_s": None,
+    }
     try:
         rows = rundir.metrics()
     except (OSError, ValueError):
         rows = []
     if rows:
         evals = [r["eval_return"] for r in rows if r.get("eval_return") is not None]
-        out.update(iterations=rows[-1]["iteration"], timesteps=rows[-1]["timesteps"], wall_time_s=rows[-1].get("wall_time_s"),
-                   eval_return=evals[-1] if evals else None)
+        out.update(
+            iterations=rows[-1]["iteration"],
+            timesteps=rows[-1]["timesteps"],
+            wall_time_s=rows[-1].get("wall_time_s"),
+            eval_return=evals[-1] if evals else None,
+        )
     final = rundir.final_eval()
     if isinstance(final, dict):
         out["final_eval"] = final.get("eval_return")
@@ -80,7 +90,9 @@ def _duration(seconds: float) -> str:
     return f"about {seconds / 3600:.1f} h"
 
 
-def time_left(left: Sequence[tuple[str, str, int]], timed: dict[tuple[str, str], Sequence[float]], concurrent: int) -> str:
+def time_left(
+    left: Sequence[tuple[str, str, int]], timed: dict[tuple[str, str], Sequence[float]], concurrent: int
+) -> str:
     """How long the runs in `left` (task, algorithm, steps still to run) take at the pace of the
     runs this sweep finished, `timed` ((task, algorithm) -> their total wall seconds and steps, with
     `concurrent` runs sharing the CPUs as they will): the total over `concurrent` slots, and at
@@ -109,11 +121,15 @@ def format_row(run: RunSpec, status: str, info: dict[str, Any], seconds: float |
     final = info["final_eval"] if info["final_eval"] is not None else info["eval_return"]
     final_text = f"{final:10.1f}" if final is not None else f"{'-':>10s}"
     took = f"{seconds:7.0f} s" if seconds is not None else f"{'':9s}"
-    return f"{status:9s} {run.display:52s} {info['iterations']:6d} it. {info['timesteps']:11,d} steps  eval {final_text}  {took}"
+    steps = f"{info['iterations']:6d} it. {info['timesteps']:11,d} steps"
+    return f"{status:9s} {run.display:52s} {steps}  eval {final_text}  {took}"
 
 
 def summary_table(spec: Spec, runs: Sequence[RunSpec]) -> str:
-    lines = [f"sweep {spec.name}: {len(runs)} runs (eval: the final mean's evaluation, final_eval_episodes episodes, else the last iteration's, eval_episodes)"]
+    lines = [
+        f"sweep {spec.name}: {len(runs)} runs (eval: the final mean's evaluation, final_eval_episodes episodes, "
+        "else the last iteration's, eval_episodes)"
+    ]
     for run in runs:
         info = run_summary(run)
         status = run_status(run)

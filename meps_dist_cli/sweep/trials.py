@@ -31,11 +31,18 @@ def _log_to(path: Path) -> Callable[[str], None]:
     def say(message: str) -> None:
         with open(path, "a") as fh:
             fh.write(message.rstrip("\n") + "\n")
+
     return say
 
 
-def train_run(run: RunSpec, workers: int, stop_file: str, on_row: Callable[[dict], None] | None = None,
-              executor: str = "ray", command_note: str = "sweep") -> dict[str, Any]:
+def train_run(
+    run: RunSpec,
+    workers: int,
+    stop_file: str,
+    on_row: Callable[[dict], None] | None = None,
+    executor: str = "ray",
+    command_note: str = "sweep",
+) -> dict[str, Any]:
     """Train `run` (new, resumed or extended, as its directory says now) on `workers` Ray workers
     of the current cluster; returns {"outcome": ..., "status": ..., ...}."""
     from meps_dist.engine import run as engine
@@ -65,9 +72,18 @@ def train_run(run: RunSpec, workers: int, stop_file: str, on_row: Callable[[dict
         if status in ("resume", "extend"):
             session = engine.resume(run.logdir, timesteps=run.timesteps, **where)
         else:
-            session = engine.create(run.algo, run.env_id, run.preset, list(run.overrides), logdir=run.logdir,
-                                    overwrite=True, command=["meps-dist", *args], seed=run.seed,
-                                    timesteps=run.timesteps, **where)
+            session = engine.create(
+                run.algo,
+                run.env_id,
+                run.preset,
+                list(run.overrides),
+                logdir=run.logdir,
+                overwrite=True,
+                command=["meps-dist", *args],
+                seed=run.seed,
+                timesteps=run.timesteps,
+                **where,
+            )
         for note in session.skipped:
             say(f"meps-dist: skipped a checkpoint that does not load: {note}")
         if session.resumed_from:
@@ -91,10 +107,17 @@ def train_run(run: RunSpec, workers: int, stop_file: str, on_row: Callable[[dict
     if result.finished:
         say(result.summary())
     else:
-        say(f"meps-dist: stopped by the sweep after iteration {result.iterations} ({result.timesteps:,} steps); "
-            f"continue with: meps-dist train --resume {result.logdir}")
-    return {"outcome": DONE if result.finished else STOPPED, "status": status, "start_steps": start_steps,
-            "timesteps": result.timesteps, "wall_s": time.monotonic() - started}
+        say(
+            f"meps-dist: stopped by the sweep after iteration {result.iterations} ({result.timesteps:,} steps); "
+            f"continue with: meps-dist train --resume {result.logdir}"
+        )
+    return {
+        "outcome": DONE if result.finished else STOPPED,
+        "status": status,
+        "start_steps": start_steps,
+        "timesteps": result.timesteps,
+        "wall_s": time.monotonic() - started,
+    }
 
 
 def sweep_trial(config: dict, runs: list[RunSpec], workers: int, stop_file: str) -> dict[str, Any]:

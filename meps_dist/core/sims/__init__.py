@@ -37,6 +37,17 @@ from meps_dist.core.sims.mujoco_sims import MujocoSims, mujoco_batch
 from meps_dist.core.sims.tasks import TASKS, Task
 
 __all__ = [
-    "BACKENDS", "FAST_PATH_KWARGS", "GYM_MAX_SLOTS", "MAX_SLOTS", "TASKS", "GymSims", "MujocoSims", "SimStepError",
-    "Sims", "Task", "fast_path_for", "make_sims", "mujoco_batch",
+    "BACKENDS",
+    "FAST_PATH_KWARGS",
+    "GYM_MAX_SLOTS",
+    "MAX_SLOTS",
+    "TASKS",
+    "GymSims",
+    "MujocoSims",
+    "SimStepError",
+    "Sims",
+    "Task",
+    "fast_path_for",
+    "make_sims",
+    "mujoco_batch",
 ]

@@ -47,12 +47,15 @@ def fast_path_for(env: gym.Env) -> tuple[str | None, str]:
         return None, "the environment has wrappers of its own, which only gymnasium's step applies"
     u, task, values = env.unwrapped, TASKS[kind], settings(env)
     if values is None:
-        return None, ("the environment was not made by gymnasium.make, so its settings are unknown; it steps "
-                      "through gymnasium")
+        return None, (
+            "the environment was not made by gymnasium.make, so its settings are unknown; it steps through gymnasium"
+        )
     foreign = sorted(set(u.spec.kwargs) - task.kwargs - _RENDER_KWARGS)
     if foreign:
-        return None, (f"the fast path does not reproduce {', '.join('env.' + k for k in foreign)}, so the task steps "
-                      f"through gymnasium (bit-identical, slower)")
+        return None, (
+            f"the fast path does not reproduce {', '.join('env.' + k for k in foreign)}, so the task steps "
+            f"through gymnasium (bit-identical, slower)"
+        )
     if u.render_mode is not None:
         return None, "rendering goes through gymnasium"
     missing = sorted(task.reads - set(values))
@@ -74,8 +77,11 @@ def make_sims(make: Callable[[], gym.Env], backend: str = "auto") -> Sims:
             try:
                 sims = MujocoSims(env, kind)
             except AttributeError as exc:  # a gymnasium whose tasks keep their settings elsewhere
-                warnings.warn(f"the fast MuJoCo path does not know this gymnasium's {type(env.unwrapped).__name__} "
-                              f"({exc}); stepping through gymnasium", stacklevel=2)
+                warnings.warn(
+                    f"the fast MuJoCo path does not know this gymnasium's {type(env.unwrapped).__name__} "
+                    f"({exc}); stepping through gymnasium",
+                    stacklevel=2,
+                )
             else:
                 env.close()
                 return sims

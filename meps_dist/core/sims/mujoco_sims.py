@@ -88,11 +88,13 @@ class MujocoSims(OwnFormulas, Sims):
         (copy's row, MjData's array) that `_gather_fields` copies, and the forward reward's x."""
         names = [name for flag, name, _ in task.fields if s[flag]]
         x_field = ["xipos"] if task.x_mass_center else ["xpos"] if task.x_body is not None else []
-        names = list(dict.fromkeys(names + (["cfrc_ext"] if task.contact is not None else []) + list(task.gathers)
-                                   + x_field))
+        names = list(
+            dict.fromkeys(names + (["cfrc_ext"] if task.contact is not None else []) + list(task.gathers) + x_field)
+        )
         self.fields = {name: np.zeros((self.capacity, *getattr(self.datas[0], name).shape)) for name in names}
-        self._copies = [[(self.fields[name][slot], getattr(data, name)) for name in names]
-                        for slot, data in enumerate(self.datas)]
+        self._copies = [
+            [(self.fields[name][slot], getattr(data, name)) for name in names] for slot, data in enumerate(self.datas)
+        ]
         self.cfrc = self.fields.get("cfrc_ext")
         self.torso_x = np.zeros(self.capacity)
         self._x = self.torso_x
@@ -137,7 +139,9 @@ class MujocoSims(OwnFormulas, Sims):
         elif task.reward == "pusher":
             self._reward = self._reward_pusher
             self.wn, self.wd, self.wc = s["reward_near_weight"], s["reward_dist_weight"], s["reward_control_weight"]
-            self._tips_arm, self._object, self._goal = (self.model.body(name).id for name in ("tips_arm", "object", "goal"))
+            self._tips_arm, self._object, self._goal = (
+                self.model.body(name).id for name in ("tips_arm", "object", "goal")
+            )
         elif self._healthy is None:
             self._reward = self._reward_plain
         else:
@@ -214,8 +218,11 @@ class MujocoSims(OwnFormulas, Sims):
         what MuJoCo documents as enough to go on bit for bit), with the copies the next step
         reads (the observation, the forward reward's x, the gathered fields)."""
         slots = np.asarray(slots, dtype=np.int64)
-        out = {"obs": self.obs[slots].copy(), "x": self._x[slots].copy(),
-               "fields": {name: buf[slots].copy() for name, buf in self.fields.items()}}
+        out = {
+            "obs": self.obs[slots].copy(),
+            "x": self._x[slots].copy(),
+            "fields": {name: buf[slots].copy() for name, buf in self.fields.items()},
+        }
         if self.use_batch:
             out["state"] = self.batch.state[slots].copy()
         else:

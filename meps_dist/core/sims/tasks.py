@@ -79,14 +79,20 @@ def _joined(qpos: np.ndarray, qvel: np.ndarray) -> np.ndarray | None:
     qpos's in each row of one buffer (mujoco.batch's state rows: time, qpos, qvel, ...), else None.
     It saves the concatenation of Hopper's health check (about 20 us a step at 9 rows)."""
     item = qpos.itemsize
-    if (qpos.dtype != qvel.dtype or qpos.shape[0] != qvel.shape[0] or qpos.strides != qvel.strides
-            or qpos.strides[1] != item or _root(qpos) is not _root(qvel)
-            or qvel.__array_interface__["data"][0] != qpos.__array_interface__["data"][0] + qpos.shape[1] * item):
+    if (
+        qpos.dtype != qvel.dtype
+        or qpos.shape[0] != qvel.shape[0]
+        or qpos.strides != qvel.strides
+        or qpos.strides[1] != item
+        or _root(qpos) is not _root(qvel)
+        or qvel.__array_interface__["data"][0] != qpos.__array_interface__["data"][0] + qpos.shape[1] * item
+    ):
         return None
     # NOTE: every element the view reads is one of qpos's or qvel's, in the buffer both are views
     # of, which the view keeps alive through qpos
-    return np.lib.stride_tricks.as_strided(qpos, shape=(qpos.shape[0], qpos.shape[1] + qvel.shape[1]),
-                                           strides=qpos.strides, writeable=False)
+    return np.lib.stride_tricks.as_strided(
+        qpos, shape=(qpos.shape[0], qpos.shape[1] + qvel.shape[1]), strides=qpos.strides, writeable=False
+    )
 
 
 def _root(a: np.ndarray) -> np.ndarray:
@@ -144,9 +150,12 @@ class Contact:
 
 
 # HumanoidEnv/HumanoidStandupEnv._get_obs after qpos and qvel: (include flag, MjData field, first row)
-_BODY_FIELDS = (("include_cinert_in_observation", "cinert", 1), ("include_cvel_in_observation", "cvel", 1),
-                ("include_qfrc_actuator_in_observation", "qfrc_actuator", 6),
-                ("include_cfrc_ext_in_observation", "cfrc_ext", 1))
+_BODY_FIELDS = (
+    ("include_cinert_in_observation", "cinert", 1),
+    ("include_cvel_in_observation", "cvel", 1),
+    ("include_qfrc_actuator_in_observation", "qfrc_actuator", 6),
+    ("include_cfrc_ext_in_observation", "cfrc_ext", 1),
+)
 
 
 @dataclass(frozen=True)
@@ -189,8 +198,13 @@ class Task:
     @property
     def per_data(self) -> bool:
         """The task reads MjData fields that mujoco.batch does not give: one MjData per slot."""
-        return (self.contact is not None or bool(self.fields) or bool(self.gathers) or self.x_body is not None
-                or self.x_mass_center)
+        return (
+            self.contact is not None
+            or bool(self.fields)
+            or bool(self.gathers)
+            or self.x_body is not None
+            or self.x_mass_center
+        )
 
 
 _COMMON = frozenset({"forward_reward_weight", "ctrl_cost_weight", "reset_noise_scale"})
@@ -201,40 +215,102 @@ _ANT_CONTACT = Contact("contact_cost_weight", "contact_force_range", clip_forces
 TASKS: dict[str, Task] = {
     "half_cheetah": Task("half_cheetah_v5:HalfCheetahEnv", _COMMON, skipped_qpos=1, clip_qvel=False, normal_qvel=True),
     "swimmer": Task("swimmer_v5:SwimmerEnv", _COMMON, skipped_qpos=2, clip_qvel=False, normal_qvel=False),
-    "hopper": Task("hopper_v5:HopperEnv", _COMMON | _HEALTH | {"healthy_angle_range", "healthy_state_range"},
-                   skipped_qpos=1, clip_qvel=True, normal_qvel=False, health=upright_and_bounded),
-    "walker2d": Task("walker2d_v5:Walker2dEnv", _COMMON | _HEALTH | {"healthy_angle_range"},
-                     skipped_qpos=1, clip_qvel=True, normal_qvel=False, health=upright),
-    "ant": Task("ant_v5:AntEnv", _COMMON | _HEALTH | {"contact_cost_weight", "contact_force_range",
-                                                      "include_cfrc_ext_in_observation"},
-                skipped_qpos=2, clip_qvel=False, normal_qvel=True, health=finite_and_high, contact=_ANT_CONTACT,
-                fields=(("include_cfrc_ext_in_observation", "cfrc_ext", 1),),
-                x_body=1, requires=(("exclude_current_positions_from_observation", True), ("main_body", 1))),
-    "humanoid": Task("humanoid_v5:HumanoidEnv", _COMMON | _HEALTH | _INCLUDES | {"contact_cost_weight",
-                                                                                 "contact_cost_range"},
-                     skipped_qpos=2, clip_qvel=False, normal_qvel=False, health=z_inside,
-                     contact=Contact("contact_cost_weight", "contact_cost_range", clip_forces=False),
-                     fields=_BODY_FIELDS, x_mass_center=True),
+    "hopper": Task(
+        "hopper_v5:HopperEnv",
+        _COMMON | _HEALTH | {"healthy_angle_range", "healthy_state_range"},
+        skipped_qpos=1,
+        clip_qvel=True,
+        normal_qvel=False,
+        health=upright_and_bounded,
+    ),
+    "walker2d": Task(
+        "walker2d_v5:Walker2dEnv",
+        _COMMON | _HEALTH | {"healthy_angle_range"},
+        skipped_qpos=1,
+        clip_qvel=True,
+        normal_qvel=False,
+        health=upright,
+    ),
+    "ant": Task(
+        "ant_v5:AntEnv",
+        _COMMON | _HEALTH | {"contact_cost_weight", "contact_force_range", "include_cfrc_ext_in_observation"},
+        skipped_qpos=2,
+        clip_qvel=False,
+        normal_qvel=True,
+        health=finite_and_high,
+        contact=_ANT_CONTACT,
+        fields=(("include_cfrc_ext_in_observation", "cfrc_ext", 1),),
+        x_body=1,
+        requires=(("exclude_current_positions_from_observation", True), ("main_body", 1)),
+    ),
+    "humanoid": Task(
+        "humanoid_v5:HumanoidEnv",
+        _COMMON | _HEALTH | _INCLUDES | {"contact_cost_weight", "contact_cost_range"},
+        skipped_qpos=2,
+        clip_qvel=False,
+        normal_qvel=False,
+        health=z_inside,
+        contact=Contact("contact_cost_weight", "contact_cost_range", clip_forces=False),
+        fields=_BODY_FIELDS,
+        x_mass_center=True,
+    ),
     # NOTE: HumanoidStandupEnv takes uph_cost_weight but its reward never reads it; so neither does this
-    "humanoid_standup": Task("humanoidstandup_v5:HumanoidStandupEnv",
-                             _INCLUDES | {"ctrl_cost_weight", "impact_cost_weight", "impact_cost_range",
-                                          "reset_noise_scale", "uph_cost_weight"},
-                             skipped_qpos=2, clip_qvel=False, normal_qvel=False,
-                             contact=Contact("impact_cost_weight", "impact_cost_range", clip_forces=False),
-                             fields=_BODY_FIELDS, reward="standup"),
-    "inverted_pendulum": Task("inverted_pendulum_v5:InvertedPendulumEnv", frozenset({"reset_noise_scale"}),
-                              skipped_qpos=0, clip_qvel=False, normal_qvel=False, health=pole_upright,
-                              reward="alive", requires=()),
-    "inverted_double_pendulum": Task("inverted_double_pendulum_v5:InvertedDoublePendulumEnv",
-                                     frozenset({"healthy_reward", "reset_noise_scale"}), skipped_qpos=0,
-                                     clip_qvel=True, normal_qvel=True, reward="double_pendulum",
-                                     observe="double_pendulum", gathers=("site_xpos", "qfrc_constraint"), requires=()),
-    "reacher": Task("reacher_v5:ReacherEnv", frozenset({"reward_dist_weight", "reward_control_weight"}), skipped_qpos=0,
-                    clip_qvel=False, normal_qvel=False, reward="reacher", observe="reacher", gathers=("xpos",),
-                    reset="reacher", requires=()),
-    "pusher": Task("pusher_v5:PusherEnv", frozenset({"reward_near_weight", "reward_dist_weight", "reward_control_weight"}),
-                   skipped_qpos=0, clip_qvel=False, normal_qvel=False, reward="pusher", observe="pusher",
-                   gathers=("xpos",), reset="pusher", requires=()),
+    "humanoid_standup": Task(
+        "humanoidstandup_v5:HumanoidStandupEnv",
+        _INCLUDES
+        | {"ctrl_cost_weight", "impact_cost_weight", "impact_cost_range", "reset_noise_scale", "uph_cost_weight"},
+        skipped_qpos=2,
+        clip_qvel=False,
+        normal_qvel=False,
+        contact=Contact("impact_cost_weight", "impact_cost_range", clip_forces=False),
+        fields=_BODY_FIELDS,
+        reward="standup",
+    ),
+    "inverted_pendulum": Task(
+        "inverted_pendulum_v5:InvertedPendulumEnv",
+        frozenset({"reset_noise_scale"}),
+        skipped_qpos=0,
+        clip_qvel=False,
+        normal_qvel=False,
+        health=pole_upright,
+        reward="alive",
+        requires=(),
+    ),
+    "inverted_double_pendulum": Task(
+        "inverted_double_pendulum_v5:InvertedDoublePendulumEnv",
+        frozenset({"healthy_reward", "reset_noise_scale"}),
+        skipped_qpos=0,
+        clip_qvel=True,
+        normal_qvel=True,
+        reward="double_pendulum",
+        observe="double_pendulum",
+        gathers=("site_xpos", "qfrc_constraint"),
+        requires=(),
+    ),
+    "reacher": Task(
+        "reacher_v5:ReacherEnv",
+        frozenset({"reward_dist_weight", "reward_control_weight"}),
+        skipped_qpos=0,
+        clip_qvel=False,
+        normal_qvel=False,
+        reward="reacher",
+        observe="reacher",
+        gathers=("xpos",),
+        reset="reacher",
+        requires=(),
+    ),
+    "pusher": Task(
+        "pusher_v5:PusherEnv",
+        frozenset({"reward_near_weight", "reward_dist_weight", "reward_control_weight"}),
+        skipped_qpos=0,
+        clip_qvel=False,
+        normal_qvel=False,
+        reward="pusher",
+        observe="pusher",
+        gathers=("xpos",),
+        reset="pusher",
+        requires=(),
+    ),
 }
 
 
