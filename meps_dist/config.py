@@ -78,7 +78,8 @@ class RunConfig:
     eval_episodes: int = doc_field(
         1,
         "episodes of the mean policy (no noise) scored in an evaluated iteration (the mean it starts from); their "
-        "steps count",
+        "steps "
+        "count",
     )
     final_eval_episodes: int = doc_field(
         10,
@@ -361,8 +362,11 @@ def field_name(algo_cls, key: str) -> str:
     return "n_rollouts" if key == "n_draws" and "n_draws" not in names and "n_rollouts" in names else key
 
 
-def split_overrides(algo_cls, overrides: dict[str, str]) -> tuple[dict[str, Any], dict[str, Any]]:
-    """Typed (algorithm overrides, run overrides); an unknown key names close matches."""
+def split_overrides(
+    algo_cls, overrides: dict[str, str], other_algorithms: dict[str, type] | None = None
+) -> tuple[dict[str, Any], dict[str, Any]]:
+    """Typed (algorithm overrides, run overrides); an unknown key names close matches, or the
+    algorithms (of `other_algorithms`, name -> config class) whose setting it is."""
     algo_fields = {f.name for f in dataclasses.fields(algo_cls)}
     algo_values, run_values = {}, {}
     for key, text in overrides.items():
@@ -378,6 +382,13 @@ def split_overrides(algo_cls, overrides: dict[str, str]) -> tuple[dict[str, Any]
             known = sorted(algo_fields) + list(RUN_SETTABLE) + ["env.KEY (the task's keyword arguments)"]
             close = difflib.get_close_matches(key, known + list(ALIASES), n=3, cutoff=0.5)
             hint = f" Did you mean {', '.join(close)}?" if close else ""
+            owners = [
+                name
+                for name, cls in (other_algorithms or {}).items()
+                if key in {f.name for f in dataclasses.fields(cls)}
+            ]
+            if owners:
+                hint = f" {key} is a setting of {' and '.join(owners)}, not of this algorithm."
             raise ConfigError(
                 f"unknown config key {key!r} for {algo_cls.__name__}.{hint} Known keys: {', '.join(known)}"
             )

@@ -8,8 +8,9 @@ import sys
 from pathlib import Path
 from typing import Sequence
 
-from meps_dist_cli import bench, report, sweep, train
+from meps_dist import __version__
 from meps_dist.algorithms import ALGORITHMS
+from meps_dist_cli import bench, report, sweep, train
 from meps_dist.errors import MepsError
 
 
@@ -18,6 +19,7 @@ def build_parser() -> argparse.ArgumentParser:
         prog="meps-dist",
         description="Evolution-strategies RL on MuJoCo: MEPS (maximum-entropy ES), ARS, vanilla ES and CMA-ES.",
     )
+    parser.add_argument("--version", action="version", version=f"meps-dist {__version__}")
     sub = parser.add_subparsers(dest="command", required=True)
     train.add_parser(sub)
     evaluate = sub.add_parser(
@@ -132,12 +134,32 @@ def cmd_eval(args: argparse.Namespace) -> int:
     return 0
 
 
+def check_group_by(runs, keys: Sequence[str]) -> None:
+    """Each --group-by key names a value in some run's config.json, or a MepsError lists those that do."""
+    for key in keys:
+        if all(run.value(key) is None for run in runs):
+            known = sorted(
+                {
+                    f"{section}.{name}"
+                    for run in runs
+                    for section in ("algo", "run", "task")
+                    for name, value in run.config.get(section, {}).items()
+                    if not isinstance(value, (dict, list))
+                }
+            )
+            raise MepsError(
+                f"--group-by {key}: no run's config.json has it; keys are SECTION.NAME as config.json holds them, "
+                f"e.g. {', '.join(k for k in known if k.startswith('algo.'))[:300]} (and run.*, task.*)"
+            )
+
+
 def cmd_plot(args: argparse.Namespace) -> int:
     from meps_dist.observe.plots import find_runs, plot_runs
 
     if args.smooth < 1:
         raise MepsError(f"--smooth must be >= 1, got {args.smooth}")
     runs = find_runs(args.logdirs)
+    check_group_by(runs, args.group_by)
     out = plot_runs(runs, args.out, args.x, args.smooth, args.group_by, args.title)
     print(f"plotted {len(runs)} runs of {len({r.env_id for r in runs})} tasks: {out}")
     return 0

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import math
 import signal
 import sys
 
@@ -75,10 +76,10 @@ def add_parser(sub) -> None:
         "--seed", type=int, default=None, help=f"run seed (default {run['seed'][0]}); fixes the whole run"
     )
     budget = train.add_argument_group(f"budget (default: --timesteps {DEFAULT_TIMESTEPS})")
-    budget.add_argument("--iterations", type=int, default=None, metavar="K", help="stop after K iterations")
+    budget.add_argument("--iterations", type=count, default=None, metavar="K", help="stop after K iterations")
     budget.add_argument(
         "--timesteps",
-        type=int,
+        type=count,
         default=None,
         metavar="T",
         help="stop once T environment steps are done (evaluation included; training steps only with --set "
@@ -90,22 +91,24 @@ def add_parser(sub) -> None:
     train.add_argument("--overwrite", action="store_true", help="replace a run already in --logdir")
     train.add_argument(
         "--executor",
-        default=run["executor"][0],
+        default=None,
         choices=["serial", "ray"],
-        help=f"where rollouts run (default {run['executor'][0]})",
+        help="where rollouts run: in this process (serial), or on Ray workers (default: ray where --workers is more "
+        "than 1 or --ray-address is given, else serial)",
     )
     train.add_argument(
         "--workers",
-        type=int,
-        default=run["workers"][0],
-        help=f"rollout workers for the Ray executor, one CPU each (default {run['workers'][0]})",
+        type=count,
+        default=None,
+        help=f"rollout workers on Ray, one CPU each (default {run['workers'][0]}); more than 1 runs on Ray: a local "
+        "cluster of that many CPUs unless --ray-address or RAY_ADDRESS names one",
     )
     train.add_argument(
         "--ray-address",
         default=None,
         metavar="HOST:PORT",
-        help="Ray cluster to join (default: RAY_ADDRESS, as set by `ray job submit`; else a local cluster of "
-        "--workers CPUs)",
+        help="Ray cluster to join (default: RAY_ADDRESS, as set by `ray job submit`; else a local cluster of --workers "
+        "CPUs)",
     )
     train.add_argument(
         "--set",
@@ -123,6 +126,32 @@ def add_parser(sub) -> None:
         "'{\"include_cfrc_ext_in_observation\": false}' (the same as --set env.KEY=VALUE for each)",
     )
     train.add_argument("--quiet", action="store_true", help="print nothing but errors and the results path")
+
+
+def count(text: str) -> int:
+    """An --iterations/--timesteps/--workers value: a whole number, written 1000000, 1_000_000 or 1e6."""
+    try:
+        value = float(text.replace("_", ""))
+    except ValueError:
+        value = math.nan
+    if not (value.is_integer() and value >= 1):
+        raise argparse.ArgumentTypeError(f"expects a whole number >= 1 (e.g. 1000000, 1_000_000 or 1e6), got {text!r}")
+    return int(value)
+
+
+def executor_of(args) -> tuple[str, int]:
+    """(executor, workers): more than one worker, or a cluster's address, means Ray; the serial
+    executor with either is refused (it has no workers and joins no cluster)."""
+    workers = args.workers or 1
+    if args.executor == "serial" and (workers > 1 or args.ray_address):
+        raise MepsError(
+            "--executor serial runs every episode in this process: it takes no --workers and joins no "
+            "--ray-address; drop them, or use --executor ray (a local cluster of --workers CPUs, or the one at "
+            "--ray-address)"
+        )
+    if args.executor is not None:
+        return args.executor, workers
+    return ("ray" if workers > 1 or args.ray_address else "serial"), workers
 
 
 def env_kwargs_overrides(text: str | None) -> list[str]:
@@ -144,9 +173,10 @@ def session_of(args):
     """The run to train, every input checked before any work starts."""
     from meps_dist.engine import run as run_module
 
+    executor, workers = executor_of(args)
     where = dict(
-        executor=args.executor,
-        workers=args.workers,
+        executor=executor,
+        workers=workers,
         ray_address=args.ray_address,
         iterations=args.iterations,
         timesteps=args.timesteps,

@@ -98,7 +98,8 @@ def test_the_library_imports_and_trains_without_ray():
 
 def test_no_module_of_the_library_imports_ray_workers_or_the_cli():
     offenders = []
-    for path in (ROOT / "meps_dist").rglob("*.py"):
+    # meps_dist/__main__.py is not the library: it is `python -m meps_dist`, the command line's other door
+    for path in set((ROOT / "meps_dist").rglob("*.py")) - {ROOT / "meps_dist" / "__main__.py"}:
         for node in ast.walk(ast.parse(path.read_text())):
             names = (
                 [a.name for a in node.names]

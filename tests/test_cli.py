@@ -153,6 +153,12 @@ BAD_INPUTS = [
     ),
     (["--set", "eval_seeds=random"], "eval_seeds = 'random' is out of range: choose one of fixed, per_evaluation"),
     (["--set", "budget_steps=eval"], "budget_steps = 'eval' is out of range: choose one of all, training"),
+    # more than one worker, or a cluster's address, means Ray (here: a cluster that is not there)
+    (["--workers", "2", "--ray-address", "127.0.0.1:1"], "cannot reach the Ray cluster at '127.0.0.1:1'"),
+    (["--ray-address", "notahost"], "Ray address 'notahost' is not HOST:PORT: give the head's GCS address"),
+    (["--executor", "serial", "--workers", "2"], "--executor serial runs every episode in this process"),
+    (["--executor", "serial", "--ray-address", "127.0.0.1:6379"], "it takes no --workers and joins no --ray-address"),
+    (["--algo", "ars", "--set", "alpha=0.1"], "alpha is a setting of meps, not of this algorithm"),
 ]
 
 
@@ -392,3 +398,68 @@ def test_a_dashboard_address_is_explained(tmp_path, capsys, monkeypatch):
         == 2
     )
     assert "is the dashboard / job-submission address" in capsys.readouterr().err
+
+
+def test_counts_are_taken_as_people_write_them_and_anything_else_is_refused(capsys):
+    from meps_dist_cli.train import count
+
+    assert count("1e6") == count("1_000_000") == count("1000000") == 1_000_000 and count("2.5e3") == 2500
+    for text in ("1.5", "0", "-3", "many"):
+        with pytest.raises(SystemExit) as stop:
+            main(["train", "--algo", "ars", "--env", "Swimmer-v5", "--timesteps", text])
+        assert stop.value.code == 2
+        assert f"argument --timesteps: expects a whole number >= 1 (e.g. 1000000, 1_000_000 or 1e6), got {text!r}" in (
+            capsys.readouterr().err
+        )
+
+
+def test_version_and_python_m_meps_dist(capsys):
+    import meps_dist
+
+    with pytest.raises(SystemExit) as stop:
+        main(["--version"])
+    assert stop.value.code == 0 and capsys.readouterr().out.strip() == f"meps-dist {meps_dist.__version__}"
+    done = subprocess.run([sys.executable, "-m", "meps_dist", "--version"], capture_output=True, text=True, timeout=60)
+    assert done.returncode == 0 and done.stdout.strip() == f"meps-dist {meps_dist.__version__}", done.stderr
+
+
+def test_eval_of_a_file_that_is_no_policy_says_what_a_policy_is(tmp_path, capsys):
+    notes = tmp_path / "notes.txt"
+    notes.write_text("not a policy\n")
+    assert main(["eval", str(notes)]) == 2
+    err = capsys.readouterr().err
+    assert "is not a meps-dist policy file: that is an .npz archive written by meps-dist train" in err, err
+    assert "pickle" not in err and "Traceback" not in err
+
+
+def test_a_run_leaves_no_lock_and_plot_refuses_a_key_no_run_has(tmp_path, capsys):
+    logdir = tmp_path / "run"
+    assert (
+        main(
+            [
+                "train",
+                "--algo",
+                "ars",
+                "--env",
+                "meps_dist/LinearTarget-v0",
+                "--iterations",
+                "2",
+                "--quiet",
+                "--set",
+                "N=2",
+                "--set",
+                "b=1",
+                "--set",
+                "noise_table_size=100000",
+                "--logdir",
+                str(logdir),
+            ]
+        )
+        == 0
+    )
+    assert not (logdir / ".lock").exists()  # held while the run trains, gone with it
+    capsys.readouterr()
+    assert main(["plot", str(logdir), "-o", str(tmp_path / "p.png"), "--group-by", "algo.nope"]) == 2
+    err = capsys.readouterr().err
+    assert "--group-by algo.nope: no run's config.json has it" in err and "algo.lr" in err, err
+    assert main(["plot", str(logdir), "-o", str(tmp_path / "p.png"), "--group-by", "algo.lr"]) == 0

@@ -36,12 +36,24 @@ def use_loopback_unless_joining(address: str | None = None) -> None:
         os.environ.setdefault("RAY_ENABLE_WINDOWS_OR_OSX_CLUSTER", "0")
 
 
-def _check_reachable(address: str, timeout_s: float = 3.0) -> None:
+def _host_port(address: str) -> tuple[str, int]:
+    """(host, port) of a HOST:PORT address, or a MepsError that says what the option takes."""
     host, _, port = address.removeprefix("ray://").rpartition(":")
+    if not (port.isdigit() and 0 < int(port) < 65536):
+        raise MepsError(
+            f"Ray address {address!r} is not HOST:PORT: give the head's GCS address, e.g. --ray-address "
+            f"127.0.0.1:6379 (the port `ray start --head` printed, 6379 by default), or 'auto' for the cluster "
+            f"started on this machine"
+        )
+    return host.strip("[]") or "127.0.0.1", int(port)
+
+
+def _check_reachable(address: str, timeout_s: float = 3.0) -> None:
+    host, port = _host_port(address)
     try:
-        with socket.create_connection((host or "127.0.0.1", int(port)), timeout=timeout_s):
+        with socket.create_connection((host, port), timeout=timeout_s):
             pass
-    except (OSError, ValueError) as exc:
+    except OSError as exc:
         raise MepsError(
             f"cannot reach the Ray cluster at {address!r} ({exc}); start one with `ray start --head`, "
             f"check the address (host:port of the head's GCS, default port 6379), or drop --ray-address "

@@ -52,7 +52,8 @@ def resolve(
     values = preset_values(preset, algo, env_id) if preset else {}
     # a preset may hold run settings too (e.g. the authors' obs_std_floor)
     preset_run = {k: values.pop(k) for k in list(values) if k in RUN_SETTABLE}
-    algo_overrides, run_overrides = split_overrides(config_cls, parse_overrides(list(overrides)))
+    others = {name: cls for name, (cls, _) in ALGORITHMS.items() if cls is not config_cls}
+    algo_overrides, run_overrides = split_overrides(config_cls, parse_overrides(list(overrides)), others)
     values.update(algo_overrides)
     algo_config = config_cls(**values)
     run_overrides = {**preset_run, **run_overrides}

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import dataclasses
 import os
+import zipfile
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -54,6 +55,11 @@ def load_policy(path: str | Path) -> Policy:
         raise LogdirError(f"{str(path)!r} holds no policy ({POLICY_FINAL}, {POLICY_LAST}) and no checkpoint")
     if not path.is_file():
         raise LogdirError(f"no policy at {str(path)!r}: give a policy .npz or a run's logdir")
+    if not zipfile.is_zipfile(path):  # np.load would read it as a pickle, and suggest allowing that
+        raise LogdirError(
+            f"{str(path)!r} is not a meps-dist policy file: that is an .npz archive written by meps-dist train "
+            f"(policy_final.npz or policy_last.npz in a run's logdir); give one of those, or the logdir itself"
+        )
     try:
         with np.load(path, allow_pickle=False) as data:
             policy = Policy(

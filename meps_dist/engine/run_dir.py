@@ -36,15 +36,22 @@ def _take_lock(path: Path):
         import fcntl
     except ImportError:
         return None, None
-    fh = open(path / LOCK, "a+")
-    try:
-        fcntl.flock(fh, fcntl.LOCK_EX | fcntl.LOCK_NB)
-    except OSError:
-        fh.seek(0)
-        holder = fh.read().strip() or "another process"
-        fh.close()
-        return None, holder
-    return fh, None
+    for _ in range(10):
+        fh = open(path / LOCK, "a+")
+        try:
+            fcntl.flock(fh, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except OSError:
+            fh.seek(0)
+            holder = fh.read().strip() or "another process"
+            fh.close()
+            return None, holder
+        try:
+            if os.fstat(fh.fileno()).st_ino == os.stat(path / LOCK).st_ino:
+                return fh, None
+        except FileNotFoundError:
+            pass
+        fh.close()  # the file was removed by the run that held it, after we opened it: take the new one
+    return None, "another process (the lock file keeps changing)"
 
 
 def lock_holder(path: str | Path) -> str | None:
@@ -130,7 +137,11 @@ class RunDir:
         self._lock = fh  # released by unlock(), or when the process ends, however it ends
 
     def unlock(self) -> None:
+        """Release the lock and remove its file (a run that ends leaves no .lock behind; one killed
+        leaves a file that no process holds, which the next run takes)."""
         if self._lock is not None:
+            with contextlib.suppress(OSError):  # while held: nobody can take the old file in between
+                (self.path / LOCK).unlink()
             self._lock.close()  # closing the file releases the flock
             self._lock = None
 
