@@ -30,20 +30,28 @@ def top_directions(fit_plus: np.ndarray, fit_minus: np.ndarray, b: int) -> np.nd
 
 
 def top_b_step(
-    fit_plus: np.ndarray, fit_minus: np.ndarray, directions: np.ndarray, b: int, lr: float
+    fit_plus: np.ndarray,
+    fit_minus: np.ndarray,
+    directions: np.ndarray,
+    b: int,
+    lr: float,
+    sigma_divisor: float = 1.0,
+    fixed_delta_r: float | None = None,
 ) -> tuple[np.ndarray, dict]:
-    """The ARS update of mu (V1-t/V2-t step 7; V1/V2 with b = N):
+    """The ARS update of mu (V1-t/V2-t step 7; V1/V2 with b = N), and MEPS's (Algorithm 1 lines
+    11-12 on G_e):
 
-        step = lr / (b * delta_R) * sum_{l <= b} (r+_(l) - r-_(l)) eps_(l)
+        step = lr / (b * sigma_divisor * delta_R) * sum_{l <= b} (F+_(l) - F-_(l)) eps_(l)
 
-    over the b best directions by max(r+, r-), delta_R the std of their 2b returns. `directions`
-    has one row per direction (N, d). MEPS's step (algorithms/meps.py) is this one on G_e, with
-    the choice of Algorithm 1's sigma in the divisor.
+    over the b best directions by max(F+, F-), delta_R the std of their 2b returns (or
+    `fixed_delta_r` in its place); sigma_divisor is 1 for ARS, sigma for Algorithm 1 as printed.
+    `directions` has one row per direction (N, d).
     """
     keep = top_directions(fit_plus, fit_minus, b)
     kept = np.concatenate([fit_plus[keep], fit_minus[keep]])
     delta_r = float(np.std(kept))
-    step = (lr / (len(keep) * max(delta_r, MIN_RETURN_STD))) * ((fit_plus[keep] - fit_minus[keep]) @ directions[keep])
+    scale = fixed_delta_r if fixed_delta_r is not None else max(delta_r, MIN_RETURN_STD)
+    step = (lr / (len(keep) * sigma_divisor * scale)) * ((fit_plus[keep] - fit_minus[keep]) @ directions[keep])
     return step, {"delta_R": delta_r, "kept_directions": int(len(keep))}
 
 

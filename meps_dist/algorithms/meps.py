@@ -13,7 +13,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from meps_dist.algorithms.base import AntitheticStrategy, RolloutNeeds
-from meps_dist.algorithms.common import MIN_RETURN_STD, top_directions
+from meps_dist.algorithms.common import top_b_step
 from meps_dist.config import doc_field, require, require_choice, require_top_b
 from meps_dist.core.entropy import ENTROPY_BASELINES, ENTROPY_MODES, length_neutral, per_step_mean
 
@@ -102,17 +102,20 @@ class MEPS(AntitheticStrategy):
         if len(g_plus) == 0:
             return {"delta_R": float("nan"), "kept_directions": 0}
         c = self.config
-        b = min(c.top_b, len(g_plus))
-        top = top_directions(g_plus, g_minus, b)  # line 11
-        delta_r = float(np.std(np.concatenate([g_plus[top], g_minus[top]])))  # line 12's delta_R
         # NOTE: Algorithm 1 divides by b * sigma * delta_R ('paper'); ARS by b * delta_R ('ars', the
         # default: with lr = 0.02 and sigma = 0.03 the paper's step is 33x larger and diverged here:
         # README, What the implementation decides); the authors' code by b * 100 ('fixed').
-        sigma_divisor = c.sigma if c.step_scale == "paper" else 1.0
-        scale = c.fixed_delta_R if c.step_scale == "fixed" else max(delta_r, MIN_RETURN_STD)
-        step = (c.lr / (b * sigma_divisor * scale)) * ((g_plus[top] - g_minus[top]) @ eps[top])  # line 12
+        step, metrics = top_b_step(
+            g_plus,
+            g_minus,
+            eps,
+            min(c.top_b, len(g_plus)),
+            c.lr,
+            sigma_divisor=c.sigma if c.step_scale == "paper" else 1.0,
+            fixed_delta_r=c.fixed_delta_R if c.step_scale == "fixed" else None,
+        )
         self._mean = self._mean + step.reshape(self.param_shape)
-        return {"delta_R": delta_r, "kept_directions": int(b)}
+        return metrics
 
     def _entropy_per_rollout(self, results) -> tuple[np.ndarray, np.ndarray]:
         """(entropy sum, steps) per rollout of each candidate: its entropy_sum is the mean of its
