@@ -154,7 +154,7 @@ def check_group_by(runs, keys: Sequence[str]) -> None:
 
 
 def cmd_plot(args: argparse.Namespace) -> int:
-    from meps_dist.observe.plots import find_runs, plot_runs
+    from meps_dist_cli.plots import find_runs, plot_runs
 
     if args.smooth < 1:
         raise MepsError(f"--smooth must be >= 1, got {args.smooth}")

@@ -227,7 +227,7 @@ def markdown(spec: Spec, summary: Sequence[dict[str, Any]], command: str) -> str
 
 def report(spec: Spec, root: Path, out: Path, command: str, say=print) -> dict[str, Path]:
     from meps_dist.errors import LogdirError
-    from meps_dist.observe.plots import RunData, mean_curves, plot_runs
+    from meps_dist_cli.plots import RunData, mean_curves, plot_runs
 
     results = collect(spec, root)
     ran = [r for r in results if r.finished and r.final is not None]

@@ -205,7 +205,7 @@ def session_of(args):
 
 def cmd_train(args: argparse.Namespace) -> int:
     from meps_dist.engine import run as run_module
-    from meps_dist.observe.progress import Progress
+    from meps_dist_cli.progress import Progress
 
     session = session_of(args)
     for note in session.skipped:

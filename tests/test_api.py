@@ -116,6 +116,39 @@ def test_no_module_of_the_library_imports_ray_workers_or_the_cli():
     assert not offenders, offenders
 
 
+# The library's layers, lowest first: a module imports only from its own folder and lower layers.
+LAYERS = [
+    {"errors", "_blas"},
+    {"config", "presets", "envs", "observe"},
+    {"core"},
+    {"algorithms"},
+    {"engine"},
+    {"__init__", "__main__"},
+]
+
+
+def test_every_import_in_the_library_points_down_its_layers():
+    layer = {unit: depth for depth, units in enumerate(LAYERS) for unit in units}
+    upward = []
+    for path in (ROOT / "meps_dist").rglob("*.py"):
+        parts = path.relative_to(ROOT / "meps_dist").parts
+        unit = parts[0].removesuffix(".py")
+        for node in ast.walk(ast.parse(path.read_text())):
+            names = (
+                [a.name for a in node.names]
+                if isinstance(node, ast.Import)
+                else ([node.module or ""] if isinstance(node, ast.ImportFrom) and node.level == 0 else [])
+            )
+            for name in names:
+                target = name.split(".")[1] if name.startswith("meps_dist.") else None
+                if target and target != unit and layer[target] >= layer[unit]:
+                    upward.append(f"{path.relative_to(ROOT)} imports {name}")
+    assert not upward, upward
+    assert {p.stem if p.suffix else p.name for p in (ROOT / "meps_dist").iterdir() if p.name != "__pycache__"} == set(
+        layer
+    )
+
+
 def test_config_json_records_the_cpus_and_a_mixed_cluster_is_warned_of(tmp_path, monkeypatch):
     from meps_dist.core.machine import cpu_info, mixed_cpus
     from meps_dist.engine import run as run_module

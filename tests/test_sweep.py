@@ -18,7 +18,7 @@ from cluster_util import ray_env
 
 from meps_dist.engine.run_dir import RunDir, read_metrics
 from meps_dist.errors import ConfigError
-from meps_dist.observe.plots import trailing_mean
+from meps_dist_cli.plots import trailing_mean
 from meps_dist_cli.sweep import load_spec
 
 REPO = Path(__file__).resolve().parents[1]

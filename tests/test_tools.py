@@ -11,8 +11,8 @@ import numpy as np
 import pytest
 
 from meps_dist_cli.cli import main
-from meps_dist.observe.plots import trailing_mean
-from meps_dist.observe.progress import Progress
+from meps_dist_cli.plots import trailing_mean
+from meps_dist_cli.progress import Progress
 
 CLI = str(Path(sys.executable).parent / "meps-dist")
 

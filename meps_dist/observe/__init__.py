@@ -1,1 +1,1 @@
-"""Where metrics go: TensorBoard event files and the terminal."""
+"""Where metrics go inside the library: TensorBoard event files (the terminal and figures are the CLI's)."""
