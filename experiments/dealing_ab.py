@@ -36,16 +36,15 @@ def order(iterations: int, a: str, b: str) -> list[str]:
 
 
 def run(logdir: str, workers: int, iterations: int, a: str, b: str, say=print) -> dict:
-    # NOTE: made with dealing = "feed", so that its job feed is started, and then switched per call
-    session = resume(logdir, overrides=["dealing=feed"], iterations=10**9, executor="ray", workers=workers)
+    session = resume(logdir, iterations=10**9, executor="ray", workers=workers)  # its dealing switched per call
     learner = build_learner(session.run, session.algo_config, session.task, say=say)
     restore(learner, session.state)
     rows = []
     with learner.executor as executor:
-        before = learner.step()["timesteps"]  # untimed: workers warm, the feed started
+        before = learner.step()["timesteps"]  # untimed: workers warm
         for i, dealing in enumerate(order(iterations, a, b)):
             executor.dealing = dealing
-            fed, given, given_bytes = executor.jobs_fed, executor.jobs_given, executor.bytes_given
+            given, given_bytes = executor.jobs_given, executor.bytes_given
             row = learner.step()
             rows.append(
                 {
@@ -54,7 +53,6 @@ def run(logdir: str, workers: int, iterations: int, a: str, b: str, say=print) -
                     "wall_s": row["iteration_s"],
                     "steps_per_s": row["steps_per_s"],
                     "idle": row["idle_fraction"],
-                    "fed": executor.jobs_fed - fed,
                     "given": executor.jobs_given - given,
                     "given_bytes": executor.bytes_given - given_bytes,
                     "train_episode_length": row["train_episode_length"],
@@ -63,7 +61,7 @@ def run(logdir: str, workers: int, iterations: int, a: str, b: str, say=print) -
             before = row["timesteps"]
             say(
                 f"{i:3d} {dealing:>6} {row['steps_per_s']:9,.0f} steps/s  idle {row['idle_fraction']:6.1%}  "
-                f"fed {rows[-1]['fed']}  given {rows[-1]['given']}"
+                f"given {rows[-1]['given']}"
             )
     return {
         "logdir": str(logdir),
@@ -81,15 +79,8 @@ def run(logdir: str, workers: int, iterations: int, a: str, b: str, say=print) -
 def summarise(rows: list[dict], a: str, b: str, say=print) -> dict:
     """Per dealing: its iterations, their median idle, and all their steps over all their wall
     time; over neighbouring pairs (0-1, 2-3, ...): the median and quartiles of b's steps/s over
-    a's, and how many pairs favour b. A feed iteration that took nothing from the feed (a call
-    too small, a feed lost) is no feed iteration: its pair is left out, with a warning."""
-    unfed = [i for i, r in enumerate(rows) if r["dealing"] == "feed" and r["fed"] == 0]
-    if unfed:
-        say(
-            f"dealing_ab: warning: iteration(s) {unfed} were to use the feed but took nothing from it; their pairs are "
-            "left out"
-        )
-    pairs = [(rows[i], rows[i + 1]) for i in range(0, len(rows) - 1, 2) if i not in unfed and i + 1 not in unfed]
+    a's, and how many pairs favour b."""
+    pairs = [(rows[i], rows[i + 1]) for i in range(0, len(rows) - 1, 2)]
     kept = [r for pair in pairs for r in pair]
     summary: dict = {}
     for d in (a, b):
@@ -116,7 +107,7 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--workers", type=int, default=2)
     parser.add_argument("--iterations", type=int, default=40, help="timed iterations, half each (default 40)")
     parser.add_argument("--a", default="static", help="the first dealing (default static)")
-    parser.add_argument("--b", default="feed", help="the second dealing (default feed; or steal)")
+    parser.add_argument("--b", default="steal", help="the second dealing (default steal)")
     parser.add_argument("-o", "--out", type=Path, help="write the rows and the summary here (JSON)")
     args = parser.parse_args(argv)
     if args.iterations < 2 or args.a == args.b or not {args.a, args.b} <= set(DEALINGS):

@@ -146,8 +146,7 @@ class RunConfig:
         "how the Ray executor deals an iteration's episodes: 'steal' (one chunk per worker, and a worker "
         "that has finished takes half of the work of a chunk still running on its node, episodes in progress "
         "with their MuJoCo state included, on the fast path: idle about 1% on Hopper and Walker2d, README, "
-        "Performance), 'static' (one chunk per worker, nothing moved) or 'feed' (a first chunk per worker, the "
-        "last fifth taken by whichever worker has a slot free as episodes end); never changes a number",
+        "Performance) or 'static' (one chunk per worker, nothing moved); never changes a number",
     )
     score_on: str = doc_field(
         "workers",
@@ -199,7 +198,14 @@ class RunConfig:
             self.worker_timeout_s,
             "a finite number of seconds > 0",
         )
-        require_choice("dealing", self.dealing, ("static", "feed", "steal"))
+        require(
+            self.dealing != "feed",
+            "dealing",
+            self.dealing,
+            "'steal' or 'static': the job feed was removed, for stealing left less idle wherever both were "
+            "measured; a run made with it continues with --resume LOGDIR --set dealing=steal (no number changes)",
+        )
+        require_choice("dealing", self.dealing, ("static", "steal"))
         require_choice("score_on", self.score_on, ("scorer", "workers"))
 
     def budget_spent(self, counters: dict[str, int]) -> bool:

@@ -159,6 +159,7 @@ BAD_INPUTS = [
     (["--executor", "serial", "--workers", "2"], "--executor serial runs every episode in this process"),
     (["--executor", "serial", "--ray-address", "127.0.0.1:6379"], "it takes no --workers and joins no --ray-address"),
     (["--algo", "ars", "--set", "alpha=0.1"], "alpha is a setting of meps, not of this algorithm"),
+    (["--set", "dealing=feed"], "the job feed was removed, for stealing left less idle wherever both were measured"),
 ]
 
 

@@ -27,7 +27,7 @@ class _Method:
     def __init__(self, worker: int, calls: list):
         self.worker, self.calls = worker, calls
 
-    def remote(self, context, chunk, *feed):
+    def remote(self, context, chunk, *steal):
         ref = ("ref", self.worker, len(self.calls))
         self.calls.append((self.worker, list(chunk)))
         return ref
@@ -45,7 +45,7 @@ def simulate(jobs: int, workers: int, speeds=None) -> tuple[list[int], list[int]
     calls: list = []
     executor = RayExecutor.__new__(RayExecutor)
     executor._slots = [_Slot(i, _Handle(i, calls), ready=True) for i in range(workers)]
-    executor._pending, executor._flight, executor._feed = {}, {}, None
+    executor._pending, executor._flight = {}, {}
     executor._call, executor.bytes_sent, executor.dealing = 1, 0, "static"
     call = _Call(executor, context=None, jobs=list(range(jobs)), arg=_ContextArg(None))
     free_at = [0.0] * workers  # when each worker is through the chunks it holds

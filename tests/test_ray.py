@@ -68,7 +68,7 @@ def test_ray_gives_the_serial_numbers_at_1_2_and_3_workers(algo, overrides):
         assert strip_wall_clock(rows) == reference, workers
 
 
-@pytest.mark.parametrize("settings", [[], ["dealing=feed"], ["score_on=scorer"]])
+@pytest.mark.parametrize("settings", [[], ["dealing=static"], ["score_on=scorer"]])
 def test_a_context_put_in_the_object_store_gives_the_numbers_of_one_sent_inline(monkeypatch, settings):
     # a small context travels inline with each chunk, a large one is put once (INLINE_CONTEXT_BYTES)
     overrides = ["N=5", "b=2", *settings]
@@ -223,41 +223,23 @@ def test_a_slow_worker_is_waited_for_not_taken_for_lost():
     """A chunk that takes longer than worker_timeout_s (a loaded machine, long episodes) on a
     worker that is alive: the executor asks the worker, says so, and waits; the iteration
     completes with the serial numbers (runs used to fail here with 'no Ray worker answered')."""
-    overrides = ["N=1", "b=1", "env.step_s=0.25", "max_episode_steps=10"]
+    overrides = ["N=1", "b=1", "max_episode_steps=6"]
     said = []
     learner = ray_learner(
         "ars",
         1,
         env_id="meps_dist/FixedCost-v0",
-        overrides=overrides,
+        overrides=[*overrides, "env.step_s=0.2"],
         iterations=1,
-        worker_timeout_s=1.5,
+        worker_timeout_s=0.8,
         log=said.append,
     )
-    row = learner.step()  # 3 episodes of 2.5 s on one worker: 7.5 s without an answer
+    row = learner.step()  # 3 episodes of 1.2 s on one worker: 3.6 s without an answer
     learner.executor.close()
     assert any("are alive; waiting on" in line for line in said), said
-    serial = make_learner("ars", env_id="meps_dist/FixedCost-v0", overrides=overrides, iterations=1)
+    # FixedCost's numbers do not depend on how long a step sleeps: the serial reference need not sleep
+    serial = make_learner("ars", env_id="meps_dist/FixedCost-v0", overrides=[*overrides, "env.step_s=0"], iterations=1)
     assert row["train_return_mean"] == serial.step()["train_return_mean"]
-
-
-# Hopper with unequal episodes: 8 directions x 2 signs x 2 draws + 1 evaluation = 33 jobs a call
-FEED_OVERRIDES = ["N=8", "b=4", "M=2", "entropy_baseline=iteration_mean", "dealing=feed", "max_episode_steps=200"]
-
-
-def test_the_job_feed_gives_the_serial_numbers_at_1_2_and_3_workers():
-    """dealing = "feed": first chunks, then the rest taken by whichever worker has slots free;
-    the rows and mu of the serial executor at every worker count."""
-    serial = make_learner("meps", "Hopper-v5", FEED_OVERRIDES, iterations=2)
-    reference = strip_wall_clock(train_rows(serial))
-    for count in (1, 2, 3):
-        said = []
-        learner = ray_learner("meps", count, "Hopper-v5", FEED_OVERRIDES, iterations=2, log=said.append)
-        assert learner.executor.dealing == "feed" and learner.executor._feed is not None
-        assert strip_wall_clock(train_rows(learner)) == reference, count
-        assert np.array_equal(learner.strategy.mean, serial.strategy.mean), count
-        assert learner.executor.jobs_fed >= 2 * 6 and not any("job feed" in line for line in said), (count, said)
-        learner.executor.close()
 
 
 # Hopper from a random policy with long episodes allowed (some fall early, some last 300 steps)
@@ -319,54 +301,6 @@ def test_a_worker_killed_while_it_runs_episodes_it_was_given_changes_nothing(mon
     assert np.array_equal(learner.strategy.mean, serial.strategy.mean)
 
 
-@pytest.mark.parametrize("victim", ["worker", "feed"])
-def test_with_the_job_feed_a_lost_worker_or_feed_changes_nothing(victim):
-    """A worker killed while it runs jobs it took from the feed: those jobs run again. The feed
-    itself killed mid-call: the jobs it held are dealt directly, and the run goes on without it."""
-    overrides = [*FEED_OVERRIDES, "env.step_s=0.002", "max_episode_steps=30", "N=12", "M=1", "b=6"]
-    overrides = [o for o in overrides if not o.startswith("entropy_baseline")]
-    task = "meps_dist/FixedCost-v0"
-    serial = make_learner("meps", task, overrides, iterations=3)
-    reference = strip_wall_clock(train_rows(serial))
-    said = []
-    learner = ray_learner("meps", 2, task, overrides, iterations=3, log=said.append)
-    executor = learner.executor
-    killed = []
-
-    def kill():
-        if victim == "feed":
-            ray.kill(executor._feed, no_restart=True)
-            killed.append(victim)
-            return
-        # the worker of a chunk that has taken jobs from the feed, as soon as one has
-        for _ in range(2000):
-            tokens = ray.get(executor._feed.takers.remote(executor._call))
-            chunks = [e for e in list(executor._pending.values()) if getattr(e, "token", None) in tokens]
-            if chunks:
-                os.kill(chunks[0].slot.info["pid"], signal.SIGKILL)
-                killed.append(victim)
-                return
-            time.sleep(0.005)
-
-    rows = []
-
-    def on_metrics(row):
-        rows.append(row)
-        if row["iteration"] == 1:  # while iteration 2's rollouts run (25 episodes of 60 ms on 2 workers)
-            threading.Timer(0.0 if victim == "worker" else 0.25, kill).start()
-
-    learner.train(on_metrics)
-    assert killed == [victim]
-    if victim == "worker":
-        assert executor.workers_replaced >= 1 and any(") lost" in line for line in said), said
-        assert executor.jobs_reclaimed >= 1  # the jobs it took from the feed ran again
-    else:
-        assert any("job feed" in line for line in said), said
-    assert strip_wall_clock(rows) == reference
-    assert np.array_equal(learner.strategy.mean, serial.strategy.mean)
-    executor.close()
-
-
 def test_bench_continues_a_run_from_its_checkpoint(tmp_path, capsys):
     """`meps-dist bench --from LOGDIR`: the run's task, algorithm and settings, its trained policy
     (the iterations after the checkpoint's), the run directory untouched; bad input refused."""
@@ -400,7 +334,7 @@ def test_bench_continues_a_run_from_its_checkpoint(tmp_path, capsys):
         == 0
     )
     before = sorted((p.name, p.stat().st_mtime_ns) for p in logdir.rglob("*"))
-    row = bench_one("Swimmer-v5", "ars", 2, 2, 0.2, ["dealing=feed"], say=lambda *_: None, start=str(logdir))
+    row = bench_one("Swimmer-v5", "ars", 2, 2, 0.2, ["dealing=static"], say=lambda *_: None, start=str(logdir))
     assert (row.task, row.algo, row.iterations, row.start) == ("Swimmer-v5", "ars", 2, str(logdir))
     assert row.timesteps == 2 * (
         2 * 2 * 40 + 40
@@ -411,8 +345,8 @@ def test_bench_continues_a_run_from_its_checkpoint(tmp_path, capsys):
     assert [len(p) for p in row.ceiling_probe_workers] == [2, 2, 2] and 0 <= row.idle_equal_split < 1
     assert row.ratio == pytest.approx(row.trainer_steps_per_s / row.ceiling_steps_per_s)
     assert sum(row.stretch_steps) == row.timesteps and sum(row.stretch_walls) == pytest.approx(row.wall_s)
-    assert (row.dealing, row.score_on) == ("feed", "workers")  # the settings the run had, --set's included
-    assert "| Swimmer-v5 | ars (dealing=feed) | 2 |" in format_table([row])
+    assert (row.dealing, row.score_on) == ("static", "workers")  # the settings the run had, --set's included
+    assert "| Swimmer-v5 | ars (dealing=static) | 2 |" in format_table([row])
     assert sorted((p.name, p.stat().st_mtime_ns) for p in logdir.rglob("*")) == before
     capsys.readouterr()
     assert main(["bench", "--from", str(logdir), "--task", "Hopper-v5"]) == 2
@@ -433,8 +367,7 @@ def _script(name: str):
 
 
 def test_dealing_ab_alternates_the_dealings_on_one_run(tmp_path):
-    """experiments/dealing_ab.py: iterations A B B A of one run, the feed used on B's only, the
-    run directory untouched."""
+    """experiments/dealing_ab.py: iterations A B B A of one run, the run directory untouched."""
     from meps_dist_cli.cli import main
 
     script = _script("dealing_ab")
@@ -465,26 +398,19 @@ def test_dealing_ab_alternates_the_dealings_on_one_run(tmp_path):
         == 0
     )
     before = sorted((p.name, p.stat().st_mtime_ns) for p in logdir.rglob("*"))
-    result = script.run(str(logdir), 2, 4, "static", "feed", say=lambda *_: None)
-    assert [r["dealing"] for r in result["rows"]] == ["static", "feed", "feed", "static"]
-    assert [r["fed"] > 0 for r in result["rows"]] == [
-        False,
-        True,
-        True,
-        False,
-    ]  # 9 jobs: a first chunk of 3 a worker, 3 fed
+    result = script.run(str(logdir), 2, 4, "static", "steal", say=lambda *_: None)
+    assert [r["dealing"] for r in result["rows"]] == ["static", "steal", "steal", "static"]
+    assert [r["given"] for r in result["rows"]][0::3] == [0, 0]  # static dealing moves nothing
     summary, rows = result["summary"], result["rows"]
     assert summary["static"]["iterations"] == 2 and summary["pairs"] == 2
     assert [r["steps"] for r in rows] == [
         4 * 2 * 20 + 20
     ] * 4  # this iteration's: 8 training episodes and an evaluation
-    for dealing in ("static", "feed"):
+    for dealing in ("static", "steal"):
         mine = [r for r in rows if r["dealing"] == dealing]
         assert summary[dealing]["steps_per_s"] == pytest.approx(
             sum(r["steps"] for r in mine) / sum(r["wall_s"] for r in mine)
         )
-    rows[1]["fed"] = 0  # a feed iteration that took nothing: its pair is left out
-    assert script.summarise(rows, "static", "feed", say=lambda *_: None)["pairs"] == 1
     assert sorted((p.name, p.stat().st_mtime_ns) for p in logdir.rglob("*")) == before
 
 
@@ -584,17 +510,3 @@ def test_idle_breakdown_splits_the_wait_into_work_and_speed():
     assert out["summary"]["speed_log_ratio_mean"] == pytest.approx(float(np.mean(logs)))
     assert out["summary"]["lane_steps_diff_median"] == pytest.approx(200 / 1100)
     assert script.breakdown([], 2)["summary"] == {"calls": 0} and script.describe({"calls": 0}) == "no calls recorded"
-
-
-def test_the_job_feed_hands_out_fair_shares_and_remembers_who_took_what():
-    from workers.feed import JobFeed
-
-    feed = JobFeed()
-    feed.put(1, list(range(9)), sharers=3)
-    assert [len(feed.take(1, token, 8)) for token in (1, 2, 3)] == [3, 3, 3]  # all slots free at once: 3 each
-    feed.put(2, list(range(10)), sharers=2)
-    assert feed.take(1, 1, 5) == []  # a former call's chunk gets nothing
-    # up to the larger of its share of 5 less what it has, and half of what is left
-    assert feed.take(2, 7, 2) == [0, 1] and feed.take(2, 7, 9) == [2, 3, 4, 5]
-    assert feed.take(2, 8, 9) == [6, 7, 8, 9] and feed.take(2, 8, 1) == []
-    assert feed.takers(2) == [7, 8] and feed.reclaim(2, 7) == [0, 1, 2, 3, 4, 5] and feed.reclaim(2, 7) == []

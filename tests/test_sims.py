@@ -208,36 +208,6 @@ def test_job_results_are_the_same_on_every_backend_and_slot_count(task):
     assert [_key(r) for r in alone] == [_key(a[3])]  # a job's numbers do not depend on its company
 
 
-@pytest.mark.parametrize("task", ["Hopper-v5", "Ant-v5"])
-def test_jobs_taken_from_a_feed_as_slots_free_give_the_same_results(task):
-    """run_jobs with `more` (the Ray executor's job feed): a first chunk, then jobs handed out as
-    episodes end, a few at a time: each job's results as when all run at once; an empty first
-    chunk takes its first jobs from the feed."""
-    table = NoiseTable(0, 100_000)
-    sims = make_sims(lambda: make_env(task, 60))
-    od, ad = sims.obs_dim, sims.act_dim
-    rng = np.random.default_rng(2)
-    ctx = RolloutContext(1, rng.normal(0, 0.3, (od, ad)), 0.05, np.zeros(od), np.ones(od), reward_shift=1.0, run_seed=3)
-    jobs = [
-        RolloutJob(i, i, 10 * i, 1 if i % 2 else -1, None, 0.01 if i % 3 else 0.0, collect_obs_stats=i < 9)
-        for i in range(12)
-    ]
-    at_once = run_jobs(sims, table, ctx, jobs)
-    for first, lanes in ((3, 0), (0, 4)):
-        feed, asked = list(jobs[first:]), []
-
-        def more(k):
-            asked.append(k)
-            out = feed[: min(k, 2)]
-            del feed[: len(out)]
-            return out
-
-        fed = run_jobs(sims, table, ctx, jobs[:first], more=more, lanes=lanes)
-        assert not feed and asked[-1] >= 1  # all taken, the last ask found the feed empty
-        assert sorted(_key(r) for r in fed) == [_key(r) for r in at_once]
-    assert len({r.steps for r in at_once}) > 1  # episodes of unequal length: slots freed at different times
-
-
 class _AskAt(Giving):
     """A request for work that a lockstep loop sees at its `tick`-th step (it reads `request`
     twice then: to see it, and to take it), as a Ray worker's `give` thread would make it."""

@@ -21,8 +21,6 @@ from meps_dist.core.rollout import Giving, JobFailure, run_jobs
 from workers.ceiling import RecordingSims, raw_ceiling
 
 
-# A take from the job feed that has not answered in this long counts as "the feed is empty".
-FEED_TIMEOUT_S = 60.0
 # What another chunk gave (dealing = "steal"), from this node's object store: if it cannot be
 # had in this long, its jobs run from their start instead.
 GIVEN_TIMEOUT_S = 30.0
@@ -57,27 +55,14 @@ class RolloutWorker:
             "can_give": self.can_give,
         }
 
-    def run(self, context, jobs, feed=None, given=None, steal=None):
+    def run(self, context, jobs, given=None, steal=None):
         """(results or a JobFailure, seconds spent computing, the results' pickled size in bytes).
         The size is counted here, on the worker, so that the driver does not serialise every
-        result a second time only to count it (experiments/bench_scale.py). `feed`: (the job
-        feed's handle, the executor call, this chunk's token, its lanes, whether the feed's jobs
-        may collect observation statistics), to take more jobs from whenever slots are free
-        (workers/feed.py). The seconds computing include those waiting on the feed's answers.
-        `given`: [the reference of] episodes another worker's chunk gave (`give`), to go on with,
-        `jobs` being those episodes' jobs; `steal`: the executor call's number, where this chunk
-        may give some of its work away while it runs."""
-        more, lanes, more_collect = None, 0, False
-        if feed is not None:
-            handle, call, token, lanes, more_collect = feed
-
-            def more(k: int) -> list:
-                try:
-                    return ray.get(handle.take.remote(call, token, k), timeout=FEED_TIMEOUT_S)
-                except ray.exceptions.RayError:  # the feed is gone (or hangs): the executor deals what it held
-                    return []
-
-        give = self._giving if steal is not None and feed is None and self.can_give else None
+        result a second time only to count it (experiments/bench_scale.py). `given`: [the
+        reference of] episodes another worker's chunk gave (`give`), to go on with, `jobs` being
+        those episodes' jobs; `steal`: the executor call's number, where this chunk may give some
+        of its work away while it runs."""
+        give = self._giving if steal is not None and self.can_give else None
         if give is not None:  # (from here on a request waits for the loop, which answers it)
             with give.lock:
                 self._giving_call = steal
@@ -95,9 +80,6 @@ class RolloutWorker:
                 context,
                 jobs,
                 worker=self.name,
-                more=more,
-                lanes=lanes,
-                more_collect=more_collect,
                 give=give,
                 given=given,
             )

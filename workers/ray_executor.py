@@ -17,14 +17,6 @@ on a worker only while the queue holds more than a chunk for every worker, so no
 round trip then. Results come back keyed by job id, so completion order, worker count and retries
 never change a number.
 
-With `dealing = "feed"` a call's first chunks hold (1 - FEED_SHARE) of its jobs, one per ready
-worker, and the rest go to a job feed (workers/feed.py, an actor on the driver's node) from which
-each worker takes more, inside its lockstep loop, whenever episodes of its own end and its own
-jobs are all started: the lockstep stays full and the workers run dry together however unequal
-the episodes are. A worker's jobs from the feed are known by its chunk's token, so that they run
-again when it dies; a feed that dies has the jobs it held dealt directly, and the run goes on
-with static dealing.
-
 With `dealing = "steal"` a call is dealt as with static dealing, and once its jobs are all
 dealt, a worker with nothing to do asks a chunk still running on another worker of its node for
 half of its work (`_steal`): at its next lockstep step that chunk gives half of its jobs not yet
@@ -82,7 +74,6 @@ from meps_dist.engine.executor import Executor, WorkerSpec
 from meps_dist.errors import MepsError, RolloutError, WorkersLostError
 from workers.actor import RemoteRolloutWorker
 from workers.cluster import cluster
-from workers.feed import RemoteJobFeed
 
 # Errors that mean "the worker is gone", after which its chunk runs again elsewhere.
 WORKER_LOST = (
@@ -107,10 +98,10 @@ MAX_ATTEMPTS_PER_JOB = 3
 IN_FLIGHT_PER_WORKER = 2
 # How long a silent worker gets to answer `alive` before it counts as lost.
 ALIVE_TIMEOUT_S = 10.0
-# dealing = "feed": the share of a call's jobs held back in the job feed, taken by the workers as
-# their slots free (the rest is dealt as one first chunk per worker)
-FEED_SHARE = 0.2
-DEALINGS = ("static", "feed", "steal")
+# NOTE: a third dealing, a job feed from which workers took more jobs as their episodes ended, was
+# removed: stealing left less idle and more steps per second wherever both were measured
+# (experiments/results/bench/issue16/).
+DEALINGS = ("static", "steal")
 # A call's context goes inline with each of its chunks (and the scorer's) while the copies of its
 # first dealing come to at most this many bytes, and into the object store once otherwise: a put
 # and its reference cost about 4 ms more per call than the same context inline (2 workers,
@@ -177,14 +168,12 @@ class _Ping:
 
 @dataclass(frozen=True)
 class _Chunk:
-    """A pending `run` call: `jobs` on a worker, in evaluate() call number `call`; `token`: the
-    chunk's name in the job feed, where it may take more jobs (None: it takes none)."""
+    """A pending `run` call: `jobs` on a worker, in evaluate() call number `call`."""
 
     slot: _Slot
     handle: Any
     jobs: list
     call: int
-    token: int | None = None
     given: bool = False  # (dealing = "steal") it goes on with what another chunk gave
 
 
@@ -222,15 +211,11 @@ class RayExecutor(Executor):
         self.worker_timeout_s = worker_timeout_s
         self.log = log
         self.dealing = dealing
-        self._feed = None
-        self._tokens = 0
-        self.jobs_fed = 0  # jobs put in the job feed so far
         self.jobs_given = 0  # jobs one worker's chunk gave another's (dealing = "steal") so far
         # the bytes of the arrays they took with them (states, observations so far): worker to
         # worker through their node's object store, never by way of the driver
         self.bytes_given = 0
         self._current: _Call | None = None  # the evaluate() call in progress
-        self.jobs_reclaimed = 0  # of those, taken by a worker that died
         self._slots: list[_Slot] = []
         self._pending: dict[Any, _Ping | _Chunk] = {}
         self._flight: dict[int, int] = {}  # id(handle) -> its chunks pending
@@ -257,15 +242,6 @@ class RayExecutor(Executor):
         self._slots = [self._spawn(i) for i in range(workers)]
         self._wait_until_ready(min(workers, cpus))
         self._started = True
-        if dealing == "feed":
-            self._feed = self._start_feed()
-
-    def _start_feed(self):
-        """The job feed, on this (the driver's) node: it dies only with the run."""
-        from ray.util.scheduling_strategies import NodeAffinitySchedulingStrategy
-
-        here = ray.get_runtime_context().get_node_id()
-        return RemoteJobFeed.options(scheduling_strategy=NodeAffinitySchedulingStrategy(here, soft=True)).remote()
 
     @property
     def workers(self) -> int:
@@ -399,8 +375,8 @@ class RayExecutor(Executor):
     # --- the executor interface ---------------------------------------------------------------
     def evaluate(self, context: RolloutContext, jobs: Sequence[RolloutJob]) -> list[RolloutResult]:
         scoring = self._scoring_jobs(jobs)
-        # the copies inline would take: the first dealing's chunks (the feed's first chunks are fewer,
-        # a worker lost adds some) and the scorer's call
+        # the copies inline would take: the first dealing's chunks (a worker lost adds some) and the
+        # scorer's call
         sends = len(chunk_sizes(len(jobs) - len(scoring), self.workers)) + bool(scoring)
         arg = self._context_arg(context, sends)
         scorer = self._scorer_handle() if scoring else None
@@ -506,8 +482,6 @@ class RayExecutor(Executor):
     ) -> list[RolloutResult]:
         self._call += 1
         call = self._current = _Call(self, context, jobs, arg)
-        if self.dealing == "feed" and self._feed is not None:  # (experiments/dealing_ab.py switches dealing per call)
-            self._fill_feed(call)
         last_answer = time.monotonic()
         while len(call.results) < len(jobs):
             call.raise_failure()
@@ -569,60 +543,8 @@ class RayExecutor(Executor):
                 pass
         return answered
 
-    def _fill_feed(self, call: "_Call") -> None:
-        """dealing = "feed": keep a first chunk per ready worker in the call's queue and put the
-        rest of its jobs (FEED_SHARE of them, more where the first chunks are full) in the feed."""
-        ready = sum(s.ready for s in self._slots)
-        if ready < 1 or len(call.queue) <= ready:
-            return
-        first = max(1, min(MAX_CHUNK_JOBS, int(len(call.queue) * (1 - FEED_SHARE) / ready)))
-        if first * ready >= len(call.queue):
-            return
-        jobs = list(call.queue)
-        rest = jobs[first * ready :]
-        try:
-            ray.get(self._feed.put.remote(self._call, rest, ready), timeout=self.worker_timeout_s)
-        except (ray_errors.RayError, ray_errors.GetTimeoutError) as exc:
-            self.log(f"meps-dist: the job feed failed ({type(exc).__name__}); dealing one chunk per worker from now on")
-            with contextlib.suppress(Exception):
-                ray.kill(self._feed, no_restart=True)
-            self._feed = None
-            return
-        self.bytes_sent += len(pickle.dumps(rest, protocol=pickle.HIGHEST_PROTOCOL))
-        call.queue = deque(jobs[: first * ready])
-        call.fed, call.lanes = len(rest), first
-        call.feed_collects = any(job.collect_obs_stats for job in rest)
-        self.jobs_fed += len(rest)
-
-    def _feed_run(self, call: "_Call", slot: _Slot, chunk: list, arg: _ContextArg) -> None:
-        """A chunk on `slot` that takes more jobs from the feed as its slots free."""
-        self._tokens += 1
-        feed = (self._feed, self._call, self._tokens, call.lanes, call.feed_collects)
-        self._pend(self._run(slot.handle, arg, chunk, feed), _Chunk(slot, slot.handle, chunk, self._call, self._tokens))
-
-    def _dispatch_feed(self, call: "_Call", arg: _ContextArg) -> None:
-        """The call's queue is dealt; while the feed may hold jobs, an idle worker (a replacement,
-        one that started late) takes from it. Once a chunk came back having found the feed
-        empty, a job that is neither done nor running (its feed gone) is dealt directly."""
-        if call.feeding():
-            for slot in self._slots:
-                if slot.ready and self._in_flight(slot) == 0:
-                    self._feed_run(call, slot, [], arg)
-        elif len(call.results) < len(call.jobs) and not any(
-            isinstance(e, _Chunk) and e.call == self._call for e in self._pending.values()
-        ):
-            missing = [job for job in call.jobs if job.job_id not in call.results]
-            self.log(
-                f"meps-dist: {len(missing)} jobs taken from the job feed were not run (the feed is gone, or a take "
-                f"timed out or came after its worker died); dealing them directly"
-            )
-            call.queue.extend(missing)
-            call.fed = 0
-
     def _dispatch(self, call: "_Call", arg: _ContextArg) -> None:
         """Give each ready worker its chunk(s) of the call's waiting jobs (see the module docstring)."""
-        if not call.waiting() and call.fed:
-            self._dispatch_feed(call, arg)
         if not call.waiting():  # (the common case once a call's jobs are dealt: nothing to look at)
             return
         ready_slots = [s for s in self._slots if s.ready]
@@ -636,13 +558,9 @@ class RayExecutor(Executor):
             while call.waiting() and self._in_flight(slot) < (
                 IN_FLIGHT_PER_WORKER if call.waiting() > call.chunk * len(ready_slots) and not call.suspects else 1
             ):
-                alone = bool(call.suspects)
                 chunk = call.next_chunk()
                 self.bytes_sent += len(pickle.dumps(chunk, protocol=pickle.HIGHEST_PROTOCOL))
-                if call.feeding() and not alone:
-                    self._feed_run(call, slot, chunk, arg)
-                    continue
-                steal = (None, None, self._call) if self.dealing == "steal" else ()
+                steal = (None, self._call) if self.dealing == "steal" else ()
                 self._pend(self._run(slot.handle, arg, chunk, *steal), _Chunk(slot, slot.handle, chunk, self._call))
 
     def _steal(self, call: "_Call") -> None:
@@ -731,18 +649,8 @@ class RayExecutor(Executor):
         # (the reference, in a list so that Ray does not resolve it: the thief fetches it from its
         # node's object store itself, and runs the jobs from their start if it cannot, or if there
         # is none)
-        self._pend(self._run(thief.handle, call.arg, list(jobs), None, boxed, self._call), chunk)
+        self._pend(self._run(thief.handle, call.arg, list(jobs), boxed, self._call), chunk)
         return True
-
-    def _reclaim(self, token: int) -> list:
-        """The jobs chunk `token` took from the feed (its worker died); none if the feed is gone
-        too (then `_dispatch_feed` finds them missing)."""
-        try:
-            jobs = ray.get(self._feed.reclaim.remote(self._call, token), timeout=ALIVE_TIMEOUT_S)
-        except (ray_errors.RayError, ray_errors.GetTimeoutError, AttributeError):
-            return []
-        self.jobs_reclaimed += len(jobs)
-        return jobs
 
     def close(self) -> None:
         for slot in self._slots:
@@ -750,12 +658,6 @@ class RayExecutor(Executor):
                 ray.kill(slot.handle, no_restart=True)
             except Exception:  # noqa: BLE001
                 pass
-        if self._feed is not None:
-            try:
-                ray.kill(self._feed, no_restart=True)
-            except Exception:  # noqa: BLE001
-                pass
-            self._feed = None
         self._slots = []
         self._pending = {}
         self._flight = {}
@@ -782,13 +684,9 @@ class _Call:
         self.started = time.monotonic()
         self.queue = deque(jobs)
         # the sizes of its chunks still to deal (chunk_sizes), planned at its first dispatch, and
-        # the largest; jobs dealt again (a worker lost, a feed gone) go in chunks of at most that
+        # the largest; jobs dealt again (a worker lost) go in chunks of at most that
         self.sizes: deque | None = None
         self.chunk = MAX_CHUNK_JOBS
-        self.fed = 0  # jobs put in the job feed (dealing = "feed")
-        self.lanes = 0  # the slots of a chunk that takes from the feed
-        self.feed_collects = False  # whether any job in the feed collects observation statistics
-        self.drained = False  # a chunk came back having found the feed empty
         # jobs whose worker died under them, each to run alone next, so that a death blames the
         # job that caused it and not the chunk's other jobs (nor a job beside it when something
         # outside kills workers: a chaos soak that kills one every few seconds failed that way)
@@ -804,10 +702,6 @@ class _Call:
     def waiting(self) -> int:
         return len(self.suspects) + len(self.queue)
 
-    def feeding(self) -> bool:
-        """Whether the job feed may still hold jobs of this call."""
-        return bool(self.fed) and not self.drained
-
     def next_chunk(self) -> list[RolloutJob]:
         if self.suspects:
             return [self.suspects.popleft()]
@@ -817,9 +711,7 @@ class _Call:
     def on_chunk(self, entry: _Chunk, value) -> None:
         chunk = entry.jobs
         if value is None:  # the worker died: its jobs run again, each alone
-            if entry.token is not None:  # with those it took from the feed
-                chunk = chunk + self.executor._reclaim(entry.token)
-            elif len(chunk) == 1 and not entry.given:  # only a death alone counts against a job
+            if len(chunk) == 1 and not entry.given:  # only a death alone counts against a job
                 job = chunk[0]
                 self.attempts[job.job_id] = self.attempts.get(job.job_id, 0) + 1
                 if self.attempts[job.job_id] >= MAX_ATTEMPTS_PER_JOB:
@@ -832,8 +724,6 @@ class _Call:
             self.suspects.extend(chunk)
             return
         out, busy_s, size = value
-        if entry.token is not None:
-            self.drained = True  # (a chunk that takes from the feed ends when it finds it empty)
         self.executor.busy_s += busy_s
         if isinstance(out, JobFailure):
             self.failure.append(out)

@@ -15,7 +15,7 @@ import threading
 import traceback
 from dataclasses import dataclass
 from time import perf_counter
-from typing import Callable, Sequence
+from typing import Sequence
 
 import numpy as np
 
@@ -132,19 +132,11 @@ def run_jobs(
     context: RolloutContext,
     jobs: Sequence[RolloutJob],
     worker: str = "the serial executor",
-    more: Callable[[int], Sequence[RolloutJob]] | None = None,
-    lanes: int = 0,
-    more_collect: bool = True,
     give: Giving | None = None,
     given: dict | None = None,
 ) -> list[RolloutResult] | JobFailure:
     """Run `jobs` on `sims`, results in job order; an exception becomes a JobFailure naming the
     job and the worker, with the original traceback, instead of an opaque remote error.
-
-    `more(k)`, where given, is asked for up to k further jobs whenever slots are free and `jobs`
-    are all started (the Ray executor's job feed); its jobs run on the freed slots and their
-    results follow, in the order taken. `lanes`: the slots to use when `jobs` is empty;
-    `more_collect`: whether any job `more` may give collects observation statistics.
 
     `give`: where another thread may ask for some of this call's work while it runs (the Ray
     executor's `dealing = "steal"`): at the next step the loop gives half of its jobs not yet
@@ -158,19 +150,17 @@ def run_jobs(
     call or attribute lookup per step that it can avoid), which is what keeps rollouts at about
     0.9 of the raw MuJoCo rate (README, Performance)."""
     jobs = list(jobs)
-    if not jobs and more is not None and lanes > 0:
-        jobs = list(more(min(lanes, sims.capacity)))
     running = given["running"] if given is not None else None
     if given is not None:
         jobs = list(running["jobs"]) + list(given["fresh"]) + jobs
     if not jobs:
         return []
-    if give is not None and (more is not None or not sims.can_export):
-        give = None  # (a feed balances by itself; gymnasium's simulations cannot be moved)
+    if give is not None and not sims.can_export:
+        give = None  # (gymnasium's simulations cannot be moved)
     obs_dim, act_dim = context.mu.shape
     n = min(len(jobs), sims.capacity)
-    # NOTE: the buffer is for all slots, allocated when any job may collect (the feed's are not known yet)
-    collect = any(job.collect_obs_stats for job in jobs) or (more is not None and more_collect)
+    # NOTE: the buffer is for all slots, allocated when any job collects
+    collect = any(job.collect_obs_stats for job in jobs)
     b = _Slots(sims, n, obs_dim, act_dim, collect, horizon=min(sims.max_episode_steps or 1000, 1000))
     limit = sims.time_limit
     mean, std = context.obs_mean, context.obs_std
@@ -311,9 +301,6 @@ def run_jobs(
         # `synced`: every slot is at step `tick`; `tick` is never below a slot's step (a call that
         # goes on with given episodes starts at the furthest one's)
         tick, synced = int(b.steps.max()), not adopted
-        # a feed's take came back short of the free slots: ask again at every step until it fills
-        # them or runs dry (its fair-share cap frees jobs as other workers take theirs)
-        feed_short = False
         # the tick at which the next slot reaches the time limit
         next_limit = limit if limit is not None else -1
         obs = sims.obs[:n]
@@ -371,9 +358,9 @@ def run_jobs(
                         # NOTE: a free slot keeps its last episode's flag; unmasked, it would send
                         # every later step through the ending branch below (about 15 numpy calls)
                         np.logical_and(b.done, active, out=b.done)
-                    ending = np.count_nonzero(b.done) or feed_short
+                    ending = np.count_nonzero(b.done)
                 else:
-                    ending = feed_short
+                    ending = False
                 if tick == next_limit:  # gymnasium's TimeLimit
                     np.logical_or(b.done, b.steps >= limit, out=b.done)
                     ending = True
@@ -383,18 +370,7 @@ def run_jobs(
                     ended = np.flatnonzero(b.done)
                     for slot in ended:
                         finish(int(slot))
-                    # every free slot, not only those that ended now: one the feed could not fill
-                    # before is filled now (without a feed, they are the same slots)
                     free = np.flatnonzero(b.job < 0)
-                    feed_short = False
-                    if more is not None and len(free) > len(jobs) - next_job:
-                        wanted = len(free) - (len(jobs) - next_job)
-                        taken = more(wanted)
-                        if not taken:
-                            more = None  # the feed is empty: it stays so for the rest of this call
-                        feed_short = 0 < len(taken) < wanted
-                        jobs.extend(taken)
-                        results.extend([None] * len(taken))
                     refill = free[: len(jobs) - next_job]
                     if len(refill):
                         start(refill)
