@@ -37,7 +37,7 @@ def strip(rows):
 @pytest.mark.parametrize("algo, executor", [(algo, "serial") for algo in ALGORITHMS] + [("ars", "ray")])
 def test_sigterm_then_resume_equals_an_uninterrupted_run(tmp_path, algo, executor):
     straight, interrupted = tmp_path / "straight", tmp_path / "interrupted"
-    subprocess.run([CLI, *train_args(algo, straight, 10), "--quiet"], check=True, timeout=300, capture_output=True)
+    assert main([*train_args(algo, straight, 10), "--quiet"]) == 0  # the reference, in this process
 
     # checkpoint_every is large: the only checkpoint is the one the signal makes. On Ray, the
     # trainer's handler must survive ray.init's own (which would exit at once)
