@@ -154,33 +154,36 @@ class Cluster:
         return rows
 
 
-LOSS_ITERATIONS = 1000  # a ceiling: the run is stopped (SIGTERM) once it has gone on 2 iterations past host B's loss
+CEILING = 1000  # iterations: the run is stopped (SIGTERM) once it has done what the test needs
 
 
-def test_training_survives_losing_a_worker_host(two_hosts, tmp_path):
+def test_a_worker_host_that_joins_mid_run_is_used_and_its_loss_survived_with_the_numbers_kept(two_hosts, tmp_path):
+    """--workers 4 on a head of 2 CPUs: 2 workers start, 2 wait; host B joins after two
+    iterations, its workers start and take jobs; three iterations later host B's whole Ray
+    process group is SIGKILLed: both its workers are reported lost and the run goes on on host A
+    (the scorer stays beside the driver); stopped two iterations later, its mu is the serial
+    executor's after as many iterations. (One run for both, joining and losing a host: each
+    cluster of two hosts costs half a minute to start.)"""
     hosts, addresses = two_hosts
     cluster = Cluster(hosts, addresses, tmp_path)
 
+    def log_lines():
+        return cluster.driver_log.read_text().splitlines()
+
+    def joined():
+        return [line for line in log_lines() if f"{addresses['b']}, pid" in line and "started" in line][1:]
+
     def lost():
-        return [line for line in cluster.driver_log.read_text().splitlines() if " lost (" in line]
+        return [line for line in log_lines() if " lost (" in line]
 
     try:
         cluster.node("a")
-        worker_node = cluster.node("b")
-
-        def two_nodes():
-            status = subprocess.run(
-                [*cluster.ns["a"], str(BIN / "ray"), "status", f"--address={cluster.head_address}"],
-                env=cluster.env,
-                capture_output=True,
-                text=True,
-                timeout=60,
-            )
-            return status.returncode == 0 and status.stdout.count("node_") >= 2 and "4.0 CPU" in status.stdout
-
-        wait_for(two_nodes, 120, "a two-node cluster")
-        cluster.train(LOSS_ITERATIONS, extra=["score_on=scorer"])  # (which must stay beside the driver, on host A)
+        cluster.train(CEILING, extra=["score_on=scorer"])  # (the scorer must stay beside the driver, on host A)
         cluster.wait_for_rows(2)
+        worker_node = cluster.node("b")
+        wait_for(joined, 300, "host B's two workers", 0.5)
+        cluster.wait_for_rows(len(read_metrics(cluster.logdir)) + 3)
+        assert not lost(), lost()
         stop_ray(worker_node, grace_s=0)  # SIGKILL host B's whole Ray process group mid-run
         # NOTE: a fixed iteration count raced here: iterations of 0.7 s could all be done before
         # the run's next call to host B's workers, and then nothing was lost
@@ -190,39 +193,12 @@ def test_training_survives_losing_a_worker_host(two_hosts, tmp_path):
     finally:
         cluster.close()
 
+    lines = out.splitlines()
+    assert any(
+        "more than the cluster's 2 CPUs; using 2 workers now, the other 2 when nodes" in line for line in lines
+    ), lines
+    assert "4 workers now" in joined()[-1]
     assert f"{addresses['a']}, pid" in out and f"{addresses['b']}, pid" in out, out[:2000]
     assert all(addresses["b"] in line for line in lost()), out[-3000:]
     assert not any(line.startswith("meps-dist: scorer (") for line in lost()), out[-3000:]  # it lives beside the driver
-    cluster.rows_with_the_serial_mu(LOSS_ITERATIONS)
-
-
-JOIN_ITERATIONS = 1000  # a ceiling: the run is stopped (SIGTERM) a few iterations after host B's workers start
-
-
-def test_a_worker_host_that_joins_mid_run_is_used_and_the_numbers_stay(two_hosts, tmp_path):
-    """--workers 4 on a head of 2 CPUs: 2 workers start, 2 wait; host B joins after two
-    iterations, its workers start and take jobs; the run is stopped 3 iterations later, and its mu
-    is the serial executor's after as many iterations."""
-    hosts, addresses = two_hosts
-    cluster = Cluster(hosts, addresses, tmp_path)
-
-    def joined():
-        lines = cluster.driver_log.read_text().splitlines()
-        return [line for line in lines if f"{addresses['b']}, pid" in line and "started" in line][1:]
-
-    try:
-        cluster.node("a")
-        cluster.train(JOIN_ITERATIONS)
-        cluster.wait_for_rows(2)
-        cluster.node("b")
-        wait_for(joined, 300, "host B's two workers", 0.5)
-        cluster.wait_for_rows(len(read_metrics(cluster.logdir)) + 3)
-        out = cluster.stop().splitlines()
-    finally:
-        cluster.close()
-
-    assert any("more than the cluster's 2 CPUs; using 2 workers now, the other 2 when nodes" in line for line in out), (
-        out
-    )
-    assert "4 workers now" in joined()[-1]
-    cluster.rows_with_the_serial_mu(JOIN_ITERATIONS)
+    cluster.rows_with_the_serial_mu(CEILING)
