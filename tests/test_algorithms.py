@@ -13,7 +13,8 @@ from meps_dist.algorithms.cmaes import CMAES, CMAESConfig
 from meps_dist.algorithms.common import centered_ranks, top_directions
 from meps_dist.algorithms.meps import MEPS, MEPSConfig
 from meps_dist.algorithms.ves import VES, VESConfig
-from meps_dist.core.messages import Candidate, CandidateResult
+from meps_dist.algorithms.base import average_draws
+from meps_dist.core.messages import Candidate, CandidateResult, RolloutResult
 from meps_dist.core.noise import NoiseTable
 from meps_dist.errors import ConfigError
 
@@ -31,7 +32,8 @@ CANDIDATES = [Candidate(noise_offset=o, sign=s) for o in (0, 2, 4) for s in (+1,
 
 
 def results(shaped, entropy):
-    return [CandidateResult(i, r, r, e, 1000) for i, (r, e) in enumerate(zip(shaped, entropy))]
+    """One rollout a candidate (M = 1), as the learner tells them: in job order."""
+    return [RolloutResult(i, r, r, e, 1000, None) for i, (r, e) in enumerate(zip(shaped, entropy))]
 
 
 # (+, -) per direction: shaped returns and entropy sums
@@ -75,7 +77,11 @@ def test_length_neutral_entropy_subtracts_the_iterations_mean_per_step_term():
     neutral = MEPS(dataclasses.replace(config, alpha=1.0), (2, 1), 0, known_table())
     assert np.argmax(literal.fitness(res)) == 0  # the shortest rollout wins: falling pays
     assert np.argmax(neutral.fitness(res)) == 5  # the longest wins: staying alive pays again
-    metrics = neutral.tell(0, CANDIDATES, res)
+    metrics = neutral.tell(
+        0,
+        CANDIDATES,
+        [RolloutResult(r.candidate_id, r.env_return, r.shaped_return, r.entropy_sum, r.steps, None) for r in res],
+    )
     assert metrics["entropy_per_step"] == pytest.approx(h_bar)
     assert metrics["entropy_bonus_per_step"] == pytest.approx(1.0 * h_bar)
 
@@ -88,6 +94,22 @@ def test_length_neutral_entropy_averages_m_draws_per_rollout():
     meps = MEPS(config, (2, 1), 0, known_table())
     h_bar = (2 * -30.0 + 2 * -10.0) / (20 + 10)
     np.testing.assert_allclose(meps.fitness(res), [-30.0 - h_bar * 10, -10.0 - h_bar * 5], rtol=1e-12)
+
+
+def test_a_candidates_draws_are_averaged_in_job_order_and_a_non_finite_one_invalidates_it():
+    """eq. 10: each candidate's M = 2 rollouts (consecutive jobs) averaged, their steps summed."""
+    rollouts = [
+        RolloutResult(0, 1.0, 0.5, -2.0, 10, None),
+        RolloutResult(1, 3.0, 2.5, -4.0, 30, None),
+        RolloutResult(2, 5.0, 5.0, 0.0, 7, None),
+        RolloutResult(3, float("nan"), 1.0, 0.0, 3, None),
+    ]
+    first, second = average_draws(rollouts, 2)
+    assert first == CandidateResult(0, 2.0, 1.5, -3.0, 40, True)
+    assert not second.valid and second.steps == 10 and math.isnan(second.env_return) and second.shaped_return == 3.0
+    assert [r.candidate_id for r in average_draws(rollouts, 1)] == [0, 1, 2, 3]
+    with pytest.raises(ValueError, match="not 3 draws for each candidate"):
+        average_draws(rollouts, 3)
 
 
 def test_length_neutral_entropy_does_not_change_the_update_at_equal_lengths():
@@ -154,7 +176,7 @@ def test_equal_returns_give_a_zero_step_not_nan():
 def test_skipped_pairs_are_left_out_of_the_update():
     ars = ARS(ARSConfig(lr=0.1, n_directions=3, top_b=2, sigma=0.5), (2, 1), 0, known_table())
     res = results(SHAPED, ENTROPY)
-    res[0] = CandidateResult(0, float("nan"), float("nan"), 0.0, 3, valid=False)
+    res[0] = RolloutResult(0, float("nan"), float("nan"), 0.0, 3, None)
     metrics = ars.tell(0, CANDIDATES, res)
     assert np.isfinite(ars.mean).all()
     # direction 1 is dropped: the update uses directions 2 and 3 only
@@ -179,7 +201,7 @@ def test_cmaes_adapter_is_seeded_quiet_and_writes_no_files(tmp_path, monkeypatch
         for iteration in range(3):
             candidates = cma_es.ask(iteration)
             fitness = [-float(np.sum((c.params - 1.0) ** 2)) for c in candidates]
-            cma_es.tell(iteration, candidates, [CandidateResult(i, f, f, 0.0, 1) for i, f in enumerate(fitness)])
+            cma_es.tell(iteration, candidates, [RolloutResult(i, f, f, 0.0, 1, None) for i, f in enumerate(fitness)])
         runs.append(cma_es.mean.copy())
     assert np.array_equal(runs[0], runs[1])
     assert np.array_equal(np.random.get_state()[1], before), "pycma touched numpy's global RNG"

@@ -2,9 +2,10 @@
 
 A strategy states what its rollouts need (`rollout_needs`: sigma, the parameter std, M, the
 reward shift, normalisation, the entropy reading), asks for candidates (references into the
-noise table, or parameter vectors) and is told their results. The engine never knows which
-algorithm asked. `tell` is a fixed pipeline: fitness from the results, the algorithm's own
-`_update`, then the common metrics and the algorithm's own (`result_metrics`).
+noise table, or parameter vectors) and is told the results of their rollouts. The engine never
+knows which algorithm asked. `tell` is a fixed pipeline: each candidate's rollouts averaged over
+its draws (eq. 10), fitness from those, the algorithm's own `_update`, then the common metrics and
+the algorithm's own (`result_metrics`).
 """
 
 from __future__ import annotations
@@ -30,6 +31,39 @@ class RolloutNeeds:
     reward_shift: float = 0.0  # subtracted from every step's reward in training (shaped_return)
     normalize_obs: bool = True  # z-score observations with the run's running statistics
     entropy: str = "eq19"  # the entropy reading of a stochastic policy's rollouts (core/entropy.py)
+
+
+def _mean(values: list[float]) -> float:
+    total = 0.0
+    for value in values:  # in job order
+        total += value
+    return total / len(values)
+
+
+def average_draws(rollouts: Sequence[RolloutResult], draws: int) -> list[CandidateResult]:
+    """Each candidate's `draws` rollouts (consecutive, in job order: engine/learner.py's
+    expand_jobs) averaged (eq. 10: G is the mean over the M draws), their steps summed; a
+    candidate with a non-finite rollout is invalid."""
+    if draws < 1 or len(rollouts) % draws:
+        raise ValueError(f"{len(rollouts)} rollouts are not {draws} draws for each candidate")
+    out = []
+    for candidate_id in range(len(rollouts) // draws):
+        group = rollouts[candidate_id * draws : (candidate_id + 1) * draws]
+        if draws == 1:
+            r = group[0]
+            out.append(CandidateResult(candidate_id, r.env_return, r.shaped_return, r.entropy_sum, r.steps, r.finite))
+            continue
+        out.append(
+            CandidateResult(
+                candidate_id=candidate_id,
+                env_return=_mean([r.env_return for r in group]),
+                shaped_return=_mean([r.shaped_return for r in group]),
+                entropy_sum=_mean([r.entropy_sum for r in group]),
+                steps=sum(r.steps for r in group),
+                valid=all(r.finite for r in group),
+            )
+        )
+    return out
 
 
 class Strategy(ABC):
@@ -69,14 +103,11 @@ class Strategy(ABC):
         return np.array([r.shaped_return for r in results], dtype=np.float64)
 
     def tell(
-        self,
-        iteration: int,
-        candidates: Sequence[Candidate],
-        results: Sequence[CandidateResult],
-        rollouts: Sequence[RolloutResult] = (),
+        self, iteration: int, candidates: Sequence[Candidate], rollouts: Sequence[RolloutResult]
     ) -> dict[str, Any]:
-        """Update mu from the results of `ask(iteration)` (and their finite `rollouts`, one per
-        draw); return the update's metrics."""
+        """Update mu from the rollouts of `ask(iteration)`'s candidates (rollout_needs().rollouts
+        a candidate, in job order); return the update's metrics."""
+        results = average_draws(rollouts, self.rollout_needs().rollouts)  # eq. 10
         fitness = self.fitness(results)
         valid = np.array([r.valid for r in results], dtype=bool)
         before = self.mean.copy()
@@ -84,7 +115,7 @@ class Strategy(ABC):
         metrics["step_norm"] = float(np.linalg.norm(self.mean - before))
         metrics["mu_norm"] = float(np.linalg.norm(self.mean))
         metrics["fitness_mean"] = float(np.mean(fitness[valid])) if valid.any() else float("nan")
-        metrics.update(self.result_metrics(results, valid, rollouts))
+        metrics.update(self.result_metrics(results, valid, [r for r in rollouts if r.finite]))
         return metrics
 
     def result_metrics(

@@ -87,8 +87,9 @@ class MEPS(AntitheticStrategy):
         )
 
     def fitness(self, results) -> np.ndarray:
-        """Line 9, G_e (eq. 19, averaged over the M draws as eq. 10): sum_t r_t + alpha * sum_t H(s_t),
-        the entropy sum less h_bar per step where entropy_baseline = 'iteration_mean'."""
+        """Line 9, G_e (eq. 19) of each stochastic policy, its M draws' rollouts averaged as eq. 10
+        (Strategy.tell: average_draws): sum_t r_t + alpha * sum_t H(s_t), the entropy sum less
+        h_bar per step where entropy_baseline = 'iteration_mean'."""
         shaped = np.array([r.shaped_return for r in results], dtype=np.float64)  # sum_t r_t (reward shift applied)
         entropy, steps = self._entropy_per_rollout(results)  # sum_t H(s_t) (eq. 18), steps per draw
         if self.config.entropy_baseline == "iteration_mean":

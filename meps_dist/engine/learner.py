@@ -15,7 +15,7 @@ from meps_dist.algorithms import ALGORITHMS, Strategy
 from meps_dist.algorithms.base import RolloutNeeds
 from meps_dist.config import RunConfig
 from meps_dist.core.envs import TaskInfo
-from meps_dist.core.messages import NO_OFFSET, Candidate, CandidateResult, RolloutContext, RolloutJob, RolloutResult
+from meps_dist.core.messages import NO_OFFSET, Candidate, RolloutContext, RolloutJob, RolloutResult
 from meps_dist.core.noise import NoiseTable
 from meps_dist.core.running_stats import ObsStats, merge_all
 from meps_dist.core.seeding import eval_seed, evaluation_seed
@@ -67,37 +67,6 @@ def expand_jobs(candidates: Sequence[Candidate], needs: RolloutNeeds) -> list[Ro
                 )
             )
     return jobs
-
-
-def _mean(values: list[float]) -> float:
-    total = 0.0
-    for value in values:  # in job order
-        total += value
-    return total / len(values)
-
-
-def aggregate(n_candidates: int, jobs: Sequence[RolloutJob], results: Sequence[RolloutResult]) -> list[CandidateResult]:
-    """Average each candidate's rollouts (eq. 10); a candidate with a non-finite rollout is invalid."""
-    groups: list[list[RolloutResult]] = [[] for _ in range(n_candidates)]
-    for job, result in zip(jobs, results):
-        groups[job.candidate_id].append(result)
-    out = []
-    for candidate_id, group in enumerate(groups):
-        if len(group) == 1:
-            r = group[0]
-            out.append(CandidateResult(candidate_id, r.env_return, r.shaped_return, r.entropy_sum, r.steps, r.finite))
-            continue
-        out.append(
-            CandidateResult(
-                candidate_id=candidate_id,
-                env_return=_mean([r.env_return for r in group]),
-                shaped_return=_mean([r.shaped_return for r in group]),
-                entropy_sum=_mean([r.entropy_sum for r in group]),
-                steps=sum(r.steps for r in group),
-                valid=all(r.finite for r in group),
-            )
-        )
-    return out
 
 
 def describe_nonfinite(iteration: int, job: RolloutJob, result: RolloutResult, run_seed: int) -> str:
@@ -219,7 +188,7 @@ class Learner:
         results, eval_results = all_results[: len(jobs)], all_results[len(jobs) :]
         bad = self._check_finite(iteration, jobs, results)
         finite = [r for r in results if r.finite]
-        tell_metrics = strategy.tell(iteration, candidates, aggregate(len(candidates), jobs, results), finite)
+        tell_metrics = strategy.tell(iteration, candidates, results)
         if needs.normalize_obs:
             self.obs_stats = merge_all(self.obs_stats, (r.obs_stats for r in finite if r.obs_stats is not None))
         self._count(results, eval_results, scoring)
