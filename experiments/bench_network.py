@@ -53,7 +53,7 @@ def measure(env_id, algo, overrides, iterations=3):
     learner = build_learner(run, algo_config, task)
     rows = []
     learner.train(rows.append)
-    context_bytes = len(__import__("pickle").dumps(learner._context(learner.strategy.rollout_needs()), protocol=5))
+    context_bytes = len(__import__("pickle").dumps(learner.context(learner.strategy.rollout_needs()), protocol=5))
     learner.executor.close()
     last = rows[-1]
     jobs = last["train_episodes"] // last["iteration"]

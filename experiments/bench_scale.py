@@ -80,9 +80,7 @@ def measure(workers: int, directions: list[int], iterations: int) -> list[dict]:
     executor = make_executor(run, spec, table, say=lambda m: print(m, flush=True))
     out = []
     with executor:
-        deadline = time.monotonic() + 900
-        while executor.workers < workers and time.monotonic() < deadline:  # all actors up before timing
-            executor._collect(timeout_s=1.0, on_chunk=None)  # (their start-up answers)
+        executor.wait_for_workers(workers, timeout_s=900)  # all actors up before timing
         started_s = time.perf_counter() - t0
         print(f"W={workers}: {executor.workers} workers up in {started_s:.0f} s", flush=True)
         timed = {}

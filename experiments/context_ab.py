@@ -24,9 +24,8 @@ import statistics
 import sys
 import time
 
-import workers.ray_executor as ray_executor
 from meps_dist.core.machine import cpu_info
-from meps_dist_cli.bench import _learner
+from meps_dist_cli.bench import bench_learner
 
 WAYS = ("put", "inline")
 
@@ -44,15 +43,15 @@ def run(
     if problem := iterations_problem(iterations):
         raise ValueError(problem)
     a, b = first, next(way for way in WAYS if way != first)
-    learner = _learner(task, algo, workers, iterations + 5, overrides, None, say)
-    inline_bytes = ray_executor.INLINE_CONTEXT_BYTES
+    learner = bench_learner(task, algo, workers, iterations + 5, overrides, None, say)
+    inline_bytes = learner.executor.inline_context_bytes
     rows = []
     try:
         for _ in range(5):  # untimed: workers warm, the first short episodes past
             before = learner.step()["timesteps"]
         for i in range(iterations):
             way = (a, b, b, a)[i % 4]
-            ray_executor.INLINE_CONTEXT_BYTES = 0 if way == "put" else inline_bytes
+            learner.executor.inline_context_bytes = 0 if way == "put" else inline_bytes
             row = learner.step()
             rows.append(
                 {
@@ -65,7 +64,6 @@ def run(
             )
             before = row["timesteps"]
     finally:
-        ray_executor.INLINE_CONTEXT_BYTES = inline_bytes
         learner.executor.close()
     return {
         "task": task,

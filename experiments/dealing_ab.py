@@ -27,7 +27,7 @@ from pathlib import Path
 
 from meps_dist.engine.checkpoint import restore
 from meps_dist.engine.run import build_learner, resume
-from workers.ray_executor import DEALINGS
+from workers.dealing import DEALINGS
 
 
 def order(iterations: int, a: str, b: str) -> list[str]:

@@ -42,56 +42,56 @@ import numpy as np
 
 from meps_dist.engine.checkpoint import restore
 from meps_dist.engine.run import build_learner, resume
-from workers import ray_executor
+from meps_dist.core.rollout import JobFailure
+from workers.dealing import DEALINGS
+from workers.scorer import is_mean_policy
+
+
+class Recorder:
+    """An executor's listener (workers/ray_executor.py, `listeners`): per call on the workers,
+    its wall time and its chunks (worker, arrival in seconds from the call's start, busy seconds,
+    jobs, lane steps, those of mean-policy episodes, longest episode), in `calls`."""
+
+    def __init__(self):
+        self.calls: list[dict] = []
+        self.t0 = 0.0
+
+    def call_started(self, call) -> None:
+        self.t0 = time.perf_counter()
+        self.calls.append({"start": 0.0, "chunks": []})
+
+    def chunk_answered(self, call, entry, value) -> None:
+        if value is None or isinstance(value[0], JobFailure):
+            return
+        out, busy, _ = value
+        steps = {r.job_id: r.steps for r in out}
+        mean = sum(steps.get(job.job_id, 0) for job in entry.jobs if is_mean_policy(job))
+        self.calls[-1]["chunks"].append(
+            {
+                "worker": entry.slot.index,
+                "arrived": time.perf_counter() - self.t0,
+                "busy": busy,
+                "jobs": len(out),
+                "lane_steps": int(sum(steps.values())),
+                "mean_steps": int(mean),
+                "ticks": int(max(steps.values(), default=0)),
+            }
+        )
+
+    def call_ended(self, call) -> None:
+        self.calls[-1]["end"] = time.perf_counter() - self.t0
 
 
 @contextlib.contextmanager
 def record(executor):
-    """Within the block, note per call of `executor` on the workers its wall time and its chunks
-    (worker, arrival in seconds from the call's start, busy seconds, jobs, lane steps, those of
-    mean-policy episodes, longest episode), in the list it yields; patches this process's
-    executor and chunk handling, and puts them back after."""
-    calls: list[dict] = []
-    had = executor.__dict__.get("_evaluate_on_workers")
-    evaluate = executor._evaluate_on_workers
-    on_chunk = ray_executor._Call.on_chunk
-    t0 = [0.0]
-
-    def timed_evaluate(context, jobs, arg):
-        t0[0] = time.perf_counter()
-        calls.append({"start": 0.0, "chunks": []})
-        out = evaluate(context, jobs, arg)
-        calls[-1]["end"] = time.perf_counter() - t0[0]
-        return out
-
-    def timed_on_chunk(self, entry, value):
-        if value is not None and calls and not isinstance(value[0], ray_executor.JobFailure):
-            out, busy, _ = value
-            steps = {r.job_id: r.steps for r in out}
-            mean = sum(steps.get(job.job_id, 0) for job in entry.jobs if ray_executor.is_mean_policy(job))
-            calls[-1]["chunks"].append(
-                {
-                    "worker": entry.slot.index,
-                    "arrived": time.perf_counter() - t0[0],
-                    "busy": busy,
-                    "jobs": len(out),
-                    "lane_steps": int(sum(steps.values())),
-                    "mean_steps": int(mean),
-                    "ticks": int(max(steps.values(), default=0)),
-                }
-            )
-        return on_chunk(self, entry, value)
-
-    executor._evaluate_on_workers = timed_evaluate
-    ray_executor._Call.on_chunk = timed_on_chunk
+    """Within the block, the calls of `executor` on the workers as a Recorder notes them, in the
+    list it yields; the executor has no listener of it after."""
+    recorder = Recorder()
+    executor.listeners.append(recorder)
     try:
-        yield calls
+        yield recorder.calls
     finally:
-        if had is None:
-            del executor._evaluate_on_workers  # (the instance attribute: the class's method shows again)
-        else:
-            executor._evaluate_on_workers = had
-        ray_executor._Call.on_chunk = on_chunk
+        executor.listeners.remove(recorder)
 
 
 def breakdown(calls: list[dict], workers: int) -> dict:
@@ -206,7 +206,7 @@ def main(argv=None) -> int:
     parser.add_argument("logdir")
     parser.add_argument("--workers", type=int, default=2)
     parser.add_argument("--iterations", type=int, default=30)
-    parser.add_argument("--dealing", default="static", choices=ray_executor.DEALINGS)
+    parser.add_argument("--dealing", default="static", choices=list(DEALINGS))
     parser.add_argument("-o", "--output")
     args = parser.parse_args(argv)
     result = run(args.logdir, args.workers, args.iterations, args.dealing)

@@ -119,7 +119,9 @@ def _ceiling(executor, seconds: float, replay: bool = False) -> list[float]:
     return [r["steps_per_s"] for r in executor.call_workers("ceiling", seconds, replay)]
 
 
-def _learner(task: str, algo: str, workers: int, iterations: int, overrides: Sequence[str], start: str | None, say):
+def bench_learner(
+    task: str, algo: str, workers: int, iterations: int, overrides: Sequence[str], start: str | None, say
+):
     """The learner of the benchmark's training run: the paper preset from scratch, or with
     `start` (a run directory) that run continued from its latest checkpoint for `iterations` more."""
     from meps_dist.core.envs import task_info
@@ -157,7 +159,7 @@ def bench_one(
     start: str | None = None,
     stretches: int = 2,
 ) -> BenchRow:
-    learner = _learner(task, algo, workers, iterations + 1, overrides, start, say)  # (+1: the warm-up)
+    learner = bench_learner(task, algo, workers, iterations + 1, overrides, start, say)  # (+1: the warm-up)
     executor = learner.executor
     try:
         random_actions = _ceiling(executor, seconds)

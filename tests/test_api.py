@@ -149,6 +149,30 @@ def test_every_import_in_the_library_points_down_its_layers():
     )
 
 
+def test_no_experiment_reaches_into_a_private_name_of_the_package():
+    """experiments/ uses the package's public seams (a `_name` may change under it): no import of
+    a private name, no private attribute of a module it imports, no private attribute of a
+    learner or an executor (the names these scripts give them)."""
+    ours = ("meps_dist", "meps_dist_cli", "workers")
+    offenders = []
+    for path in sorted((ROOT / "experiments").glob("*.py")):
+        tree = ast.parse(path.read_text())
+        modules = {"learner", "executor", "session"}  # the package's objects, as the scripts name them
+        for node in ast.walk(tree):
+            if isinstance(node, ast.ImportFrom) and (node.module or "").split(".")[0] in ours:
+                offenders += [
+                    f"{path.name}: from {node.module} import {a.name}" for a in node.names if a.name.startswith("_")
+                ]
+                modules |= {a.asname or a.name for a in node.names}
+            elif isinstance(node, ast.Import):
+                modules |= {a.asname or a.name for a in node.names if a.name.split(".")[0] in ours}
+        for node in ast.walk(tree):
+            if isinstance(node, ast.Attribute) and node.attr.startswith("_") and not node.attr.startswith("__"):
+                if isinstance(node.value, ast.Name) and node.value.id in modules:
+                    offenders.append(f"{path.name}: {node.value.id}.{node.attr}")
+    assert not offenders, offenders
+
+
 def test_config_json_records_the_cpus_and_a_mixed_cluster_is_warned_of(tmp_path, monkeypatch):
     from meps_dist.core.machine import cpu_info, mixed_cpus
     from meps_dist.engine import run as run_module

@@ -1,5 +1,5 @@
-"""How the Ray executor deals a call's jobs to its workers, without Ray: its `_dispatch` run on
-fake worker handles in a simulated clock, where a job costs one time unit and a worker runs its
+"""How the Ray executor deals a call's jobs to its workers, without Ray (workers/dealing.py): a
+dealing run on fake worker handles in a simulated clock, where a job costs one time unit and a worker runs its
 chunks one after another. Dealing never changes a number (results are keyed by job id); what it
 decides is how long the workers idle at the end of a call."""
 
@@ -8,19 +8,29 @@ import itertools
 
 import pytest
 
-from workers import ray_executor
-from workers.ray_executor import (
+from workers import dealing as dealing_module
+from workers.dealing import (
     MAX_CHUNK_JOBS,
     MAX_REASKS,
     STEAL_AFTER_S,
-    RayExecutor,
-    _Call,
-    _Chunk,
-    _ContextArg,
-    _Give,
-    _Slot,
+    Call,
+    StaticDealing,
+    StealDealing,
     chunk_sizes,
 )
+from workers.pool import Chunk, Give, Slot, WorkerPool
+
+
+def send(handle, chunk, *extra):
+    """What the executor's Call sends: `run` with the call's context (here none)."""
+    return handle.run.remote(None, chunk, *extra)
+
+
+def pool_of(slots, log=print) -> WorkerPool:
+    """A worker pool of these slots, without Ray (only its bookkeeping is used)."""
+    pool = WorkerPool(spec=None, log=log, worker_timeout_s=1.0)
+    pool.slots = slots
+    return pool
 
 
 class _Method:
@@ -43,11 +53,9 @@ def simulate(jobs: int, workers: int, speeds=None) -> tuple[list[int], list[int]
     taking 1 / speeds[i] time units a job."""
     speeds = speeds or [1.0] * workers
     calls: list = []
-    executor = RayExecutor.__new__(RayExecutor)
-    executor._slots = [_Slot(i, _Handle(i, calls), ready=True) for i in range(workers)]
-    executor._pending, executor._flight = {}, {}
-    executor._call, executor.bytes_sent, executor.dealing = 1, 0, "static"
-    call = _Call(executor, context=None, jobs=list(range(jobs)), arg=_ContextArg(None))
+    pool = pool_of([Slot(i, _Handle(i, calls), ready=True) for i in range(workers)])
+    static = StaticDealing(pool, print)
+    call = Call(1, None, list(range(jobs)), send)
     free_at = [0.0] * workers  # when each worker is through the chunks it holds
     done: list = []  # (finish time, seq, ref)
     seq = itertools.count()
@@ -55,8 +63,8 @@ def simulate(jobs: int, workers: int, speeds=None) -> tuple[list[int], list[int]
 
     def deal():
         before = len(calls)
-        executor._dispatch(call, _ContextArg(None))
-        for ref, entry in list(executor._pending.items()):
+        static.deal(call)
+        for ref, entry in list(pool.pending.items()):
             if ref[2] >= before:  # a chunk dealt just now: it runs after those its worker holds
                 worker = entry.slot.index
                 free_at[worker] = max(free_at[worker], clock) + len(entry.jobs) / speeds[worker]
@@ -65,7 +73,7 @@ def simulate(jobs: int, workers: int, speeds=None) -> tuple[list[int], list[int]
     deal()
     while done:
         clock, _, ref = heapq.heappop(done)
-        executor._took(ref)
+        pool.took(ref)
         deal()
     per_worker = [sum(len(chunk) for w, chunk in calls if w == i) for i in range(workers)]
     assert sorted(job for _, chunk in calls for job in chunk) == list(range(jobs))  # each job dealt once
@@ -124,30 +132,30 @@ def test_a_worker_with_nothing_to_do_asks_a_chunk_on_its_own_node_for_work():
     the call has run STEAL_AFTER_S."""
     asked: list = []
     nodes = {"idle-A": "A", "run-A": "A", "busy-A": "A", "gym-A": "A", "idle-B": "B", "run-B": "B"}
-    executor = RayExecutor.__new__(RayExecutor)
-    executor._slots = [
-        _Slot(i, _Worker(name, asked), ready=True, info={"node_id": node, "can_give": name != "gym-A"})
-        for i, (name, node) in enumerate(nodes.items())
-    ]
-    slot = {s.handle.give.name: s for s in executor._slots}
-    executor._pending, executor._flight, executor._call, executor.dealing = {}, {}, 1, "steal"
+    pool = pool_of(
+        [
+            Slot(i, _Worker(name, asked), ready=True, info={"node_id": node, "can_give": name != "gym-A"})
+            for i, (name, node) in enumerate(nodes.items())
+        ]
+    )
+    slot = {s.handle.give.name: s for s in pool.slots}
     for name, jobs in (("run-A", 3), ("busy-A", 9), ("gym-A", 20), ("run-B", 5)):
-        executor._pending[("run", name)] = _Chunk(slot[name], slot[name].handle, list(range(jobs)), 1)
-        executor._flight[id(slot[name].handle)] = 1
-    call = _Call(executor, context=None, jobs=[], arg=_ContextArg(None))
-    executor._steal(call)
+        pool.pend(("run", name), Chunk(slot[name], slot[name].handle, list(range(jobs)), 1))
+    stealing = StealDealing(pool, print)
+    call = Call(1, None, [], send)
+    stealing.steal(call)
     assert asked == []  # the call is younger than STEAL_AFTER_S
     call.started -= STEAL_AFTER_S
-    executor._steal(call)
+    stealing.steal(call)
     assert asked == ["busy-A", "run-B"]  # idle-A asks busy-A (more jobs than run-A), idle-B asks run-B
     thieves = {
         entry.victim.give.name: entry.thief.handle.give.name
-        for entry in executor._pending.values()
-        if isinstance(entry, _Give)
+        for entry in pool.pending.values()
+        if isinstance(entry, Give)
     }
     assert thieves == {"busy-A": "idle-A", "run-B": "idle-B"}
-    assert executor._in_flight(slot["idle-A"]) == executor._in_flight(slot["idle-B"]) == 1  # reserved while asked
-    executor._steal(call)
+    assert pool.in_flight(slot["idle-A"]) == pool.in_flight(slot["idle-B"]) == 1  # reserved while asked
+    stealing.steal(call)
     assert asked == ["busy-A", "run-B"]  # no idle worker left: nothing more asked
 
 
@@ -156,19 +164,19 @@ def test_jobs_a_lost_answer_carried_away_are_dealt_again():
     that carried them is lost (its worker died just after it), nothing else would run them: once
     no chunk or give of the call is pending, the jobs neither done nor waiting are queued again."""
     said: list = []
-    executor = RayExecutor.__new__(RayExecutor)
-    executor._pending, executor._flight, executor._call, executor.log = {}, {}, 1, said.append
-    call = _Call(executor, context=None, jobs=[_Job(i) for i in range(6)], arg=_ContextArg(None))
+    pool = pool_of([])
+    stealing = StealDealing(pool, said.append)
+    call = Call(1, None, [_Job(i) for i in range(6)], send)
     call.queue.clear()  # all dealt
     call.results = {i: object() for i in (0, 1, 2, 5)}
-    slot = _Slot(0, _Worker("w", []), ready=True)
-    executor._pending[("run", "w")] = _Chunk(slot, slot.handle, [call.jobs[2]], 1)
-    executor._deal_missing(call)
+    slot = Slot(0, _Worker("w", []), ready=True)
+    pool.pending[("run", "w")] = Chunk(slot, slot.handle, [call.jobs[2]], 1)
+    stealing.deal_missing(call)
     assert not call.queue and not said  # a chunk of the call is still pending: wait for it
-    executor._pending.clear()
-    executor._deal_missing(call)
+    pool.pending.clear()
+    stealing.deal_missing(call)
     assert [job.job_id for job in call.queue] == [3, 4] and "2 jobs" in said[0]
-    executor._deal_missing(call)
+    stealing.deal_missing(call)
     assert len(call.queue) == 2 and len(said) == 1  # queued once
 
 
@@ -181,17 +189,16 @@ def test_a_worker_whose_chunk_was_not_running_is_asked_again_a_bounded_number_of
     """`give` answers None where no chunk of the call runs at that moment (it had just ended, or
     not begun): the worker may be asked again, up to MAX_REASKS times in the call, so the driver
     cannot spin on it; an answer of nothing given ([]) is final for the call."""
-    monkeypatch.setattr(ray_executor.ray, "get", lambda ref: ref[1])
-    executor = RayExecutor.__new__(RayExecutor)
-    executor._pending, executor._flight, executor._call = {}, {}, 1
-    call = executor._current = _Call(executor, context=None, jobs=[], arg=_ContextArg(None))
-    thief, victim = _Slot(0, _Worker("idle", []), ready=True), _Worker("busy", [])
-    give = _Give(thief, thief.handle, victim, 1)
+    monkeypatch.setattr(dealing_module.ray, "get", lambda ref: ref[1])
+    stealing = StealDealing(pool_of([]), print)
+    call = Call(1, None, [], send)
+    thief, victim = Slot(0, _Worker("idle", []), ready=True), _Worker("busy", [])
+    give = Give(thief, thief.handle, victim, 1)
     for _ in range(MAX_REASKS + 2):
         call.asked.add(id(victim))
-        executor._given(give, ("answer", None))
+        stealing.given(call, give, ("answer", None))
     assert id(victim) in call.asked and call.reasks[id(victim)] == MAX_REASKS + 2
     call.asked.clear()
     call.asked.add(id(victim))
-    executor._given(give, ("answer", ([], 0, None)))
+    stealing.given(call, give, ("answer", ([], 0, None)))
     assert id(victim) in call.asked  # gave nothing: not asked again

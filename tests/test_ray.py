@@ -19,7 +19,7 @@ from meps_dist.engine.configure import resolve
 from meps_dist.engine.executor import WorkerSpec
 from meps_dist.engine.run import build_learner
 from meps_dist.errors import RolloutError, WorkersLostError
-from workers import ray_executor
+from workers import dealing, ray_executor
 from workers.ray_executor import RayExecutor
 
 from tests.fault_envs import task as fault_task
@@ -80,7 +80,7 @@ def test_a_context_put_in_the_object_store_gives_the_numbers_of_one_sent_inline(
     inline = ray_learner("ars", 2, overrides=overrides, iterations=3)
     inline_rows = train_rows(inline)
     assert "RolloutContext" not in puts
-    size = len(pickle.dumps(inline._context(inline.strategy.rollout_needs()), protocol=pickle.HIGHEST_PROTOCOL))
+    size = len(pickle.dumps(inline.context(inline.strategy.rollout_needs()), protocol=pickle.HIGHEST_PROTOCOL))
     monkeypatch.setattr(ray_executor, "INLINE_CONTEXT_BYTES", size - 1)
     large = ray_learner("ars", 2, overrides=overrides, iterations=3)
     large_rows = train_rows(large)
@@ -111,7 +111,7 @@ def test_the_evaluation_episodes_run_on_the_scorer_and_give_the_numbers_of_the_w
     learner = ray_learner("ars", 2, "Hopper-v5", [*overrides, "score_on=scorer"], iterations=3, log=(said := []).append)
     rows = [learner.step()]
     assert learner.executor.jobs_scored == 1  # one evaluation episode an iteration, 8 training ones on the workers
-    ray.kill(learner.executor._scorer, no_restart=True)  # as a task that crashes its process would
+    ray.kill(learner.executor.scorer.handle, no_restart=True)  # as a task that crashes its process would
     rows += train_rows(learner)
     assert any(line.startswith("meps-dist: scorer (") and " lost (" in line for line in said), said
     assert learner.executor.jobs_scored == 2  # the lost one's episode ran on the workers; a new scorer took the third
@@ -178,7 +178,7 @@ def test_all_workers_gone_stops_with_a_clear_error_and_nothing_half_applied():
         def ping(self):
             return True
 
-    for slot in learner.executor._slots:
+    for slot in learner.executor.pool.slots:
         ray.kill(slot.handle, no_restart=True)
     hog = Hog.remote()  # takes every CPU, so no replacement worker can start
     ray.get(hog.ping.remote(), timeout=60)
@@ -259,7 +259,7 @@ def test_stealing_running_episodes_gives_the_serial_numbers_at_1_2_and_3_workers
     """dealing = "steal": a worker that has finished its chunk takes half of a running chunk's
     episodes, MuJoCo state and all, and goes on with them: the rows and mu of the serial executor
     at every worker count, and episodes were given at 2 and 3 workers."""
-    monkeypatch.setattr(ray_executor, "STEAL_AFTER_S", 0.0)  # (these calls are shorter than it)
+    monkeypatch.setattr(dealing, "STEAL_AFTER_S", 0.0)  # (these calls are shorter than it)
     serial = make_learner("meps", "Hopper-v5", STEAL_OVERRIDES, iterations=3)
     reference = strip_wall_clock(train_rows(serial))
     for count in (1, 2, 3):
@@ -274,7 +274,7 @@ def test_stealing_running_episodes_gives_the_serial_numbers_at_1_2_and_3_workers
 def test_a_worker_killed_while_it_runs_episodes_it_was_given_changes_nothing(monkeypatch):
     """dealing = "steal": the worker running episodes another chunk gave it is killed; they run
     again from their start elsewhere, and the rows and mu are the serial executor's."""
-    monkeypatch.setattr(ray_executor, "STEAL_AFTER_S", 0.0)
+    monkeypatch.setattr(dealing, "STEAL_AFTER_S", 0.0)
     serial = make_learner("meps", "Hopper-v5", STEAL_OVERRIDES, iterations=6)
     reference = strip_wall_clock(train_rows(serial))
     said = []
@@ -283,7 +283,7 @@ def test_a_worker_killed_while_it_runs_episodes_it_was_given_changes_nothing(mon
 
     def kill_a_thief():
         while not stop.is_set() and not killed:
-            given = [e for e in list(executor._pending.values()) if getattr(e, "given", False)]
+            given = [e for e in list(executor.pool.pending.values()) if getattr(e, "given", False)]
             if given:
                 os.kill(given[0].slot.info["pid"], signal.SIGKILL)
                 killed.append(given[0].jobs)
@@ -406,9 +406,9 @@ def test_dealing_ab_alternates_the_dealings_on_one_run(tmp_path):
     assert [r["steps"] for r in rows] == [
         4 * 2 * 20 + 20
     ] * 4  # this iteration's: 8 training episodes and an evaluation
-    for dealing in ("static", "steal"):
-        mine = [r for r in rows if r["dealing"] == dealing]
-        assert summary[dealing]["steps_per_s"] == pytest.approx(
+    for way in ("static", "steal"):
+        mine = [r for r in rows if r["dealing"] == way]
+        assert summary[way]["steps_per_s"] == pytest.approx(
             sum(r["steps"] for r in mine) / sum(r["wall_s"] for r in mine)
         )
     assert sorted((p.name, p.stat().st_mtime_ns) for p in logdir.rglob("*")) == before
@@ -418,7 +418,6 @@ def test_context_ab_alternates_inline_and_put_on_one_run():
     """experiments/context_ab.py: iterations put, inline, inline, put of one fresh run, the
     context inline (sent with each of the two chunks) only on the inline ones; the limit is put back."""
     script = _script("context_ab")
-    limit = ray_executor.INLINE_CONTEXT_BYTES
     overrides = ["N=4", "b=4", "max_episode_steps=20", f"noise_table_size={SMALL_TABLE}"]
     result = script.run("Swimmer-v5", "ars", 2, 4, overrides, say=lambda *_: None)
     rows = result["rows"]
@@ -426,16 +425,15 @@ def test_context_ab_alternates_inline_and_put_on_one_run():
     assert [r["steps"] for r in rows] == [4 * 2 * 20 + 20] * 4
     # (the jobs' pickles differ by a few bytes from iteration to iteration; a context copy is hundreds)
     assert min(rows[1]["bytes_sent"], rows[2]["bytes_sent"]) > max(rows[0]["bytes_sent"], rows[3]["bytes_sent"])
-    assert result["summary"]["pairs"] == 2 and ray_executor.INLINE_CONTEXT_BYTES == limit
+    assert result["summary"]["pairs"] == 2
     with pytest.raises(ValueError, match="even number"):  # (before any run starts)
         script.run("Swimmer-v5", "ars", 2, 3, overrides, say=lambda *_: None)
 
 
-def test_idle_breakdown_records_every_call_and_puts_the_executor_back(tmp_path):
+def test_idle_breakdown_records_every_call_and_leaves_no_listener(tmp_path):
     """experiments/idle_breakdown.py on a real run: one call an iteration, every job's episode
-    in its chunks, shares that add up, and the executor as it was after."""
+    in its chunks, shares that add up; its recorder listens to the executor only within its block."""
     from meps_dist_cli.cli import main
-    from workers import ray_executor
 
     script = _script("idle_breakdown")
     logdir = tmp_path / "run"
@@ -464,9 +462,7 @@ def test_idle_breakdown_records_every_call_and_puts_the_executor_back(tmp_path):
         )
         == 0
     )
-    on_chunk, evaluate = ray_executor._Call.on_chunk, ray_executor.RayExecutor._evaluate_on_workers
     result = script.run(str(logdir), 2, 3, "static", say=lambda *_: None)
-    assert ray_executor._Call.on_chunk is on_chunk and ray_executor.RayExecutor._evaluate_on_workers is evaluate
     assert len(result["raw"]) == 3 and result["summary"]["calls"] == 3
     for call, row in zip(result["raw"], result["calls"]):
         assert (
@@ -476,6 +472,11 @@ def test_idle_breakdown_records_every_call_and_puts_the_executor_back(tmp_path):
         assert sum(ch["mean_steps"] for ch in call["chunks"]) == 20  # the evaluation episode
         assert all(ch["busy"] <= ch["arrived"] <= call["end"] for ch in call["chunks"])
         assert 0 <= row["idle"] <= 1 and row["idle"] == pytest.approx(row["work"] + row["speed"] + row["overhead"])
+    executor = type("Executor", (), {})()
+    executor.listeners = []
+    with script.record(executor) as calls:
+        assert len(executor.listeners) == 1 and calls == []
+    assert executor.listeners == []
 
 
 def test_idle_breakdown_splits_the_wait_into_work_and_speed():

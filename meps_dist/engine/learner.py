@@ -139,7 +139,8 @@ class Learner:
             return iteration % self.run.eval_every == 0
         return self.counters.train_timesteps >= self.counters.next_eval_step
 
-    def _context(self, needs: RolloutNeeds) -> RolloutContext:
+    def context(self, needs: RolloutNeeds) -> RolloutContext:
+        """What every job of the current iteration shares: mu, the frozen normaliser, the seeds' keys."""
         obs_mean, obs_std = self.normaliser()
         return RolloutContext(
             iteration=self.counters.iteration,
@@ -179,7 +180,7 @@ class Learner:
         # separate evaluation call. The final mean is scored by final_evaluation().
         scoring = self._scoring(iteration)
         eval_jobs = self._eval_jobs(self.run.eval_episodes, first_job_id=len(jobs)) if scoring else []
-        context = self._context(needs)
+        context = self.context(needs)
         t_ask = time.perf_counter()
         all_results = executor.evaluate(context, jobs + eval_jobs)
         t_rollouts = time.perf_counter()
@@ -280,7 +281,7 @@ class Learner:
     def evaluate(self, episodes: int) -> tuple[list[float], list[int]]:
         """Score mu without parameter noise on the run's evaluation seeds (environment return only)."""
         needs = self.strategy.rollout_needs()
-        context = self._context(RolloutNeeds(normalize_obs=needs.normalize_obs, entropy=needs.entropy))  # mu itself
+        context = self.context(RolloutNeeds(normalize_obs=needs.normalize_obs, entropy=needs.entropy))  # mu itself
         with one_blas_thread():
             results = self.executor.evaluate(context, self._eval_jobs(episodes))
         return [r.env_return for r in results], [r.steps for r in results]
