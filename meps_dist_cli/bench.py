@@ -14,8 +14,8 @@ For each task and worker count, on one set of Ray worker processes:
    policy's gait on HalfCheetah and 10-20% slower on Swimmer. The ceiling is the sum over the
    workers, probed after the warm-up and after every stretch, so that each stretch is compared
    with the mean of the probes on either side of it: on a shared machine the rate moves by a
-   fifth within minutes (Hopper, 2026-12-20: 19k to 25k steps/s between runs of one command), and
-   a single probe after the run made the ratio of one command range 0.69-1.05. The ratio is the
+   fifth within minutes, and a single probe after the run made the ratio of one command range
+   0.69-1.05 (experiments/results/bench/code-notes.md). The ratio is the
    trainer's steps over the steps the bracketing ceilings would have made in the same times. The
    rate with uniformly random actions is measured too (before training), for reference.
 

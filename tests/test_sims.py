@@ -9,11 +9,12 @@ import numpy as np
 import pytest
 from conftest import make_learner, strip_wall_clock, train_rows
 
-from meps_dist.core import rollout
+from meps_dist.core import handover
 from meps_dist.core.envs import make_env
 from meps_dist.core.messages import RolloutContext, RolloutJob
 from meps_dist.core.noise import NoiseTable
-from meps_dist.core.rollout import Giving, run_jobs
+from meps_dist.core.handover import Giving
+from meps_dist.core.rollout import run_jobs
 from meps_dist.core.sims import GymSims, MujocoSims, fast_path_for, make_sims
 
 # Every task the presets name, and HumanoidStandup. Tasks without a fast path fall back to gymnasium.
@@ -235,7 +236,7 @@ def test_episodes_given_away_mid_call_go_on_elsewhere_bit_for_bit(task, monkeypa
     jobs not yet started and half of its episodes in progress, MuJoCo state and all, to another
     Sims of the task, which goes on with them and, asked in turn, gives half again: every job's
     results as when all run in one call, with none twice and none lost."""
-    monkeypatch.setattr(rollout, "MIN_GIVE_S", 0.0)  # (these episodes are too short to be worth giving)
+    monkeypatch.setattr(handover, "MIN_GIVE_S", 0.0)  # (these episodes are too short to be worth giving)
     table = NoiseTable(0, 100_000)
     make = lambda: make_sims(lambda: make_env(task, 60))  # noqa: E731
     here, there, third = make(), make(), MujocoSims(make_env(task, 60), make().kind, capacity=4)
@@ -268,7 +269,7 @@ def test_episodes_given_away_mid_call_go_on_elsewhere_bit_for_bit(task, monkeypa
 def test_an_episode_given_past_1000_steps_goes_on_bit_for_bit(monkeypatch):
     """The observations of an episode given at step 1,050 (the receiver's buffer, 1,000 steps
     long at first, grows to take them) and the episode's end at the time limit."""
-    monkeypatch.setattr(rollout, "MIN_GIVE_S", 0.0)
+    monkeypatch.setattr(handover, "MIN_GIVE_S", 0.0)
     table = NoiseTable(0, 100_000)
     rng = np.random.default_rng(4)
     ctx = RolloutContext(

@@ -17,7 +17,8 @@ import ray
 
 from meps_dist.core.machine import cpu_info
 from meps_dist.core.noise import NoiseTable
-from meps_dist.core.rollout import Giving, JobFailure, run_jobs
+from meps_dist.core.handover import Giving
+from meps_dist.core.rollout import JobFailure, run_jobs
 from workers.ceiling import RecordingSims, raw_ceiling
 
 

@@ -10,16 +10,14 @@ or on the backend (tests/test_sims.py). It returns only scalars and observation-
 
 from __future__ import annotations
 
-import queue
-import threading
 import traceback
 from dataclasses import dataclass
-from time import perf_counter
 from typing import Sequence
 
 import numpy as np
 
 from meps_dist.core.entropy import MIN_SQ_NORM, entropy_sum
+from meps_dist.core.handover import Giving, Handover, adopt
 from meps_dist.core.messages import NO_OFFSET, RolloutContext, RolloutJob, RolloutResult
 from meps_dist.core.noise import NoiseTable
 from meps_dist.core.policy import policy_theta
@@ -53,9 +51,9 @@ def job_theta(table: NoiseTable, context: RolloutContext, job: RolloutJob, draw_
 def _kept(sims: Sims, name: str, shape: tuple[int, int, int], longer_ok: bool = False) -> np.ndarray:
     """The first shape[0] rows of an array of `shape` kept on `sims` from call to call (with
     `longer_ok`, its axis 1 may be longer): its memory is written once, not at every call. A
-    fresh np.zeros is mapped lazily, page by page, on first write: Humanoid's observation buffer
-    (64 x 1000 x 348 floats, 178 MB) cost 420-450 us a lockstep step in page faults, against
-    25-33 us reused (2-core EPYC, 2026-12-17). Every row a call reads is written by that call
+    fresh np.zeros is mapped lazily, page by page, on first write: on Humanoid's 178 MB observation
+    buffer the page faults cost an order of magnitude more a step than a buffer reused
+    (experiments/results/bench/code-notes.md). Every row a call reads is written by that call
     first (a slot's parameters when its job starts, its observations step by step), so what a
     former call left in it is never read."""
     kept = sims.__dict__.setdefault("_kept_buffers", {})
@@ -102,30 +100,6 @@ class _Slots:
         self.obs_buf[:, : old.shape[1]] = old
 
 
-# A running call gives episodes away only where they are worth the round trips: where the given
-# episodes' steps left (up to the time limit), at this call's seconds per episode step so far,
-# come to at least this long.
-MIN_GIVE_S = 0.01
-
-
-class Giving:
-    """Where another thread (a Ray worker's `give`, workers/actor.py) asks a running `run_jobs`
-    for some of its episodes: `request` is a queue that the lockstep loop, which reads it once a
-    step, answers with what it gives (`run_jobs`'s `give`), or with None."""
-
-    def __init__(self):
-        self.lock = threading.Lock()
-        self.request: queue.Queue | None = None
-
-
-def _nbytes(value) -> int:
-    """The bytes of the numpy arrays in `value`, a dict or list of them (what a give hands over)."""
-    if isinstance(value, np.ndarray):
-        return value.nbytes
-    items = value.values() if isinstance(value, dict) else value if isinstance(value, (list, tuple)) else ()
-    return sum(_nbytes(item) for item in items)
-
-
 def run_jobs(
     sims: Sims,
     table: NoiseTable,
@@ -139,136 +113,200 @@ def run_jobs(
     job and the worker, with the original traceback, instead of an opaque remote error.
 
     `give`: where another thread may ask for some of this call's work while it runs (the Ray
-    executor's `dealing = "steal"`): at the next step the loop gives half of its jobs not yet
-    started and half of its episodes in progress, their simulations' state (`Sims.export_slots`),
-    step counts, sums and observations so far, and leaves them out of its results. `given`: what
-    another call gave, to go on with here: each episode goes on exactly as it would have where it
-    started (tests/test_sims.py), so results never depend on what was given where.
-
-    NOTE: this is the one function longer than 60 lines, on purpose: the lockstep step loop is
-    the trainer's hot path, and its state lives in locals and in-place numpy calls (no method
-    call or attribute lookup per step that it can avoid), which is what keeps rollouts at about
-    0.9 of the raw MuJoCo rate (README, Performance)."""
+    executor's `dealing = "steal"`; core/handover.py): what is given is left out of the results.
+    `given`: what another call gave, to go on with here, exactly as it would have gone on where it
+    started."""
     jobs = list(jobs)
-    running = given["running"] if given is not None else None
     if given is not None:
-        jobs = list(running["jobs"]) + list(given["fresh"]) + jobs
+        jobs = list(given["running"]["jobs"]) + list(given["fresh"]) + jobs
     if not jobs:
         return []
-    if give is not None and not sims.can_export:
-        give = None  # (gymnasium's simulations cannot be moved)
-    obs_dim, act_dim = context.mu.shape
-    n = min(len(jobs), sims.capacity)
-    # NOTE: the buffer is for all slots, allocated when any job collects
-    collect = any(job.collect_obs_stats for job in jobs)
-    b = _Slots(sims, n, obs_dim, act_dim, collect, horizon=min(sims.max_episode_steps or 1000, 1000))
-    limit = sims.time_limit
-    mean, std = context.obs_mean, context.obs_std
-    low, high = sims.act_low, sims.act_high
-    results: list[RolloutResult | None] = [None] * len(jobs)
-    next_job = 0
-    current = -1  # the job being started or finished, for error reports
-    gave: set[int] = set()  # the indices of the jobs given away while in progress
-    began = perf_counter()
+    handover = Handover(give) if give is not None and sims.can_export else None  # (gymnasium's cannot move)
+    loop = Lockstep(sims, table, context, jobs, handover)
+    try:
+        loop.begin(given["running"] if given is not None else None)
+        loop.run()
+    except SimStepError as exc:
+        b = loop.b
+        index = int(b.job[exc.slot]) if exc.slot < loop.n and b.job[exc.slot] >= 0 else max(loop.current, 0)
+        cause = exc.__cause__ or exc
+        return JobFailure(jobs[index].job_id, worker, str(exc), "".join(traceback.format_exception(cause)))
+    except Exception as exc:  # noqa: BLE001 - reported whole to the learner
+        b = loop.b
+        index = loop.current if loop.current >= 0 else int(np.flatnonzero(b.job >= 0)[0]) if (b.job >= 0).any() else 0
+        return JobFailure(jobs[index].job_id, worker, f"{type(exc).__name__}: {exc}", traceback.format_exc())
+    if loop.gave:
+        return [r for i, r in enumerate(loop.results) if i not in loop.gave]  # type: ignore[misc]
+    return loop.results  # type: ignore[return-value]
 
-    def start(slots: np.ndarray) -> None:
-        nonlocal next_job, current
-        seeds = []
+
+class Lockstep:
+    """One call's jobs stepped in lockstep on the slots of a `Sims`: a slot plays one job's
+    episode, and a slot whose episode ends takes the next job.
+
+    NOTE: the step (`observe`, `act`, `advance`) is the trainer's hot path: its arrays are written
+    in place by numpy calls, each method binds what it reads to locals once, and the loop makes
+    three method calls a step, a small part of a step's numpy and MuJoCo work (the bench:
+    experiments/results/bench/issue38/)."""
+
+    def __init__(self, sims: Sims, table: NoiseTable, context: RolloutContext, jobs: list, handover):
+        self.sims, self.table, self.context, self.jobs, self.handover = sims, table, context, jobs, handover
+        obs_dim, self.act_dim = context.mu.shape
+        self.n = n = min(len(jobs), sims.capacity)
+        # NOTE: the buffer is for all slots, allocated when any job collects
+        self.collect = any(job.collect_obs_stats for job in jobs)
+        self.b = _Slots(sims, n, obs_dim, self.act_dim, self.collect, horizon=min(sims.max_episode_steps or 1000, 1000))
+        self.limit = sims.time_limit
+        self.results: list[RolloutResult | None] = [None] * len(jobs)
+        self.next_job = 0
+        self.current = -1  # the job being started or finished, for error reports
+        self.gave: set[int] = set()  # the indices of the jobs given away while in progress
+
+    def theta_of(self, job: RolloutJob) -> np.ndarray:
+        return job_theta(self.table, self.context, job, job.seeds(self.context.run_seed, self.context.iteration)[1])
+
+    def start(self, slots: np.ndarray) -> None:
+        """The next jobs on `slots`: their parameters, their episodes reset."""
+        b, context, seeds = self.b, self.context, []
         for slot in slots:
-            current = next_job
-            job = jobs[next_job]
-            b.job[slot] = next_job
+            self.current = self.next_job
+            job = self.jobs[self.next_job]
+            b.job[slot] = self.next_job
             env_seed, draw_seed = job.seeds(context.run_seed, context.iteration)
-            b.theta[slot] = job_theta(table, context, job, draw_seed)
+            b.theta[slot] = job_theta(self.table, context, job, draw_seed)
             b.stochastic[slot] = job.param_std > 0
             b.total[slot] = b.sum_log_sq[slot] = 0.0
             b.steps[slot] = 0
             seeds.append(env_seed)
-            next_job += 1
-        sims.reset(slots, seeds)
+            self.next_job += 1
+        self.sims.reset(slots, seeds)
 
-    def adopt(slots: np.ndarray) -> None:
-        """Go on with the episodes in progress of `given` on `slots` (its first jobs)."""
-        nonlocal next_job, current
-        for i, slot in enumerate(slots):
-            current = next_job
-            job = jobs[next_job]
-            b.job[slot] = next_job
-            b.theta[slot] = job_theta(table, context, job, job.seeds(context.run_seed, context.iteration)[1])
-            b.stochastic[slot] = job.param_std > 0
-            b.total[slot], b.steps[slot], b.sum_log_sq[slot] = (
-                running["total"][i],
-                running["steps"][i],
-                running["sum_log_sq"][i],
-            )
-            rows = running["obs_rows"][i]
-            if rows is not None and len(rows):
-                while b.obs_buf.shape[1] < len(rows):
-                    b.grow()
-                b.obs_buf[slot, : len(rows)] = rows
-            next_job += 1
-        sims.import_slots(slots, running["sim"])
+    def begin(self, running: dict | None) -> None:
+        """Every slot with a job: first the episodes given in progress (`running`), then new ones."""
+        b, n = self.b, self.n
+        adopted = min(len(running["jobs"]), n) if running is not None else 0
+        if adopted:
+            adopt(self, b.ids[:adopted], running)
+        if adopted < n:
+            self.start(b.ids[adopted:])
+        self.obs = self.sims.obs[:n]
+        self.all_active, self.active, self.rows = True, b.job >= 0, slice(0, n)
+        self.entropy_rows = b.stochastic.copy()
+        self.any_stochastic = bool(self.entropy_rows.any())
+        # `synced`: every slot is at step `tick`; `tick` is never below a slot's step (a call that
+        # goes on with given episodes starts at the furthest one's)
+        self.tick, self.synced = int(b.steps.max()), not adopted
+        # the tick at which the next slot reaches the time limit
+        self.next_limit = self.limit if self.limit is not None else -1
 
-    def package(rate: float) -> dict | None:
-        """What this call gives when asked (see `give`): half of its jobs not started, and half
-        of its episodes in progress where their steps left to the time limit, at `rate` seconds
-        a step, come to at least MIN_GIVE_S (those furthest from the limit), with `nbytes`, the
-        bytes of the arrays that go with them; None if nothing."""
-        fresh_n = (len(jobs) - next_job) // 2
-        alive = np.flatnonzero(b.job >= 0)
-        order = alive[np.argsort(b.steps[alive], kind="stable")][: len(alive) // 2]
-        if limit is not None:
-            left = np.maximum(limit - b.steps[order], 0)
-            if float(left.sum()) * rate < MIN_GIVE_S:
-                order = order[:0]
-        if not fresh_n and not len(order):
-            return None
-        # (everything is read before anything changes: a failure here leaves the call as it was)
-        fresh = jobs[len(jobs) - fresh_n :]
-        moved = [jobs[int(b.job[slot])] for slot in order]
-        out = {
-            "fresh": fresh,
-            "running": {
-                "jobs": moved,
-                "steps": b.steps[order].copy(),
-                "total": b.total[order].copy(),
-                "sum_log_sq": b.sum_log_sq[order].copy(),
-                "sim": sims.export_slots(order),
-                "obs_rows": [
-                    b.obs_buf[slot, : b.steps[slot]].copy() if collect and job.collect_obs_stats else None
-                    for slot, job in zip(order, moved)
-                ],
-            },
-        }
-        out["nbytes"] = _nbytes(out["running"])
-        del jobs[len(jobs) - fresh_n :], results[len(results) - fresh_n :]
-        gave.update(int(b.job[slot]) for slot in order)
-        b.job[order] = -1
-        return out
+    def remask(self) -> None:
+        """What the loop keeps of the slots with a job (some) once slots have changed hands:
+        whether all have one, the rows to step, those whose entropy term counts, whether any
+        does, and the tick at which the next reaches the time limit."""
+        b, active = self.b, self.b.job >= 0
+        self.active = active
+        self.all_active = bool(active.all())
+        self.entropy_rows = active & b.stochastic
+        if self.limit is not None:
+            self.next_limit = self.tick + int(self.limit - b.steps[active].max())
+        self.rows = slice(0, self.n) if self.all_active else np.flatnonzero(active)
+        self.any_stochastic = bool(self.entropy_rows.any())
 
-    def masks(active: np.ndarray, tick: int, next_limit: int) -> tuple:
-        """What the loop keeps of the slots with a job (`active`, some) once slots have changed
-        hands: whether all have one, the rows to step, those whose entropy term counts, whether
-        any does, and the tick at which the next reaches the time limit."""
-        all_active = bool(active.all())
-        entropy_rows = active & b.stochastic
-        if limit is not None:
-            next_limit = tick + int(limit - b.steps[active].max())
-        return (
-            all_active,
-            slice(0, n) if all_active else np.flatnonzero(active),
-            entropy_rows,
-            bool(entropy_rows.any()),
-            next_limit,
-        )
+    def run(self) -> None:
+        handover = self.handover
+        with np.errstate(invalid="ignore", divide="ignore", over="ignore"):
+            while True:
+                if handover is not None and handover.asked() and handover.answer(self):
+                    self.remask()
+                self.observe()
+                self.act()
+                if self.advance() and not self.end_episodes():
+                    return
 
-    def finish(slot: int) -> None:
-        nonlocal current
-        index = current = int(b.job[slot])
-        job = jobs[index]
+    def observe(self) -> None:
+        """The observations of this step into the slots' buffer (the normaliser's statistics)."""
+        if not self.collect:
+            return
+        b, obs = self.b, self.obs
+        if self.tick >= b.obs_buf.shape[1] and int(b.steps.max()) >= b.obs_buf.shape[1]:
+            b.grow()
+        if self.synced:
+            b.obs_buf[:, self.tick] = obs
+        elif self.all_active:
+            b.obs_buf[b.ids, b.steps] = obs
+        else:
+            b.obs_buf[self.rows, b.steps[self.rows]] = obs[self.rows]
+
+    def act(self) -> None:
+        """Every slot's action, and its entropy term (eq. 19's log s's) where its policy is stochastic.
+        NOTE: the expressions of policy.normalise and policy.act, row by row: a row's numbers do not
+        depend on the other rows."""
+        b, context = self.b, self.context
+        np.subtract(self.obs, context.obs_mean, out=b.s)
+        np.divide(b.s, context.obs_std, out=b.s)
+        np.matmul(b.s_rows, b.theta, out=b.action_rows)
+        if self.any_stochastic:
+            np.square(b.s, out=b.s_sq)
+            np.add.reduce(b.s_sq, axis=1, out=b.log_sq)
+            np.maximum(b.log_sq, MIN_SQ_NORM, out=b.log_sq)
+            np.log(b.log_sq, out=b.log_sq)
+            np.add(b.sum_log_sq, b.log_sq, out=b.sum_log_sq, where=self.entropy_rows)
+        if context.clip_actions:
+            np.maximum(b.actions, self.sims.act_low, out=b.actions)
+            np.minimum(b.actions, self.sims.act_high, out=b.actions)
+
+    def advance(self) -> bool:
+        """One step of every slot with a job; whether an episode ended (or reached the time limit)."""
+        b, sims, n = self.b, self.sims, self.n
+        self.current = -1
+        sims.step(self.rows, b.all_actions)
+        if self.all_active:
+            np.add(b.total, sims.reward[:n], out=b.total)
+            b.steps += 1
+        else:
+            np.add(b.total, sims.reward[:n], out=b.total, where=self.active)
+            b.steps += self.active
+        self.tick += 1
+        ending = False
+        if sims.can_terminate or self.limit is None:
+            np.logical_or(sims.terminated[:n], sims.truncated[:n], out=b.done)
+            if not self.all_active:
+                # NOTE: a free slot keeps its last episode's flag; unmasked, it would send
+                # every later step through `end_episodes` (about 15 numpy calls)
+                np.logical_and(b.done, self.active, out=b.done)
+            ending = bool(np.count_nonzero(b.done))
+        if self.tick == self.next_limit:  # gymnasium's TimeLimit
+            np.logical_or(b.done, b.steps >= self.limit, out=b.done)
+            ending = True
+        return ending
+
+    def end_episodes(self) -> bool:
+        """The ended episodes' results, their slots refilled with the next jobs; False once no
+        slot has a job."""
+        b = self.b
+        if not self.all_active:
+            b.done &= self.active
+        for slot in np.flatnonzero(b.done):
+            self.finish(int(slot))
+        free = np.flatnonzero(b.job < 0)
+        refill = free[: len(self.jobs) - self.next_job]
+        if len(refill):
+            self.start(refill)
+            self.synced = False
+        b.done[:] = False
+        if not (b.job >= 0).any():
+            return False
+        self.remask()
+        return True
+
+    def finish(self, slot: int) -> None:
+        """The result of the episode on `slot`, which is free after."""
+        b, context = self.b, self.context
+        index = self.current = int(b.job[slot])
+        job = self.jobs[index]
         steps = int(b.steps[slot])
         entropy = (
-            entropy_sum(context.entropy_mode, job.param_std, act_dim, steps, float(b.sum_log_sq[slot]))
+            entropy_sum(context.entropy_mode, job.param_std, self.act_dim, steps, float(b.sum_log_sq[slot]))
             if job.param_std > 0
             else 0.0
         )
@@ -277,9 +315,11 @@ def run_jobs(
             observations = b.obs_buf[slot, :steps]
             # NOTE: a rollout with non-finite observations yields no statistics, so one bad episode
             # cannot poison the normaliser of the whole run.
-            stats = ObsStats.from_batch(observations) if np.isfinite(observations).all() else ObsStats.empty(obs_dim)
+            stats = (
+                ObsStats.from_batch(observations) if np.isfinite(observations).all() else ObsStats.empty(b.s.shape[1])
+            )
         total = float(b.total[slot])
-        results[index] = RolloutResult(
+        self.results[index] = RolloutResult(
             job_id=job.job_id,
             env_return=total,
             shaped_return=total - context.reward_shift * steps,
@@ -288,105 +328,3 @@ def run_jobs(
             obs_stats=stats,
         )
         b.job[slot] = -1
-
-    try:
-        adopted = min(len(running["jobs"]), n) if running is not None else 0
-        if adopted:
-            adopt(b.ids[:adopted])
-        if adopted < n:
-            start(b.ids[adopted:])
-        all_active, active, rows = True, b.job >= 0, slice(0, n)
-        entropy_rows = b.stochastic.copy()
-        any_stochastic = bool(entropy_rows.any())
-        # `synced`: every slot is at step `tick`; `tick` is never below a slot's step (a call that
-        # goes on with given episodes starts at the furthest one's)
-        tick, synced = int(b.steps.max()), not adopted
-        # the tick at which the next slot reaches the time limit
-        next_limit = limit if limit is not None else -1
-        obs = sims.obs[:n]
-        with np.errstate(invalid="ignore", divide="ignore", over="ignore"):
-            while True:
-                if give is not None and give.request is not None:
-                    with give.lock:
-                        answer, give.request = give.request, None
-                    out = None
-                    try:  # (every request taken is answered, with None if the package fails)
-                        if answer is not None:
-                            done_steps = sum(r.steps for r in results if r is not None) + int(b.steps[b.job >= 0].sum())
-                            out = package((perf_counter() - began) / max(done_steps, 1))
-                    finally:
-                        if answer is not None:
-                            answer.put(out)
-                    if out is not None:
-                        active = b.job >= 0
-                        all_active, rows, entropy_rows, any_stochastic, next_limit = masks(active, tick, next_limit)
-                if collect:
-                    if tick >= b.obs_buf.shape[1] and int(b.steps.max()) >= b.obs_buf.shape[1]:
-                        b.grow()
-                    if synced:
-                        b.obs_buf[:, tick] = obs
-                    elif all_active:
-                        b.obs_buf[b.ids, b.steps] = obs
-                    else:
-                        b.obs_buf[rows, b.steps[rows]] = obs[rows]
-                # NOTE: the expressions of policy.normalise and policy.act, row by row: a row's
-                # numbers do not depend on the other rows
-                np.subtract(obs, mean, out=b.s)
-                np.divide(b.s, std, out=b.s)
-                np.matmul(b.s_rows, b.theta, out=b.action_rows)
-                if any_stochastic:
-                    np.square(b.s, out=b.s_sq)
-                    np.add.reduce(b.s_sq, axis=1, out=b.log_sq)
-                    np.maximum(b.log_sq, MIN_SQ_NORM, out=b.log_sq)
-                    np.log(b.log_sq, out=b.log_sq)
-                    np.add(b.sum_log_sq, b.log_sq, out=b.sum_log_sq, where=entropy_rows)
-                if context.clip_actions:
-                    np.maximum(b.actions, low, out=b.actions)
-                    np.minimum(b.actions, high, out=b.actions)
-                current = -1
-                sims.step(rows, b.all_actions)
-                if all_active:
-                    np.add(b.total, sims.reward[:n], out=b.total)
-                    b.steps += 1
-                else:
-                    np.add(b.total, sims.reward[:n], out=b.total, where=active)
-                    b.steps += active
-                tick += 1
-                if sims.can_terminate or limit is None:
-                    np.logical_or(sims.terminated[:n], sims.truncated[:n], out=b.done)
-                    if not all_active:
-                        # NOTE: a free slot keeps its last episode's flag; unmasked, it would send
-                        # every later step through the ending branch below (about 15 numpy calls)
-                        np.logical_and(b.done, active, out=b.done)
-                    ending = np.count_nonzero(b.done)
-                else:
-                    ending = False
-                if tick == next_limit:  # gymnasium's TimeLimit
-                    np.logical_or(b.done, b.steps >= limit, out=b.done)
-                    ending = True
-                if ending:
-                    if not all_active:
-                        b.done &= active
-                    ended = np.flatnonzero(b.done)
-                    for slot in ended:
-                        finish(int(slot))
-                    free = np.flatnonzero(b.job < 0)
-                    refill = free[: len(jobs) - next_job]
-                    if len(refill):
-                        start(refill)
-                        synced = False
-                    b.done[:] = False
-                    active = b.job >= 0
-                    if not active.any():
-                        break
-                    all_active, rows, entropy_rows, any_stochastic, next_limit = masks(active, tick, next_limit)
-    except SimStepError as exc:
-        index = int(b.job[exc.slot]) if exc.slot < n and b.job[exc.slot] >= 0 else max(current, 0)
-        cause = exc.__cause__ or exc
-        return JobFailure(jobs[index].job_id, worker, str(exc), "".join(traceback.format_exception(cause)))
-    except Exception as exc:  # noqa: BLE001 - reported whole to the learner
-        index = current if current >= 0 else int(np.flatnonzero(b.job >= 0)[0]) if (b.job >= 0).any() else 0
-        return JobFailure(jobs[index].job_id, worker, f"{type(exc).__name__}: {exc}", traceback.format_exc())
-    if gave:
-        return [r for i, r in enumerate(results) if i not in gave]  # type: ignore[misc]
-    return results  # type: ignore[return-value]

@@ -395,8 +395,8 @@ def _unchecked_step(batch):
     is not built as 4.1's is (then the public step is used).
 
     NOTE: Batch.step checks on every call that its ids are integers, sorted, unique and in range
-    before it passes them to the compiled batch: 30 us of Hopper's 0.2 ms of lockstep overhead a
-    step (2-core EPYC, 2026-12-17). Ours are built by `_ids` from slot numbers that are all of
+    before it passes them to the compiled batch: a seventh of Hopper's lockstep overhead a step
+    (experiments/results/bench/code-notes.md). Ours are built by `_ids` from slot numbers that are all of
     that by construction, so the step calls the compiled one directly; a failed simulation is
     reported as Batch.step reports it (tests/test_sims.py checks both against the public step)."""
     raw, check = getattr(batch, "_b", None), getattr(batch, "_check", None)

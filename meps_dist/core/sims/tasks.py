@@ -24,8 +24,8 @@ Health = Callable[[dict[str, Any], np.ndarray, np.ndarray], Callable[[Any], np.n
 
 def _strictly_inside(lo: list[float], hi: list[float]):
     """columns -> whether every column of each row is strictly inside its (lo, hi): one comparison
-    per bound over all columns at once, instead of one per range (Hopper's check: 24-28 us
-    against 54-68 us at 9 rows on the 2-core EPYC, 2026-12-17)."""
+    per bound over all columns at once, instead of one per range (Hopper's check in half the time:
+    experiments/results/bench/code-notes.md)."""
     lo_arr, hi_arr = np.asarray(lo, dtype=np.float64), np.asarray(hi, dtype=np.float64)
 
     def inside(columns: np.ndarray) -> np.ndarray:
