@@ -34,8 +34,10 @@ def strip(rows):
     return [{k: v for k, v in r.items() if k not in WALL_CLOCK_FIELDS} for r in rows]
 
 
-@pytest.mark.parametrize("algo, executor", [(algo, "serial") for algo in ALGORITHMS] + [("ars", "ray")])
-def test_sigterm_then_resume_equals_an_uninterrupted_run(tmp_path, algo, executor):
+# A real SIGTERM on the serial executor (ARS; CMA-ES, whose state is pycma's own object) and on Ray;
+# every algorithm's state across a checkpoint is test_resume_extends_a_finished_run_exactly's.
+@pytest.mark.parametrize("algo, executor", [("ars", "serial"), ("cmaes", "serial"), ("ars", "ray")])
+def test_sigterm_then_resume_equals_an_uninterrupted_run(tmp_path, capsys, algo, executor):
     straight, interrupted = tmp_path / "straight", tmp_path / "interrupted"
     assert main([*train_args(algo, straight, 10), "--quiet"]) == 0  # the reference, in this process
 
@@ -66,9 +68,9 @@ def test_sigterm_then_resume_equals_an_uninterrupted_run(tmp_path, algo, executo
     assert [p.name for p in checkpoint_files(interrupted)] == [f"ckpt_{stopped_at:08d}.pkl"]
     assert not (interrupted / "policy_final.npz").exists() and (interrupted / "policy_last.npz").exists()
 
-    resumed = subprocess.run([CLI, "train", "--resume", str(interrupted)], capture_output=True, text=True, timeout=300)
-    assert resumed.returncode == 0, resumed.stderr
-    assert f"resuming {interrupted} from ckpt_{stopped_at:08d}.pkl" in resumed.stdout
+    capsys.readouterr()
+    assert main(["train", "--resume", str(interrupted)]) == 0  # (in this process: the signal is what needed one)
+    assert f"resuming {interrupted} from ckpt_{stopped_at:08d}.pkl" in capsys.readouterr().out
 
     a, b = np.load(straight / "policy_final.npz"), np.load(interrupted / "policy_final.npz")
     for key in ("mu", "obs_mean", "obs_std"):
@@ -125,12 +127,15 @@ def test_periodic_checkpoints_keep_the_last_few(tmp_path):
     assert [p.name for p in checkpoint_files(logdir)] == ["ckpt_00000007.pkl", "ckpt_00000006.pkl"]
 
 
-def test_resume_extends_a_finished_run_exactly(tmp_path):
+@pytest.mark.parametrize("algo", list(ALGORITHMS))
+def test_resume_extends_a_finished_run_exactly(tmp_path, algo):
+    """Every algorithm's state (mu, pycma's object, ...) and the normaliser across a checkpoint."""
     short, long = tmp_path / "short", tmp_path / "long"
-    assert main(train_args("cmaes", short, 3, "--quiet")) == 0
+    quick = ("--quiet", "--set", "max_episode_steps=100")  # (the last --set of a key wins)
+    assert main(train_args(algo, short, 3, *quick)) == 0
     assert main(["train", "--resume", str(short), "--quiet"]) == 2  # already finished
     assert main(["train", "--resume", str(short), "--iterations", "6", "--quiet"]) == 0
-    assert main(train_args("cmaes", long, 6, "--quiet")) == 0
+    assert main(train_args(algo, long, 6, *quick)) == 0
     assert np.array_equal(np.load(short / "policy_final.npz")["mu"], np.load(long / "policy_final.npz")["mu"])
     assert strip(read_metrics(short)) == strip(read_metrics(long))
 
@@ -141,7 +146,9 @@ def test_resume_extends_a_run_that_evaluates_by_steps_exactly(tmp_path):
     short, long = tmp_path / "short", tmp_path / "long"
     protocol = [
         "--set",
-        "eval_every_steps=30000",
+        "max_episode_steps=100",
+        "--set",
+        "eval_every_steps=3000",
         "--set",
         "eval_seeds=per_evaluation",
         "--set",

@@ -19,6 +19,7 @@ from cluster_util import ray_env
 from meps_dist.engine.run_dir import RunDir, read_metrics
 from meps_dist.errors import ConfigError
 from meps_dist_cli.plots import trailing_mean
+from meps_dist_cli.cli import main
 from meps_dist_cli.sweep import load_spec
 
 REPO = Path(__file__).resolve().parents[1]
@@ -239,21 +240,13 @@ def test_included_runs_are_labelled_with_the_including_specs_grid_values(tmp_pat
     }
 
 
-def test_sweep_and_report_on_the_smoke_spec(tmp_path):
+def test_sweep_and_report_on_the_smoke_spec(tmp_path, capsys):
     root, out = tmp_path / "runs", tmp_path / "report"
     spec = load_spec(SPECS / "smoke.toml")
     runs = spec.runs(root)
     # one run exists already with half the budget: the sweep must extend it, not redo it
     short = runs[0]
-    first = subprocess.run(
-        [*CLI, "train", *short.train_args(), "--timesteps", "1500", "--quiet"],
-        capture_output=True,
-        text=True,
-        timeout=300,
-        cwd=REPO,
-        env=ray_env(),
-    )
-    assert first.returncode == 0, first.stderr
+    assert main(["train", *short.train_args(), "--timesteps", "1500", "--quiet"]) == 0  # (in this process)
     done = cli("sweep", str(SPECS / "smoke.toml"), "--root", str(root), "--max-concurrent", "2")
     assert done.returncode == 0, done.stdout[-3000:] + done.stderr[-3000:]
     assert "4 to run (1 resume from a checkpoint)" in done.stdout and "2 run(s) at a time" in done.stdout
@@ -271,21 +264,18 @@ def test_sweep_and_report_on_the_smoke_spec(tmp_path):
     plain = tmp_path / "plain"
     args = runs[1].train_args()
     args[args.index("--logdir") + 1] = str(plain)
-    alone = subprocess.run(
-        [*CLI, "train", *args, "--quiet"], capture_output=True, text=True, timeout=300, cwd=REPO, env=ray_env()
-    )
-    assert alone.returncode == 0, alone.stderr
+    assert main(["train", *args, "--quiet"]) == 0
     assert [r["train_return_mean"] for r in read_metrics(plain)] == [
         r["train_return_mean"] for r in read_metrics(runs[1].logdir)
     ]
     swept, trained = np.load(runs[1].logdir / "policy_final.npz"), np.load(plain / "policy_final.npz")
     assert all(np.array_equal(swept[k], trained[k]) for k in ("mu", "obs_mean", "obs_std")), list(swept.keys())
 
-    again = cli("sweep", str(SPECS / "smoke.toml"), "--root", str(root))
-    assert again.returncode == 0 and "4 finished, 0 to run" in again.stdout
+    capsys.readouterr()
+    assert main(["sweep", str(SPECS / "smoke.toml"), "--root", str(root)]) == 0  # nothing to run: no cluster starts
+    assert "4 finished, 0 to run" in capsys.readouterr().out
 
-    reported = cli("report", str(SPECS / "smoke.toml"), "-o", str(out), "--root", str(root))
-    assert reported.returncode == 0, reported.stderr
+    assert main(["report", str(SPECS / "smoke.toml"), "-o", str(out), "--root", str(root)]) == 0
     assert (out / "smoke.png").stat().st_size > 10_000
     per_seed = {row["run"]: row for row in csv.DictReader(open(out / "per_seed.csv"))}
     summary = list(csv.DictReader(open(out / "summary.csv")))
