@@ -34,7 +34,7 @@ test: install lint
 learning: install
 	$(BIN)/python experiments/learning.py --jobs 2
 
-## Trainer env-steps/s against the raw MuJoCo ceiling (README, Performance), about 15 minutes, and 2-3 more (estimated) for the probes around each stretch.
+## Trainer env-steps/s against the raw MuJoCo ceiling (docs/performance.md), about 15 minutes, and 2-3 more (estimated) for the probes around each stretch.
 bench: install
 	$(BIN)/meps-dist bench --task HalfCheetah-v5 --task Swimmer-v5 --task Hopper-v5 --workers 1,2 --iterations 20 --json experiments/results/bench/meps.json
 	$(BIN)/meps-dist bench --task Hopper-v5 --workers 1,2 --iterations 20 --set alpha=0 --json experiments/results/bench/meps_hopper_alpha0.json

@@ -21,7 +21,7 @@ COPY meps_dist_cli ./meps_dist_cli
 RUN pip install --no-cache-dir . "ray[default,tune]==${RAY_VERSION}"
 
 ENV MUJOCO_GL=egl
-# Token authentication on every node (README, On a Ray cluster): `ray start` refuses to run
+# Token authentication on every node (docs/cluster.md): `ray start` refuses to run
 # without a token, which comes at run time (RAY_AUTH_TOKEN_PATH to a mounted secret, as
 # compose.yaml does, or RAY_AUTH_TOKEN), never baked into the image.
 ENV RAY_AUTH_MODE=token

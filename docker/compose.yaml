@@ -1,5 +1,5 @@
 # A local meps-dist cluster: one head and two worker nodes, all from docker/Dockerfile, with Ray's
-# token authentication on (README, On a Ray cluster). The token is a compose secret read from the
+# token authentication on (docs/cluster.md). The token is a compose secret read from the
 # host's ~/.ray/auth_token (never from this repository), so the host's `ray job submit` finds it too:
 #   RAY_AUTH_MODE=token ray get-auth-token --generate > /dev/null      # once: makes ~/.ray/auth_token
 #   docker compose -f docker/compose.yaml up -d --build

@@ -145,8 +145,8 @@ class RunConfig:
         "steal",
         "how the Ray executor deals an iteration's episodes: 'steal' (one chunk per worker, and a worker "
         "that has finished takes half of the work of a chunk still running on its node, episodes in progress "
-        "with their MuJoCo state included, on the fast path: idle about 1% on Hopper and Walker2d, README, "
-        "Performance) or 'static' (one chunk per worker, nothing moved); never changes a number",
+        "with their MuJoCo state included, on the fast path: idle about 1% on Hopper and Walker2d, docs/"
+        "performance.md) or 'static' (one chunk per worker, nothing moved); never changes a number",
     )
     score_on: str = doc_field(
         "workers",

@@ -90,7 +90,7 @@ TABLE_II = {
 # The ARS paper's survival-reward shift per task (Mania et al. 2018), which fig2's ARS uses.
 ARS_SHIFT = {"Swimmer": 0.0, "Hopper": 1.0, "HalfCheetah": 0.0, "Walker2d": 1.0, "Ant": 1.0, "Humanoid": 5.0}
 
-# How `paper` reads eq. 19, chosen by measurement (README, experiments/REPRODUCTION.md): the term
+# How `paper` reads eq. 19, chosen by measurement (docs/algorithm.md, experiments/REPRODUCTION.md): the term
 # without the factor n, less its mean per step over the iteration (length-neutral), with the ARS
 # paper's survival shift. Table II read literally (eq19, no baseline, no shift) learns to fall on
 # Hopper and Ant; it is the `paper-literal` preset.
@@ -157,7 +157,7 @@ AUTHORS_REPO = "shilx001/max_entropy_evolution_policy_search@ce108ad"
 SOURCES: dict[str, dict[str, dict[str, str]]] = {
     "paper": {
         "meps": {
-            family: "MEPS paper, Table II; entropy reading, baseline and shift beyond it (README)"
+            family: "MEPS paper, Table II; entropy reading, baseline and shift beyond it (docs/algorithm.md)"
             for family in PAPER_TASKS
         },
         "ves": {family: "MEPS paper, Table III" for family in PAPER_TASKS},

@@ -2,7 +2,7 @@
 
 It holds the task's simulations (core/sims/) and the noise table, which it rebuilds locally from the table's seed:
 only the seed crosses the network, and a worker never depends on the object store holding a
-100 MB table (see the README's network section for the measurement behind this choice).
+100 MB table (experiments/results/network.md has the measurement behind this choice).
 """
 
 from __future__ import annotations

@@ -84,7 +84,7 @@ def connect(address: str | None, cpus: int) -> bool:
             raise MepsError(
                 f"could not authenticate to the Ray cluster at {address!r} (no token here, or not the cluster's): "
                 f"{str(exc).rstrip('.')}. meps-dist passes Ray's token settings on unchanged "
-                f"(RAY_AUTH_MODE, RAY_AUTH_TOKEN, RAY_AUTH_TOKEN_PATH, ~/.ray/auth_token; README, On a Ray cluster)"
+                f"(RAY_AUTH_MODE, RAY_AUTH_TOKEN, RAY_AUTH_TOKEN_PATH, ~/.ray/auth_token; docs/cluster.md)"
             ) from None
         except (ConnectionError, RuntimeError, ValueError) as exc:
             raise MepsError(

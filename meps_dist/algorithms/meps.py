@@ -21,7 +21,7 @@ from meps_dist.core.entropy import ENTROPY_BASELINES, ENTROPY_MODES, length_neut
 @dataclass(frozen=True)
 class MEPSConfig:
     """MEPS hyperparameters (paper Table II); defaults are Table II's HalfCheetah column, with eq. 19
-    read as the `paper` preset reads it (the scalar term, length-neutral; README)."""
+    read as the `paper` preset reads it (the scalar term, length-neutral; docs/algorithm.md)."""
 
     lr: float = doc_field(0.02, "step size lr")
     n_directions: int = doc_field(16, "N: directions sampled per iteration")
@@ -105,7 +105,7 @@ class MEPS(AntitheticStrategy):
         c = self.config
         # NOTE: Algorithm 1 divides by b * sigma * delta_R ('paper'); ARS by b * delta_R ('ars', the
         # default: with lr = 0.02 and sigma = 0.03 the paper's step is 33x larger and diverged here:
-        # README, What the implementation decides); the authors' code by b * 100 ('fixed').
+        # docs/algorithm.md); the authors' code by b * 100 ('fixed').
         step, metrics = top_b_step(
             g_plus,
             g_minus,

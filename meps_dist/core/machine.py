@@ -1,7 +1,7 @@
 """What CPU a process runs on: recorded in config.json for the learner and every worker.
 
 A seed fixes a run on one CPU type, and across types only as far as their code paths agree
-(README, Reproducibility): OpenBLAS picks its kernels per CPU (meps_dist/_blas.py pins one on
+(docs/reproducibility.md): OpenBLAS picks its kernels per CPU (meps_dist/_blas.py pins one on
 x86-64, and "blas" says which kernel runs), and MuJoCo and libm may take paths of their own. A
 cluster whose workers differ in CPU type or BLAS kernel can therefore give numbers that depend on
 which worker ran which job; the trainer warns when it sees one.
