@@ -1,7 +1,7 @@
 """The held-out reproduction (experiments/specs/heldout/PROTOCOL.md): its data and its report.
 
-    python experiments/heldout.py export ROOT        # finished runs under ROOT -> results/heldout/runs/
-    python experiments/heldout.py report             # results/heldout/runs/ -> tables.json, claims.md, figures
+    python experiments/heldout.py export ROOT        # finished runs under ROOT -> results/heldout/data/
+    python experiments/heldout.py report             # results/heldout/data/ -> tables.json, claims.md, figures
 
 `export` copies what each finished run of the four held-out specs decides with (its config.json,
 its metrics rows and its final_eval.json) into one gzip-compressed JSON file per run, and checks
@@ -35,7 +35,7 @@ from meps_dist_cli.intervals import (
 )
 
 HERE = Path(__file__).resolve().parent
-DATA = HERE / "results" / "heldout" / "runs"
+DATA = HERE / "results" / "heldout" / "data"
 OUT = HERE / "results" / "heldout"
 SPECS = {
     "heldout-fig2": "fig2",
@@ -111,7 +111,7 @@ def admissible(record: dict[str, Any], commit: str | None, cpu: str | None) -> s
 
 
 def write_record(record: dict[str, Any], out: Path) -> Path:
-    """runs/<spec>/<name>.json.gz, byte for byte the same for the same record (no time stamp)."""
+    """data/<spec>/<name>.json.gz, byte for byte the same for the same record (no time stamp)."""
     path = out / record["spec"] / f"{record['name']}.json.gz"
     path.parent.mkdir(parents=True, exist_ok=True)
     with open(path, "wb") as raw, gzip.GzipFile(fileobj=raw, mode="wb", mtime=0, filename="") as fh:
