@@ -2,6 +2,7 @@
 
     python experiments/heldout.py export ROOT        # finished runs under ROOT -> results/heldout/data/
     python experiments/heldout.py report             # results/heldout/data/ -> tables.json, claims.md, figures
+    python experiments/heldout.py todo SPEC          # --only globs of SPEC's runs not exported yet (a new machine)
 
 `export` copies what each finished run of the four held-out specs decides with (its config.json,
 its metrics rows and its final_eval.json) into one gzip-compressed JSON file per run, and checks
@@ -137,6 +138,19 @@ def export(root: Path, out: Path = DATA) -> list[str]:
                 f"{spec}/{logdir.name}: " + (f"not admitted: {why}" if why else str(write_record(record, out)))
             )
     return lines
+
+
+def todo(spec_path: Path, data: Path = DATA) -> list[str]:
+    """`meps-dist sweep SPEC` --only arguments for the spec's own runs that are not exported yet:
+    on a machine without the run directories of the runs already exported, a sweep that is given
+    them runs only what is left (a seed fixes a run, so a finished one would only repeat itself)."""
+    from meps_dist_cli.sweep import load_spec
+
+    spec = load_spec(spec_path)
+    done = {(r["spec"], r["name"]) for r in load_records(data)}
+    return [
+        arg for run in spec.own_runs(Path(".")) if (spec.name, run.name) not in done for arg in ("--only", run.name)
+    ]
 
 
 def load_records(data: Path = DATA):
@@ -541,8 +555,13 @@ def main(argv: list[str] | None = None) -> int:
     rep = sub.add_parser("report", help="tables.json, claims.md, summary.md and the figures from the exported runs")
     rep.add_argument("--data", type=Path, default=DATA)
     rep.add_argument("-o", "--out", type=Path, default=OUT)
+    left = sub.add_parser("todo", help="the --only arguments of a held-out spec's runs not exported yet")
+    left.add_argument("spec", type=Path, help="e.g. experiments/specs/heldout/fig2.toml")
+    left.add_argument("--data", type=Path, default=DATA)
     args = parser.parse_args(argv)
-    if args.command == "export":
+    if args.command == "todo":
+        print(" ".join(todo(args.spec, args.data)))
+    elif args.command == "export":
         for line in export(args.root, args.out):
             print(line)
     else:

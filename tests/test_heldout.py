@@ -166,3 +166,11 @@ def test_an_exported_file_is_gzip_of_sorted_json(tmp_path):
     path = heldout.write_record(rec, tmp_path)
     with gzip.open(path, "rt") as fh:
         assert json.load(fh) == rec
+
+
+def test_todo_names_the_runs_of_a_spec_not_exported_yet(tmp_path):
+    rec = record("heldout-ant10m", "Ant-v5__meps__s6", "Ant-v5", 6, 1.0)
+    heldout.write_record(rec, tmp_path)
+    left = heldout.todo(REPO / "experiments" / "specs" / "heldout" / "ant10m.toml", tmp_path)
+    names = left[1::2]
+    assert left[0::2] == ["--only"] * 9 and "Ant-v5__meps__s6" not in names and "Ant-v5__ars__s10" in names
