@@ -31,7 +31,7 @@ import numpy as np
 from meps_dist.core.envs import task_info
 from meps_dist.core.running_stats import ObsStats
 from meps_dist.engine.checkpoint import save_checkpoint
-from meps_dist.engine.configure import resolve
+from meps_dist.config.resolve import resolve
 from meps_dist.engine.run import build_learner, create
 from meps_dist.errors import MepsError
 

@@ -24,7 +24,7 @@ from meps_dist.core.envs import TaskInfo
 from meps_dist.core.messages import RolloutResult
 from meps_dist.core.noise import NoiseTable
 from meps_dist.core.running_stats import ObsStats
-from meps_dist.engine.configure import resolve
+from meps_dist.config.resolve import resolve
 from meps_dist.engine.executor import Executor
 from meps_dist.engine.learner import Learner
 

@@ -22,7 +22,7 @@ import sys
 from pathlib import Path
 
 from meps_dist.core.envs import task_info
-from meps_dist.engine.configure import resolve
+from meps_dist.config.resolve import resolve
 from meps_dist.engine.run import build_learner
 from workers.ray_executor import INLINE_CONTEXT_BYTES
 

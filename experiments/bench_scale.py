@@ -39,7 +39,7 @@ import numpy as np
 from meps_dist.core.envs import task_info
 from meps_dist.core.machine import cpu_info
 from meps_dist.core.noise import NoiseTable
-from meps_dist.engine.configure import resolve
+from meps_dist.config.resolve import resolve
 from meps_dist.engine.executor import WorkerSpec, make_executor
 from meps_dist.engine.learner import Learner
 

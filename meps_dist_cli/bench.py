@@ -126,9 +126,9 @@ def bench_learner(
     `start` (a run directory) that run continued from its latest checkpoint for `iterations` more."""
     from meps_dist.core.envs import task_info
     from meps_dist.engine.checkpoint import restore
-    from meps_dist.engine.configure import resolve
+    from meps_dist.config.resolve import resolve
     from meps_dist.engine.run import build_learner, resume
-    from meps_dist.presets import preset_values
+    from meps_dist.config.presets import preset_values
 
     if start is not None:
         from meps_dist.engine.checkpoint import load_latest_checkpoint

@@ -166,7 +166,7 @@ def cmd_plot(args: argparse.Namespace) -> int:
 
 
 def cmd_presets(args: argparse.Namespace) -> int:
-    from meps_dist.presets import PRESETS, list_presets
+    from meps_dist.config.presets import PRESETS, list_presets
 
     if args.preset is not None and args.preset not in PRESETS:
         raise MepsError(f"unknown preset {args.preset!r}; available: {', '.join(sorted(PRESETS))}")

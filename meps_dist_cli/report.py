@@ -75,7 +75,7 @@ def _bonus_per_step(row: dict) -> float | None:
 
 
 def threshold_of(env_id: str) -> float | None:
-    from meps_dist.presets import task_family
+    from meps_dist.config.presets import task_family
 
     return THRESHOLDS.get(task_family(env_id))
 

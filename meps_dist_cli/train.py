@@ -10,7 +10,7 @@ import sys
 
 from meps_dist.algorithms import ALGORITHMS
 from meps_dist.config import ALIASES, RESUME_SETTABLE, RUN_SETTABLE, RunConfig, field_docs
-from meps_dist.engine.configure import DEFAULT_TIMESTEPS
+from meps_dist.config.resolve import DEFAULT_TIMESTEPS
 from meps_dist.errors import MepsError
 
 EPILOG = """\

@@ -8,7 +8,7 @@ os.environ.setdefault("RAY_ENABLE_WINDOWS_OR_OSX_CLUSTER", "0")
 import pytest
 
 from meps_dist.core.envs import task_info
-from meps_dist.engine.configure import resolve
+from meps_dist.config.resolve import resolve
 from meps_dist.engine.learner import WALL_CLOCK_FIELDS
 from meps_dist.engine.run import build_learner
 

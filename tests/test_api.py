@@ -119,9 +119,10 @@ def test_no_module_of_the_library_imports_ray_workers_or_the_cli():
 # The library's layers, lowest first: a module imports only from its own folder and lower layers.
 LAYERS = [
     {"errors", "_blas"},
-    {"config", "presets", "envs", "observe"},
+    {"fields", "envs", "observe"},
     {"core"},
     {"algorithms"},
+    {"config"},
     {"engine"},
     {"__init__", "__main__"},
 ]

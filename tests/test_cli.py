@@ -256,7 +256,7 @@ def test_authors_preset_replays_the_authors_scripts(capsys):
         "hopper_meARS.py",
     ):
         assert value in hopper, value
-    from meps_dist.engine.configure import resolve
+    from meps_dist.config.resolve import resolve
 
     run, algo = resolve("meps", "Ant-v5", "authors")
     assert run.obs_std_floor == 0.1 and algo.n_draws == 1 and algo.fixed_delta_R == 200.0  # their M = 2 ran one draw

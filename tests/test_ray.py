@@ -15,7 +15,7 @@ import pytest
 import ray
 
 from meps_dist.core.envs import task_info
-from meps_dist.engine.configure import resolve
+from meps_dist.config.resolve import resolve
 from meps_dist.engine.executor import WorkerSpec
 from meps_dist.engine.run import build_learner
 from meps_dist.errors import RolloutError, WorkersLostError

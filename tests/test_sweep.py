@@ -70,7 +70,7 @@ def test_the_shipped_specs_load_and_name_their_runs(name):
         assert not any(r.env_id == "Swimmer-v5" and ("eq19," in r.name or "ars" in r.name) for r in runs)
         assert len(runs) == 5 * (2 * 2 + 2 * 1 + 2)
         # what `--preset paper` runs today is exactly the eq19_scalar rows: the runs behind the claims
-        from meps_dist.engine.configure import resolve
+        from meps_dist.config.resolve import resolve
 
         for run in runs:
             if "eq19_scalar" in run.name:
@@ -94,7 +94,7 @@ PROTOCOL = (
 def test_the_held_out_specs_run_the_registered_protocol_on_seeds_6_to_10(name):
     """experiments/specs/heldout/PROTOCOL.md: seeds no choice has seen, the registered evaluation
     settings on every run, fig2's budgets, pycma's own mean step for CMA-ES."""
-    from meps_dist.engine.configure import resolve
+    from meps_dist.config.resolve import resolve
 
     spec = load_spec(SPECS / "heldout" / f"{name}.toml")
     runs = spec.runs(Path("root"))
@@ -191,7 +191,7 @@ def test_a_specs_task_kwargs_reach_the_runs_dotted_or_quoted(tmp_path):
     )
     (run,) = load_spec(spec).runs(Path("root"))
     assert run.overrides == ("env.include_cfrc_ext_in_observation=false", "env.healthy_z_range=[0.3, 1.0]")
-    from meps_dist.engine.configure import resolve
+    from meps_dist.config.resolve import resolve
 
     run_config, _ = resolve("ars", "Ant-v5", None, run.overrides)
     assert run_config.env_kwargs == {"include_cfrc_ext_in_observation": False, "healthy_z_range": [0.3, 1.0]}

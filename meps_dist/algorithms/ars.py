@@ -10,7 +10,7 @@ from dataclasses import dataclass
 
 from meps_dist.algorithms.base import AntitheticStrategy, RolloutNeeds
 from meps_dist.algorithms.common import top_b_step
-from meps_dist.config import doc_field, require, require_choice, require_top_b
+from meps_dist.fields import doc_field, require, require_choice, require_top_b
 
 VARIANTS = ("V1", "V1-t", "V2", "V2-t")
 

@@ -21,7 +21,7 @@ import cma
 import numpy as np
 
 from meps_dist.algorithms.base import RolloutNeeds, Strategy
-from meps_dist.config import doc_field, require
+from meps_dist.fields import doc_field, require
 from meps_dist.core.messages import Candidate
 
 

@@ -14,7 +14,7 @@ import numpy as np
 
 from meps_dist.algorithms.base import AntitheticStrategy, RolloutNeeds
 from meps_dist.algorithms.common import top_b_step
-from meps_dist.config import doc_field, require, require_choice, require_top_b
+from meps_dist.fields import doc_field, require, require_choice, require_top_b
 from meps_dist.core.entropy import ENTROPY_BASELINES, ENTROPY_MODES, length_neutral, per_step_mean
 
 

@@ -13,7 +13,7 @@ import numpy as np
 
 from meps_dist.algorithms.base import AntitheticStrategy, RolloutNeeds
 from meps_dist.algorithms.common import MIN_RETURN_STD, antithetic_gradient, centered_ranks
-from meps_dist.config import doc_field, require, require_choice
+from meps_dist.fields import doc_field, require, require_choice
 
 SHAPINGS = ("centered_rank", "std", "none")
 

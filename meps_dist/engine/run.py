@@ -21,7 +21,7 @@ from meps_dist.core.envs import TaskInfo, task_info
 from meps_dist.core.machine import cpu_info, mixed_cpus
 from meps_dist.core.noise import NoiseTable
 from meps_dist.engine.checkpoint import checkpoint_files, load_latest_checkpoint, restore, save_checkpoint
-from meps_dist.engine.configure import resolve, resolved_config, run_json
+from meps_dist.config.resolve import resolve, resolved_config, run_json
 from meps_dist.engine.executor import WorkerSpec, make_executor
 from meps_dist.engine.learner import Learner
 from meps_dist.engine.run_dir import METRICS, POLICY_FINAL, POLICY_LAST, RunDir, default_logdir, writing

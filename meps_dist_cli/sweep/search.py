@@ -50,7 +50,7 @@ CUT, CUT_OUTCOME = "asha_cut.json", "cut"  # the file in a run directory that sa
 def check_search(spec: Spec) -> RunSpec:
     """The spec's base run (one task, one entry, one seed), every [search] key and bound checked
     against the algorithm's configuration before anything runs."""
-    from meps_dist.engine.configure import resolve
+    from meps_dist.config.resolve import resolve
 
     if not spec.search:
         raise ConfigError(

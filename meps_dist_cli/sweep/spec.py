@@ -199,7 +199,7 @@ def _planned_value(run: RunSpec, key: str) -> Any:
     """The value a run's resolved configuration gives `key` (an algorithm or run field, or the
     paper's symbol for one, as --set takes it), or None."""
     from meps_dist.config import field_name
-    from meps_dist.engine.configure import resolve
+    from meps_dist.config.resolve import resolve
 
     run_config, algo_config = resolve(run.algo, run.env_id, run.preset, run.overrides, timesteps=run.timesteps)
     name = field_name(type(algo_config), key)
@@ -377,7 +377,7 @@ def load_spec(path: str | Path, _including: bool = True) -> Spec:
 def check_runs(spec: Spec) -> None:
     """Build every run's config (no rollout), so a bad task, key or value fails before any run starts."""
     from meps_dist.core.envs import task_info
-    from meps_dist.engine.configure import resolve
+    from meps_dist.config.resolve import resolve
 
     for env_id in spec.budget:
         task_info(env_id)

@@ -39,7 +39,7 @@ def config_drift(run: RunSpec) -> list[str]:
     run started, say); [] where they agree or config.json cannot be read."""
     from meps_dist.algorithms import ALGORITHMS
     from meps_dist.config import saved_config
-    from meps_dist.engine.configure import resolve
+    from meps_dist.config.resolve import resolve
     from meps_dist.engine.run_dir import RunDir
 
     try:

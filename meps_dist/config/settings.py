@@ -19,33 +19,7 @@ from dataclasses import dataclass, field
 from typing import Any
 
 from meps_dist.errors import ConfigError
-
-
-def doc_field(default: Any, doc: str) -> Any:
-    """A dataclass field with its documentation attached."""
-    return field(default=default, metadata={"doc": doc})
-
-
-def require(ok: bool, name: str, value: Any, allowed: str) -> None:
-    """Raise a ConfigError naming the field, its value and what is allowed, unless `ok`."""
-    if not ok:
-        raise ConfigError(f"{name} = {value!r} is out of range: {allowed}")
-
-
-def require_top_b(n_directions: int, top_b: int) -> None:
-    """N >= 1, 1 <= b <= N: the checks every top-b algorithm (MEPS, ARS) shares."""
-    require(n_directions >= 1, "n_directions (N)", n_directions, "an integer >= 1")
-    require(top_b >= 1, "top_b (b)", top_b, "an integer >= 1")
-    require(
-        top_b <= n_directions,
-        "top_b (b)",
-        top_b,
-        f"<= n_directions (N) = {n_directions}: the update uses the best b of the N directions",
-    )
-
-
-def require_choice(name: str, value: Any, choices: tuple) -> None:
-    require(value in choices, name, value, f"choose one of {', '.join(map(str, choices))}")
+from meps_dist.fields import doc_field, require, require_choice, require_top_b  # noqa: F401 - also config's names
 
 
 # The paper's symbols, accepted by --set wherever the field exists.

@@ -25,7 +25,7 @@ from meps_dist.config import (
 )
 from meps_dist.core.envs import TaskInfo
 from meps_dist.errors import ConfigError
-from meps_dist.presets import preset_values
+from meps_dist.config.presets import preset_values
 
 DEFAULT_TIMESTEPS = 1_000_000
 # What a resumed run may be told anew: its budget and where it runs (and RESUME_SETTABLE by --set).
