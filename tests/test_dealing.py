@@ -202,3 +202,15 @@ def test_a_worker_whose_chunk_was_not_running_is_asked_again_a_bounded_number_of
     call.asked.add(id(victim))
     stealing.given(call, give, ("answer", ([], 0, None)))
     assert id(victim) in call.asked  # gave nothing: not asked again
+
+
+def test_a_calls_end_frees_the_thieves_of_gives_still_pending_whatever_the_dealing():
+    """A `give` still pending when a call's results are all in (an earlier stealing call's too,
+    when the dealing changes between calls) frees its thief for the next call at once."""
+    for dealing in (StaticDealing, StealDealing):
+        thief, victim = Slot(0, _Worker("idle", []), ready=True), _Worker("busy", [])
+        pool = pool_of([thief])
+        pool.pend(("give", "busy"), Give(thief, thief.handle, victim, 1))
+        assert pool.in_flight(thief) == 1
+        dealing(pool, print).end(Call(2, None, [], send))
+        assert pool.in_flight(thief) == 0 and pool.pending[("give", "busy")].handle is None

@@ -176,7 +176,12 @@ class StaticDealing:
         return True
 
     def end(self, call: Call) -> None:
-        """The call's results are all in."""
+        """The call's results are all in: `give`s still pending (a stealing call's, this one's or
+        an earlier one's whose chunks have ended, so each answers nothing) free their thieves for
+        the next call at once, and their answers, when they come, are dropped (`given`)."""
+        for ref, entry in list(self.pool.pending.items()):
+            if isinstance(entry, Give) and entry.handle is not None:
+                self.pool.release(entry, ref)
 
 
 class StealDealing(StaticDealing):
@@ -289,14 +294,6 @@ class StealDealing(StaticDealing):
         # is none)
         self.pool.pend(call.send(thief.handle, list(jobs), boxed, call.number), chunk)
         return True
-
-    def end(self, call: Call) -> None:
-        """The call's `give`s still pending once its results are all in (their chunks have ended,
-        so each answers nothing): their thieves are free for the next call at once, and the
-        answers, when they come, are dropped (`given`)."""
-        for ref, entry in list(self.pool.pending.items()):
-            if isinstance(entry, Give) and entry.handle is not None:
-                self.pool.release(entry, ref)
 
 
 DEALINGS = {dealing.name: dealing for dealing in (StaticDealing, StealDealing)}
