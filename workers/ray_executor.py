@@ -190,6 +190,9 @@ class RayExecutor(Executor):
                     listener.chunk_answered(call, entry, value)
                 call.on_chunk(entry, value)
 
+        def on_give(entry, ref):
+            return dealing.given(self._current, entry, ref)
+
         for listener in self.listeners:
             listener.call_started(call)
         last_answer = time.monotonic()
@@ -197,8 +200,7 @@ class RayExecutor(Executor):
             while not call.done():
                 call.raise_failure()
                 dealing.deal(call)
-                give = lambda entry, ref: dealing.given(self._current, entry, ref)  # noqa: E731
-                if self.pool.collect(dealing.wait_s(call), on_chunk, give):
+                if self.pool.collect(dealing.wait_s(call), on_chunk, on_give):
                     last_answer = time.monotonic()
                 elif time.monotonic() - last_answer > self.worker_timeout_s:
                     self._silent(call)

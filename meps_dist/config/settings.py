@@ -19,7 +19,7 @@ from dataclasses import dataclass, field
 from typing import Any
 
 from meps_dist.errors import ConfigError
-from meps_dist.fields import doc_field, require, require_choice, require_top_b  # noqa: F401 - also config's names
+from meps_dist.fields import doc_field, require, require_choice
 
 
 # The paper's symbols, accepted by --set wherever the field exists.
