@@ -30,9 +30,9 @@ lint: install
 test: install lint
 	$(BIN)/python -m pytest -q
 
-## The learning benchmark of experiments/learning.py (about an hour on 2 cores).
+## The learning benchmark of experiments/reproduction/learning.py (about an hour on 2 cores).
 learning: install
-	$(BIN)/python experiments/learning.py --jobs 2
+	$(BIN)/python experiments/reproduction/learning.py --jobs 2
 
 ## Trainer env-steps/s against the raw MuJoCo ceiling (docs/performance.md), about 15 minutes, and 2-3 more (estimated) for the probes around each stretch.
 bench: install
@@ -63,7 +63,7 @@ report: install
 	-$(BIN)/meps-dist report experiments/specs/entropy-screen.toml -o experiments/results/entropy-screen
 	-$(BIN)/meps-dist report experiments/specs/entropy-ant10m.toml -o experiments/results/entropy-ant10m
 	-$(BIN)/meps-dist report experiments/specs/entropy-ant10m-noshift.toml -o experiments/results/entropy-ant10m-noshift
-	-$(BIN)/python experiments/fig2_default.py
+	-$(BIN)/python experiments/reproduction/fig2_default.py
 
 clean:
 	rm -rf $(VENV) *.egg-info .pytest_cache

@@ -156,7 +156,7 @@ def test_no_experiment_reaches_into_a_private_name_of_the_package():
     learner or an executor (the names these scripts give them)."""
     ours = ("meps_dist", "meps_dist_cli", "workers")
     offenders = []
-    for path in sorted((ROOT / "experiments").glob("*.py")):
+    for path in sorted((ROOT / "experiments").rglob("*.py")):
         tree = ast.parse(path.read_text())
         modules = {"learner", "executor", "session"}  # the package's objects, as the scripts name them
         for node in ast.walk(tree):

@@ -162,7 +162,7 @@ def test_run_job_result_is_scalars_and_a_picklable_stats_delta():
 
 
 def test_the_fixed_cost_task_sleeps_its_step_and_refuses_a_negative_one():
-    """meps_dist/FixedCost-v0 (experiments/bench_scale.py): a step costs step_s of wall time and no CPU."""
+    """meps_dist/FixedCost-v0 (experiments/engineering/bench_scale.py): a step costs step_s of wall time and no CPU."""
     import time
 
     import gymnasium as gym

@@ -9,7 +9,7 @@ import gymnasium as gym
 import numpy as np
 import pytest
 
-EXPERIMENTS = Path(__file__).resolve().parents[1] / "experiments"
+EXPERIMENTS = Path(__file__).resolve().parents[1] / "experiments" / "reproduction"
 
 
 def _script(name: str):
@@ -39,7 +39,7 @@ def test_humanoid_v1_observation_entries_map_onto_v5s():
 
 def test_compare_at_steps_weights_rows_by_their_evaluation_episodes(tmp_path):
     """compare_at_steps.at: the last rows up to a step count that hold 10 evaluation episodes: 10
-    one-episode rows of a run's curve, or one row of 100 (experiments/ars_authors_code.py's CSV);
+    one-episode rows of a run's curve, or one row of 100 (experiments/reproduction/ars_authors_code.py's CSV);
     a run short of the step count has no cell."""
     script = _script("compare_at_steps")
     curve = tmp_path / "curve.csv"

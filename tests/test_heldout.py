@@ -1,4 +1,4 @@
-"""The held-out reproduction's data and report (experiments/heldout.py, PROTOCOL.md): the
+"""The held-out reproduction's data and report (experiments/reproduction/heldout.py, PROTOCOL.md): the
 verdict rules on made-up runs whose answers are known, the export's admission checks, and the
 committed tables recomputed from the committed runs."""
 
@@ -12,7 +12,7 @@ import numpy as np
 import pytest
 
 REPO = Path(__file__).resolve().parents[1]
-sys.path.insert(0, str(REPO / "experiments"))
+sys.path.insert(0, str(REPO / "experiments" / "reproduction"))
 import heldout  # noqa: E402
 
 PROTOCOL_RUN = {

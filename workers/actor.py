@@ -59,7 +59,7 @@ class RolloutWorker:
     def run(self, context, jobs, given=None, steal=None):
         """(results or a JobFailure, seconds spent computing, the results' pickled size in bytes).
         The size is counted here, on the worker, so that the driver does not serialise every
-        result a second time only to count it (experiments/bench_scale.py). `given`: [the
+        result a second time only to count it (experiments/engineering/bench_scale.py). `given`: [the
         reference of] episodes another worker's chunk gave (`give`), to go on with, `jobs` being
         those episodes' jobs; `steal`: the executor call's number, where this chunk may give some
         of its work away while it runs."""

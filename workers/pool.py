@@ -155,7 +155,7 @@ class WorkerPool:
     def collect(self, timeout_s: float, on_chunk=None, on_give=None) -> bool:
         """Handle the finished calls, waiting up to `timeout_s` for the first; True if a worker
         answered. All those finished by then are handled in one go: one ray.wait over the pending
-        calls per answer made a call of W workers cost O(W^2) waits (experiments/bench_scale.py).
+        calls per answer made a call of W workers cost O(W^2) waits (experiments/engineering/bench_scale.py).
         `on_chunk(entry, value or None if its worker was lost)` and `on_give(entry, ref)` get the
         answers of chunks and gives."""
         if not self.pending:

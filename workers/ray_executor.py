@@ -74,12 +74,8 @@ class RayExecutor(Executor):
         if score_on not in SCORE_ON:
             raise MepsError(f"unknown score_on {score_on!r}; choose one of {', '.join(SCORE_ON)}")
         self.spec, self.worker_timeout_s, self.log = spec, worker_timeout_s, log
-        self.dealing = dealing  # the dealing of the next call (experiments/dealing_ab.py switches it per call)
-        self.inline_context_bytes = INLINE_CONTEXT_BYTES  # (experiments/context_ab.py switches it per call)
-        # observers of the calls on the workers (experiments/idle_breakdown.py): each has
-        # call_started(call), chunk_answered(call, chunk, answer: None where its worker was lost)
-        # and call_ended(call)
-        self.listeners: list = []
+        self.dealing = dealing  # the dealing of the next call (read per call: it may be switched between calls)
+        self.inline_context_bytes = INLINE_CONTEXT_BYTES
         self.pool = WorkerPool(spec, log, worker_timeout_s)
         self.dealings = {name: kind(self.pool, log) for name, kind in DEALINGS.items()}
         self.scorer = Scorer(spec, log, worker_timeout_s, score_on)
@@ -186,15 +182,11 @@ class RayExecutor(Executor):
 
         def on_chunk(entry, value):
             if entry.call == call.number:
-                for listener in self.listeners:
-                    listener.chunk_answered(call, entry, value)
                 call.on_chunk(entry, value)
 
         def on_give(entry, ref):
             return dealing.given(self._current, entry, ref)
 
-        for listener in self.listeners:
-            listener.call_started(call)
         last_answer = time.monotonic()
         try:
             while not call.done():
@@ -210,8 +202,6 @@ class RayExecutor(Executor):
             self.busy_s += call.busy_s
             self.bytes_received += call.bytes_received
         dealing.end(call)
-        for listener in self.listeners:
-            listener.call_ended(call)
         return [call.results[job.job_id] for job in jobs]
 
     def _silent(self, call: Call) -> None:

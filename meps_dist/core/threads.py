@@ -4,7 +4,7 @@ OpenBLAS splits a long matrix product across its threads, and the split changes 
 round: ARS's update on Humanoid-v5 (230 directions of 5,916 parameters) is such a product. The
 Humanoid run trained in a `meps-dist sweep` trial, a Ray actor, where Ray sets one thread
 (OMP_NUM_THREADS=1); replayed from its checkpoint in a driver process whose BLAS had both of the
-machine's cores, its second iteration differed in the last digits (experiments/reeval.py), and
+machine's cores, its second iteration differed in the last digits (experiments/reproduction/reeval.py), and
 with one thread it matched. So the learner computes on one BLAS thread wherever it runs: a
 `meps-dist train` driver, a sweep trial, a notebook, and the serial executor's rollouts, as the
 Ray workers do. Its products are small beside the rollouts; CMA-ES's eigendecompositions at

@@ -1,4 +1,4 @@
-"""A task of fixed, known cost per step, for the scale benchmark (experiments/bench_scale.py)."""
+"""A task of fixed, known cost per step, for the scale benchmark (experiments/engineering/bench_scale.py)."""
 
 from __future__ import annotations
 

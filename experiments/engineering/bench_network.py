@@ -9,7 +9,7 @@ specs, object references) is not counted. Episodes
 are cut to 10 steps (`max_episode_steps=10`): the messages do not depend on episode length, and
 the table then takes a minute instead of hours.
 
-    .venv/bin/python experiments/bench_network.py          # writes experiments/results/network.md
+    .venv/bin/python experiments/engineering/bench_network.py          # writes experiments/results/network.md
 """
 
 from __future__ import annotations
@@ -26,7 +26,7 @@ from meps_dist.config.resolve import resolve
 from meps_dist.engine.run import build_learner
 from workers.ray_executor import INLINE_CONTEXT_BYTES
 
-OUT = Path(__file__).resolve().parent / "results" / "network.md"
+OUT = Path(__file__).resolve().parents[1] / "results" / "network.md"
 CASES = [
     (env, algo, n, overrides)
     for env in ("HalfCheetah-v5", "Ant-v5")
@@ -77,7 +77,8 @@ def main() -> int:
         )
         print(lines[-1], flush=True)
     OUT.write_text(
-        "Bytes per iteration through the Ray executor (2 workers), from `python experiments/bench_network.py`.\n"
+        "Bytes per iteration through the Ray executor (2 workers), from "
+        "`python experiments/engineering/bench_network.py`.\n"
         "'sent' includes the context of the iteration's one executor call (its training rollouts and its "
         "evaluation episode run in the same call): one copy with each chunk where the copies come to at most "
         f"{INLINE_CONTEXT_BYTES // 1024} KiB, else one put.\n\n" + "\n".join(lines) + "\n"

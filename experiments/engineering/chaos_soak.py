@@ -7,8 +7,8 @@ undisturbed run's, and the slowdown (chaos wall time / undisturbed wall time, sa
 after the other). Only this process's own descendants are killed: Ray workers of the cluster it
 started (found by their `ray::RolloutWorker` command line and their parent chain).
 
-    python experiments/chaos_soak.py                       # ARS on Swimmer-v5, 300 iterations, 2 workers
-    python experiments/chaos_soak.py --iterations 100 --kill-every 3
+    python experiments/engineering/chaos_soak.py                       # ARS on Swimmer-v5, 300 iterations, 2 workers
+    python experiments/engineering/chaos_soak.py --iterations 100 --kill-every 3
 Writes experiments/results/chaos_soak.md and .json (or --out DIR).
 """
 
@@ -35,7 +35,7 @@ from meps_dist.core.machine import cpu_info  # noqa: E402
 from meps_dist.engine import run as run_module  # noqa: E402
 from meps_dist.engine.learner import WALL_CLOCK_FIELDS  # noqa: E402
 
-ROOT = Path(__file__).resolve().parent
+ROOT = Path(__file__).resolve().parents[1]  # experiments/
 WORKER_CMDLINE = b"ray::RolloutWorker"  # the actor class (workers/actor.py)
 
 
@@ -141,7 +141,9 @@ def main(argv=None) -> int:
 
     same_rows, same_mu = strip(calm["rows"]) == strip(chaos["rows"]), bool(np.array_equal(calm["mu"], chaos["mu"]))
     summary = {
-        "command": ("python experiments/chaos_soak.py " + " ".join(sys.argv[1:] if argv is None else argv)).strip(),
+        "command": (
+            "python experiments/engineering/chaos_soak.py " + " ".join(sys.argv[1:] if argv is None else argv)
+        ).strip(),
         "machine": {"cpu": cpu_info().get("model"), "cores": os.cpu_count(), "python": platform.python_version()},
         "algo": args.algo,
         "env": args.env,

@@ -14,7 +14,7 @@ first iteration is the first from the authors' policy; give `meps-dist train --r
 (--iterations or --timesteps), as the run directory's own is one iteration.
 
     git clone https://github.com/modestyachts/ARS /tmp/ARS
-    python experiments/ars_authors_start.py /tmp/ARS/trained_policies/Walker2d-v1/gait5_reward_11200.npz \\
+    python experiments/reproduction/ars_authors_start.py /tmp/ARS/trained_policies/Walker2d-v1/gait5_reward_11200.npz \\
         --env Walker2d-v5 --logdir runs/walker-gait5
     meps-dist eval runs/walker-gait5
     meps-dist bench --workers 2 --iterations 12 --stretches 4 --from runs/walker-gait5

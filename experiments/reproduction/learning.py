@@ -4,7 +4,7 @@ Runs each (algorithm, task) of RUNS through the real CLI (`meps-dist train`), `-
 into experiments/runs/learning/ (ignored by git), skipping runs that already finished, then
 writes the curves (CSV), a markdown table and a PNG into --out.
 
-    .venv/bin/python experiments/learning.py --jobs 2
+    .venv/bin/python experiments/reproduction/learning.py --jobs 2
 """
 
 from __future__ import annotations
@@ -19,7 +19,7 @@ import sys
 from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
 
-ROOT = Path(__file__).resolve().parent.parent
+ROOT = Path(__file__).resolve().parents[2]
 RUNS_DIR = ROOT / "experiments" / "runs" / "learning"
 
 # (label, algo, env, timesteps, extra --set overrides)

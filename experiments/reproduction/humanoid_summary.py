@@ -4,12 +4,12 @@ iterations, environment steps, episodes, wall time and CPU-hours (wall time x th
 had), with the ARS paper's 6,000 on Humanoid-v1 beside it (a median of 21 minutes on 48 CPUs,
 about 16.8 CPU-hours, and 142,600 episodes in their Table 1).
 
-    python experiments/humanoid_summary.py experiments/runs/humanoid/Humanoid-v5__ars__s1 \\
+    python experiments/reproduction/humanoid_summary.py experiments/runs/humanoid/Humanoid-v5__ars__s1 \\
         --cpus 2 -o experiments/results/humanoid
 
 The wall time is the run's own (`wall_time_s` of metrics.jsonl: summed over its sittings, the
 time between them not counted). Writes curve.csv and summary.md; the PNG comes from
-`meps-dist plot`. With `--reeval FILE.json` (experiments/reeval.py's output, repeatable) the
+`meps-dist plot`. With `--reeval FILE.json` (experiments/reproduction/reeval.py's output, repeatable) the
 summary adds the means it scored on many episodes: a run's own evaluation is `eval_episodes`
 episodes (1 for the Humanoid run), where the ARS authors' code averages 100.
 """
@@ -60,7 +60,7 @@ def main(argv: list[str] | None = None) -> int:
         action="append",
         default=[],
         metavar="FILE.json",
-        help="experiments/reeval.py's scores of some of the run's means on many episodes (repeatable)",
+        help="experiments/reproduction/reeval.py's scores of some of the run's means on many episodes (repeatable)",
     )
     parser.add_argument("-o", "--out", type=Path, required=True)
     args = parser.parse_args(argv)
@@ -87,7 +87,7 @@ def main(argv: list[str] | None = None) -> int:
         f"# {config['run']['env_id']}, {config['run']['algo']}, seed {config['run']['seed']}",
         "",
         f"Run: `{args.run}`{'; ' + args.machine if args.machine else ''}. Written by "
-        f"`python experiments/humanoid_summary.py {args.run} --cpus {args.cpus}"
+        f"`python experiments/reproduction/humanoid_summary.py {args.run} --cpus {args.cpus}"
         f"{' --machine ' + shlex.quote(args.machine) if args.machine else ''}"
         f"{''.join(' --reeval ' + str(p) for p in args.reeval)} -o {args.out}`.",
         "",
@@ -132,7 +132,8 @@ def main(argv: list[str] | None = None) -> int:
     if scored:
         lines += [
             "",
-            "Means scored again on more episodes (`experiments/reeval.py`: the run replayed from a checkpoint, "
+            "Means scored again on more episodes (`experiments/reproduction/reeval.py`: the run replayed from a "
+            "checkpoint, "
             "each replayed row checked against metrics.jsonl; the first episodes are the run's own evaluation "
             "(its `eval_episodes`, or for the final mean final_eval.json's); an iteration scores the mean it starts "
             "from):",

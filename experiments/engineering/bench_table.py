@@ -1,7 +1,7 @@
 """The performance table of the README from `meps-dist bench`'s JSON files.
 
-.venv/bin/python experiments/bench_table.py    # reads experiments/results/bench/*.json, writes its table.md
-.venv/bin/python experiments/bench_table.py experiments/results/bench/issue16   # another folder's
+.venv/bin/python experiments/engineering/bench_table.py    # reads experiments/results/bench/*.json, writes its table.md
+.venv/bin/python experiments/engineering/bench_table.py experiments/results/bench/issue16   # another folder's
 """
 
 from __future__ import annotations
@@ -10,7 +10,7 @@ import json
 import sys
 from pathlib import Path
 
-HERE = Path(__file__).resolve().parent / "results" / "bench"
+HERE = Path(__file__).resolve().parents[1] / "results" / "bench"
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -3,7 +3,7 @@ baselines (and MEPS read literally) from fig2's, drawn from their curves.csv and
 their summary.csv, so no run directory is needed; and MEPS against each baseline with 95%
 bootstrap intervals from their per_seed.csv (meps_dist_cli/intervals.py).
 
-    python experiments/fig2_default.py     (after `make report`)
+    python experiments/reproduction/fig2_default.py     (after `make report`)
 
 writes experiments/results/entropy/fig2-default.png and fig2-default.md.
 """
@@ -19,7 +19,7 @@ import numpy as np
 matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 
-RESULTS = Path(__file__).resolve().parent / "results"
+RESULTS = Path(__file__).resolve().parents[1] / "results"
 TASKS = ["Swimmer-v5", "HalfCheetah-v5", "Hopper-v5", "Ant-v5"]
 COLORS = {"ars": "tab:green", "ves": "tab:red", "cmaes": "tab:purple"}
 DEFAULT = "entropy=eq19_scalar"  # the entropy spec's rows that `--preset paper` runs today
@@ -144,7 +144,8 @@ def main() -> None:
     table_md = table(_rows(entropy_dir / "summary.csv"), _rows(fig2_dir / "summary.csv"))
     (entropy_dir / "fig2-default.md").write_text(
         "# Fig. 2 with MEPS under the `paper` preset's entropy reading\n\n"
-        "Written by `python experiments/fig2_default.py` from results/entropy/summary.csv (MEPS under today's "
+        "Written by `python experiments/reproduction/fig2_default.py` from results/entropy/summary.csv "
+        "(MEPS under today's "
         "`paper` preset) and results/fig2/summary.csv (the baselines, and MEPS with Table II read literally). "
         "*final*: a seed's mean eval return over its last 10 iterations, then mean and std over seeds.\n\n"
         + table_md

@@ -12,7 +12,7 @@ so they normalised to 0 on v1): this script drops those columns of W, and keeps 
 constant on v1 (each body's mass in cinert, whose value differs on v5) at 0 as it was there.
 
     git clone https://github.com/modestyachts/ARS /tmp/ARS
-    python experiments/ars_authors_humanoid.py /tmp/ARS/trained_policies/Humanoid-v1 --episodes 3 \\
+    python experiments/reproduction/ars_authors_humanoid.py /tmp/ARS/trained_policies/Humanoid-v1 --episodes 3 \\
         -o experiments/results/humanoid/ars_authors_policies.md
 """
 
@@ -91,7 +91,7 @@ def main(argv: list[str] | None = None) -> int:
         print(lines[-1], flush=True)
     text = "\n".join(lines) + (
         f"\n\nMeans over {args.episodes} episodes (reset seeds 0-{args.episodes - 1}) on gymnasium {gym.__version__}'s "
-        f"Humanoid-v5, {time.strftime('%Y-%m-%d')}. Command: `python experiments/ars_authors_humanoid.py "
+        f"Humanoid-v5, {time.strftime('%Y-%m-%d')}. Command: `python experiments/reproduction/ars_authors_humanoid.py "
         f"{args.policies} --episodes {args.episodes}`\n"
     )
     if args.out is not None:

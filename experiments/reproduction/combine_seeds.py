@@ -2,7 +2,7 @@
 table with intervals, for a spec whose seeds ran in different sessions or on different machines
 (the run directories of the earlier ones gone, their per_seed.csv committed).
 
-    python experiments/combine_seeds.py -o experiments/results/entropy-ant10m/seeds.md \
+    python experiments/reproduction/combine_seeds.py -o experiments/results/entropy-ant10m/seeds.md \
         experiments/results/entropy-ant10m/per_seed.csv experiments/results/entropy-ant10m/seeds3-5/per_seed.csv \
         --machine 'Intel Xeon, 2 cores (seeds 1-2)' --machine 'AMD EPYC, 2 cores (seeds 3-5)'
 
@@ -104,7 +104,7 @@ def main(argv=None) -> int:
         help="only these runs (per_seed.csv's label), the first compared with each other",
     )
     args = parser.parse_args(argv)
-    command = "python experiments/combine_seeds.py " + " ".join(sys.argv[1:] if argv is None else argv)
+    command = "python experiments/reproduction/combine_seeds.py " + " ".join(sys.argv[1:] if argv is None else argv)
     args.out.write_text(markdown(select(load(args.per_seed, args.machine), args.task, args.label), command))
     print(args.out.read_text())
     return 0

@@ -1,8 +1,8 @@
 """The held-out reproduction (experiments/specs/heldout/PROTOCOL.md): its data and its report.
 
-    python experiments/heldout.py export ROOT        # finished runs under ROOT -> results/heldout/data/
-    python experiments/heldout.py report             # results/heldout/data/ -> tables.json, claims.md, figures
-    python experiments/heldout.py todo SPEC          # --only globs of SPEC's runs not exported yet (a new machine)
+    python experiments/reproduction/heldout.py export ROOT   # finished runs under ROOT -> results/heldout/data/
+    python experiments/reproduction/heldout.py report        # results/heldout/data/ -> tables.json, claims.md, figures
+    python experiments/reproduction/heldout.py todo SPEC     # --only globs of SPEC's runs not exported (a new machine)
 
 `export` copies what each finished run of the four held-out specs decides with (its config.json,
 its metrics rows and its final_eval.json) into one gzip-compressed JSON file per run, and checks
@@ -35,7 +35,7 @@ from meps_dist_cli.intervals import (
     two_sample_interval,
 )
 
-HERE = Path(__file__).resolve().parent
+HERE = Path(__file__).resolve().parents[1]  # experiments/
 DATA = HERE / "results" / "heldout" / "data"
 OUT = HERE / "results" / "heldout"
 SPECS = {
@@ -535,7 +535,9 @@ def curves_figure(groups, experiment: str, path: Path) -> Path | None:
 def report(data: Path = DATA, out: Path = OUT) -> list[Path]:
     records = list(load_records(data))
     if not records:
-        raise SystemExit(f"no exported runs under {data}: run `python experiments/heldout.py export ROOT` first")
+        raise SystemExit(
+            f"no exported runs under {data}: run `python experiments/reproduction/heldout.py export ROOT` first"
+        )
     table = tables(records)
     out.mkdir(parents=True, exist_ok=True)
     (out / "tables.json").write_text(json.dumps(table, indent=1, sort_keys=True) + "\n")

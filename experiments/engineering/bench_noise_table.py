@@ -2,7 +2,7 @@
 worker, or fetched from Ray's object store after the driver put it. Each is timed inside two Ray
 workers at once, on a local 2-CPU cluster.
 
-    .venv/bin/python experiments/bench_noise_table.py
+    .venv/bin/python experiments/engineering/bench_noise_table.py
 """
 
 from __future__ import annotations

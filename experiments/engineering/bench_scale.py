@@ -17,7 +17,7 @@ From the fit of driver CPU against jobs and chunks it states what a 1,000-worker
 sustain. Memory bounds the worker count here: each worker is a Python process with numpy and
 gymnasium (about 100 MB), so 128 is the most this 24 GiB machine holds beside other work.
 
-    .venv/bin/python experiments/bench_scale.py      # writes experiments/results/bench/scale.md/.json
+    .venv/bin/python experiments/engineering/bench_scale.py      # writes experiments/results/bench/scale.md/.json
 """
 
 from __future__ import annotations
@@ -46,7 +46,7 @@ from meps_dist.engine.learner import Learner
 ENV = "meps_dist/FixedCost-v0"
 STEP_S = 0.005
 EPISODE_STEPS = 10
-OUT = Path(__file__).resolve().parent / "results" / "bench" / "scale"
+OUT = Path(__file__).resolve().parents[1] / "results" / "bench" / "scale"
 MAX_IDEAL_S = 16.0  # cases whose rollouts alone would take longer are left out
 
 
@@ -214,7 +214,8 @@ def write(cases: list[dict], args, baseline) -> int:
     )
     text = (
         f"# Learner and driver time per iteration as workers and directions grow (simulated)\n\n"
-        f"`python experiments/bench_scale.py --workers {args.workers} --directions {args.directions}` on {machine}; "
+        f"`python experiments/engineering/bench_scale.py --workers {args.workers} --directions {args.directions}` "
+        f"on {machine}; "
         f"ARS on {ENV} (each step sleeps {STEP_S * 1e3:.0f} ms, {EPISODE_STEPS} steps an episode), one logical CPU per "
         f"worker. Medians over iterations 2-{args.iterations}."
         + (f" *before*: the same cases with {args.baseline_label or args.baseline}." if baseline else "")

@@ -6,11 +6,11 @@ a screen stopped before its budget.
 
 A run is a run directory (its metrics.jsonl) or a CSV with the columns `timesteps`,
 `eval_return` and `train_episode_length`, one row per evaluation: a run's committed curve
-(experiments/humanoid_summary.py's curve.csv), or experiments/ars_authors_code.py's output,
+(experiments/reproduction/humanoid_summary.py's curve.csv), or experiments/reproduction/ars_authors_code.py's output,
 whose `eval_episodes` column says how many episodes a row's return is the mean of (100 there, so
 its last row up to a budget is taken alone).
 
-    python experiments/compare_at_steps.py --steps 1750000 --steps 3250000 \\
+    python experiments/reproduction/compare_at_steps.py --steps 1750000 --steps 3250000 \\
         -o experiments/results/entropy-ant10m-sigma/screen.md \\
         experiments/runs/entropy-ant10m-sigma/* experiments/runs/entropy-ant10m/Ant-v5__*
 """
@@ -73,7 +73,7 @@ def main(argv=None) -> int:
         "at each evaluation, the mean return of the last 10 evaluation episodes, as in the table",
     )
     args = parser.parse_args(argv)
-    command = "python experiments/compare_at_steps.py " + " ".join(sys.argv[1:] if argv is None else argv)
+    command = "python experiments/reproduction/compare_at_steps.py " + " ".join(sys.argv[1:] if argv is None else argv)
     lines = [
         f"# Runs at the same step counts\n\nWritten by `{command}`.\n",
         "Per run and step count: the mean evaluation return of the last 10 evaluation episodes up to it "

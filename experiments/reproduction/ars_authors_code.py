@@ -21,7 +21,7 @@ iterations. Where it differs, or needs care:
   the 1,000-step limit being gymnasium's TimeLimit.
 
     git clone https://github.com/modestyachts/ARS /tmp/ARS
-    python experiments/ars_authors_code.py /tmp/ARS/code --env Humanoid-v5 --shift 5 \\
+    python experiments/reproduction/ars_authors_code.py /tmp/ARS/code --env Humanoid-v5 --shift 5 \\
         --n-directions 230 --deltas-used 230 --step-size 0.02 --delta-std 0.0075 \\
         --timesteps 3500000 --workers 48 --seed 237 -o /tmp/ars-authors-s237.csv
 """
@@ -141,7 +141,7 @@ def main(argv: list[str] | None = None) -> int:
     timesteps, start = 0, time.time()
     with args.output.open("w", newline="") as f:
         out = csv.writer(f)
-        # (the column names of this package's curves, for experiments/compare_at_steps.py)
+        # (the column names of this package's curves, for experiments/reproduction/compare_at_steps.py)
         out.writerow(
             [
                 "iteration",

@@ -17,7 +17,7 @@ before the run's rotation (`keep_checkpoints`) deleted it. The run's last checkp
 `--score LAST+1` scores the mean the run ended with (policy_final.npz's), checked against
 final_eval.json, with nothing to replay.
 
-    .venv/bin/python experiments/reeval.py LOGDIR CKPT --score 697,698 --episodes 100 [--threshold 6000] \\
+    .venv/bin/python experiments/reproduction/reeval.py LOGDIR CKPT --score 697,698 --episodes 100 [--threshold 6000] \\
         [--save DIR] [--workers 2] -o out.json
 """
 

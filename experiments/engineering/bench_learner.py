@@ -5,7 +5,7 @@ merge of one observation-statistics delta per rollout, the metrics) against an e
 answers instantly with made-up returns, so what is timed is the learner alone. N goes up to
 1,000 directions, on Humanoid-v5's policy size (348 x 17) and on HalfCheetah's (17 x 6).
 
-    .venv/bin/python experiments/bench_learner.py     # writes experiments/results/learner.md
+    .venv/bin/python experiments/engineering/bench_learner.py     # writes experiments/results/learner.md
 
 Set it beside a real iteration's time with `meps-dist bench --task Humanoid-v5 --algo ars`
 (learner share) to get the overhead as a fraction of iteration time.
@@ -28,7 +28,7 @@ from meps_dist.config.resolve import resolve
 from meps_dist.engine.executor import Executor
 from meps_dist.engine.learner import Learner
 
-OUT = Path(__file__).resolve().parent / "results" / "learner.md"
+OUT = Path(__file__).resolve().parents[1] / "results" / "learner.md"
 SHAPES = {"Humanoid-v5": (348, 17), "HalfCheetah-v5": (17, 6)}
 
 
@@ -95,7 +95,8 @@ def main() -> int:
         d = SHAPES[r["env"]]
         lines.append(f"| {r['env']} {d[0]}x{d[1]} | {r['algo']} | {r['n']} | {r['step_ms']:.2f} |")
     text = (
-        f"`python experiments/bench_learner.py` on {platform.processor() or platform.machine()}: one learner "
+        f"`python experiments/engineering/bench_learner.py` on {platform.processor() or platform.machine()}: "
+        f"one learner "
         f"iteration (Learner.step: snapshot, ask, tell, statistics merge, metrics) against an executor that answers "
         f"instantly, median of 5.\n\n" + "\n".join(lines) + "\n"
     )
