@@ -91,3 +91,33 @@ def wait_for(check, timeout_s: float, what: str, interval_s: float = 2.0):
             return last
         time.sleep(interval_s)
     raise TimeoutError(f"{what} not ready after {timeout_s:.0f} s (last: {last!r})")
+
+
+def head_args(tmp: Path, *, dashboard: bool) -> tuple[list[str], dict]:
+    """`ray start` arguments for a loopback head on 2 CPUs whose every port is a free one, and its
+    addresses ({"gcs": HOST:PORT, "dashboard": URL or None})."""
+    gcs_port = free_port()
+    # NOTE: every port the head binds is a free one, not Ray's fixed defaults: with another Ray on
+    # this machine (a user's, a sweep's), the dashboard agent found its default port 52365 taken,
+    # retried for 3 s, disabled its HTTP service, and every job submit was refused with "No available agent"
+    ports = [
+        f"--{name}={free_port()}"
+        for name in (
+            "dashboard-agent-listen-port",
+            "dashboard-agent-grpc-port",
+            "runtime-env-agent-port",
+            "metrics-export-port",
+            "ray-client-server-port",
+            "node-manager-port",
+            "object-manager-port",
+        )
+    ]
+    addresses = {"gcs": f"127.0.0.1:{gcs_port}", "dashboard": None}
+    if dashboard:
+        dashboard_port = free_port()
+        ports += ["--dashboard-host=127.0.0.1", f"--dashboard-port={dashboard_port}"]
+        addresses["dashboard"] = f"http://127.0.0.1:{dashboard_port}"
+    else:
+        ports.append("--include-dashboard=false")
+    args = ["--head", f"--port={gcs_port}", "--num-cpus=2", f"--temp-dir=/tmp/meps-ray-{gcs_port}", *ports]
+    return args, addresses  # (the temp dir short: Ray's socket paths have a length limit)

@@ -18,7 +18,7 @@ from meps_dist.engine.run_dir import read_metrics
 from cluster_util import (
     BIN,
     REPO,
-    free_port,
+    head_args,
     ray_env,
     start_ray,
     stop_ray,
@@ -54,36 +54,9 @@ def head(tmp_path_factory):
     tmp = tmp_path_factory.mktemp("head")
     token = token_file(tmp)
     env = token_env(token, RAY_ENABLE_WINDOWS_OR_OSX_CLUSTER="0")
-    gcs_port, dashboard_port = free_port(), free_port()
-    # NOTE: every port the head binds is a free one, not Ray's fixed defaults: with another Ray on
-    # this machine (a user's, a sweep's), the dashboard agent found its default port 52365 taken,
-    # disabled its HTTP service, and every job submit was refused with "No available agent"
-    ports = [
-        f"--{name}={free_port()}"
-        for name in (
-            "dashboard-agent-listen-port",
-            "dashboard-agent-grpc-port",
-            "runtime-env-agent-port",
-            "metrics-export-port",
-            "ray-client-server-port",
-            "node-manager-port",
-            "object-manager-port",
-        )
-    ]
-    proc = start_ray(
-        [
-            "--head",
-            f"--port={gcs_port}",
-            "--num-cpus=2",
-            "--dashboard-host=127.0.0.1",
-            f"--dashboard-port={dashboard_port}",
-            f"--temp-dir=/tmp/meps-ray-{gcs_port}",
-            *ports,
-        ],  # short: socket paths
-        env,
-        tmp / "head.log",
-    )
-    dashboard = f"http://127.0.0.1:{dashboard_port}"
+    args, addresses = head_args(tmp, dashboard=True)
+    proc = start_ray(args, env, tmp / "head.log")
+    dashboard = addresses["dashboard"]
     try:
 
         def agent_ready():  # the job agent needs a few seconds after `ray start`
@@ -94,7 +67,7 @@ def head(tmp_path_factory):
 
         wait_for(agent_ready, 120, "the Ray job agent")
         yield {
-            "gcs": f"127.0.0.1:{gcs_port}",
+            "gcs": addresses["gcs"],
             "dashboard": dashboard,
             "env": env,
             "token": token,

@@ -14,7 +14,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from cluster_util import ray_env
+from cluster_util import head_args, ray_env, start_ray, stop_ray, wait_for
 
 from meps_dist.engine.run_dir import RunDir, read_metrics
 from meps_dist.errors import ConfigError
@@ -27,8 +27,25 @@ SPECS = REPO / "experiments" / "specs"
 CLI = [sys.executable, "-m", "meps_dist_cli.cli"]
 
 
-def cli(*args, timeout=600):
-    return subprocess.run([*CLI, *args], capture_output=True, text=True, timeout=timeout, cwd=REPO, env=ray_env())
+def cli(*args, timeout=600, join=None):
+    """`meps-dist ARGS` in a fresh process: on a local cluster of its own, or joining `join`'s."""
+    env = ray_env(RAY_ADDRESS=join) if join else ray_env()
+    return subprocess.run([*CLI, *args], capture_output=True, text=True, timeout=timeout, cwd=REPO, env=env)
+
+
+@pytest.fixture(scope="module")
+def head(tmp_path_factory):
+    """One loopback Ray head (2 CPUs) that this module's sweeps join, but the first: a sweep that
+    starts a cluster of its own spends most of its seconds starting it (the smoke sweep, which
+    does, covers that path)."""
+    tmp = tmp_path_factory.mktemp("head")
+    args, addresses = head_args(tmp, dashboard=False)
+    proc = start_ray(args, ray_env(RAY_ENABLE_WINDOWS_OR_OSX_CLUSTER="0"), tmp / "head.log")
+    try:
+        wait_for(lambda: "Ray runtime started" in (tmp / "head.log").read_text(), 120, "the Ray head", 0.2)
+        yield addresses["gcs"]
+    finally:
+        stop_ray(proc)
 
 
 @pytest.mark.parametrize("name", sorted(path.stem for path in SPECS.glob("*.toml")))  # every shipped spec
@@ -240,7 +257,7 @@ def test_included_runs_are_labelled_with_the_including_specs_grid_values(tmp_pat
     }
 
 
-def test_sweep_and_report_on_the_smoke_spec(tmp_path, capsys):
+def test_sweep_and_report_on_the_smoke_spec(tmp_path, capsys, head):
     root, out = tmp_path / "runs", tmp_path / "report"
     spec = load_spec(SPECS / "smoke.toml")
     runs = spec.runs(root)
@@ -331,14 +348,14 @@ def test_sweep_and_report_on_the_smoke_spec(tmp_path, capsys):
     held.path.mkdir(parents=True)
     held.lock()
     try:
-        partly = cli("sweep", str(combo), "--root", str(root))
+        partly = cli("sweep", str(combo), "--root", str(root), join=head)
     finally:
         held.unlock()
     assert partly.returncode == 1, partly.stdout[-3000:] + partly.stderr[-3000:]
     assert "6 runs selected (4 included from other specs), 4 finished, 2 to run" in partly.stdout
     assert f"busy      meps_dist-LinearTarget-v0__meps__n_draws=10__s1 (pid {os.getpid()} on" in partly.stdout
     assert partly.stdout.count("\ndone ") == 1 and "rerun once it ends" in partly.stdout
-    done = cli("sweep", str(combo), "--root", str(root))
+    done = cli("sweep", str(combo), "--root", str(root), join=head)
     assert done.returncode == 0 and "1 to run" in done.stdout and done.stdout.count("\ndone ") == 1, done.stdout[-3000:]
     assert (
         "smoke/meps_dist-LinearTarget-v0__ars__s1"
@@ -365,7 +382,7 @@ def test_sweep_and_report_on_the_smoke_spec(tmp_path, capsys):
     assert "Rows marked (smoke) are runs of smoke.toml" in (tmp_path / "combo" / "summary.md").read_text()
 
 
-def test_a_signal_stops_the_sweep_and_a_rerun_resumes(tmp_path):
+def test_a_signal_stops_the_sweep_and_a_rerun_resumes(tmp_path, head):
     """Ctrl-C checkpoints the running run, starts no other and ends the sweep (it used to wait
     forever on the runs it had not started); the rerun resumes where it stopped."""
     spec = tmp_path / "long.toml"
@@ -379,7 +396,7 @@ def test_a_signal_stops_the_sweep_and_a_rerun_resumes(tmp_path):
     proc = subprocess.Popen(
         [*CLI, "sweep", str(spec), "--root", str(root), "--max-concurrent", "1"],
         cwd=REPO,
-        env=ray_env(),
+        env=ray_env(RAY_ADDRESS=head),
         stdout=subprocess.PIPE,
         stderr=subprocess.STDOUT,
         text=True,
@@ -521,11 +538,13 @@ reduction_factor = 2
 """
 
 
-def test_tune_searches_with_asha_and_writes_the_best_as_a_command_and_a_spec(tmp_path):
+def test_tune_searches_with_asha_and_writes_the_best_as_a_command_and_a_spec(tmp_path, head):
+    """On a head bound to 127.0.0.1 that `tune` joins (it imported Ray before it chose loopback,
+    and then waited forever for the GCS at this host's network address)."""
     spec = tmp_path / "tiny.toml"
     spec.write_text(TINY_SEARCH)
     root, out = tmp_path / "runs", tmp_path / "out"
-    done = cli("tune", str(spec), "--root", str(root), "-o", str(out))
+    done = cli("tune", str(spec), "--root", str(root), "-o", str(out), join=head)
     assert done.returncode == 0, done.stdout[-3000:] + done.stderr[-3000:]
     rows = list(csv.DictReader(open(out / "results.csv")))
     assert len(rows) == 4 and {r["trial"] for r in rows} == {"0", "1", "2", "3"}
@@ -550,7 +569,7 @@ def test_tune_searches_with_asha_and_writes_the_best_as_a_command_and_a_spec(tmp
         and entry["set"]["n_draws"] == 1
     )
     # a rerun draws the same configurations and reads the finished trials back instead of training them
-    rerun = cli("tune", str(spec), "--root", str(root), "-o", str(out))
+    rerun = cli("tune", str(spec), "--root", str(root), "-o", str(out), join=head)
     assert rerun.returncode == 0, rerun.stdout[-3000:] + rerun.stderr[-3000:]
     assert sum(f"({'finished'})" in line for line in rerun.stdout.splitlines() if line.startswith("start ")) == len(
         finished

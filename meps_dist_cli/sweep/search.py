@@ -303,6 +303,11 @@ def search(
     say: Callable[[str], None] = print,
     command: str = "meps-dist tune",
 ) -> int:
+    from workers.cluster import use_loopback_unless_joining
+
+    # NOTE: before the first `import ray`, which reads it: imported first, a join of a head on
+    # 127.0.0.1 looked for the GCS at this host's network address and waited there forever
+    use_loopback_unless_joining(address)
     from ray import tune
     from ray.tune.schedulers import ASHAScheduler
     from ray.tune.search.basic_variant import BasicVariantGenerator
