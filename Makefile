@@ -28,7 +28,7 @@ lint: install
 
 ## The lint, then the test suite (about 8 minutes on 2 cores, real Ray clusters included).
 test: install lint
-	$(BIN)/python -m pytest -q
+	$(BIN)/python -m pytest -q --durations=15
 
 ## The learning benchmark of experiments/reproduction/learning.py (about an hour on 2 cores).
 learning: install

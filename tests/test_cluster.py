@@ -144,13 +144,15 @@ def test_ray_job_submit_with_the_token_trains_and_sweeps(head, tmp_path):
     assert (logdir / "policy_final.npz").exists()
     assert head["token"].read_text().strip() not in (logdir / "config.json").read_text()
 
-    # a whole experiment spec, submitted the same way: its runs share the job's cluster
+    # an experiment spec (its seed 1: two runs, at once), submitted the same way: its runs share the
+    # job's cluster (the entrypoint is a shell command: Ray quotes the glob)
     root = tmp_path / "runs"
-    swept = submit(head, "meps-dist", "sweep", "experiments/specs/smoke.toml", "--root", str(root))
+    swept = submit(head, "meps-dist", "sweep", "experiments/specs/smoke.toml", "--root", str(root), "--only", "*__s1")
     assert swept.returncode == 0, swept.stdout[-3000:] + swept.stderr[-3000:]
-    assert "(joined)" in swept.stdout and "2 run(s) at a time" in swept.stdout and swept.stdout.count("\ndone ") == 4
-    for run in ("ars__s1", "ars__s2", "meps__s1", "meps__s2"):
+    assert "(joined)" in swept.stdout and "2 run(s) at a time" in swept.stdout and swept.stdout.count("\ndone ") == 2
+    for run in ("ars__s1", "meps__s1"):
         assert (root / "smoke" / f"meps_dist-LinearTarget-v0__{run}" / "policy_final.npz").exists()
+    assert not (root / "smoke" / "meps_dist-LinearTarget-v0__ars__s2").exists()
 
 
 CREDENTIALS = ["client without authentication", "no token", "wrong token"]

@@ -20,8 +20,9 @@ from meps_dist.engine.run_dir import read_metrics
 from meps_dist.observe.tensorboard import SCALAR_TAGS
 
 CLI = str(Path(sys.executable).parent / "meps-dist")
-# the toy task with long episodes: an iteration takes a few tenths of a second
-BASE = ["--env", "meps_dist/LinearTarget-v0", "--set", "noise_table_size=100000", "--set", "max_episode_steps=1500"]
+# the toy task with long episodes: an iteration takes a tenth of a second or more, so that a signal
+# sent after the fifth lands well before the tenth
+BASE = ["--env", "meps_dist/LinearTarget-v0", "--set", "noise_table_size=100000", "--set", "max_episode_steps=800"]
 ALGO_SETS = {"meps": ["N=8", "b=4"], "ars": ["N=8", "b=4"], "ves": ["N=8"], "cmaes": ["population=16"]}
 
 

@@ -357,12 +357,10 @@ def test_sweep_and_report_on_the_smoke_spec(tmp_path, capsys, head):
     assert partly.stdout.count("\ndone ") == 1 and "rerun once it ends" in partly.stdout
     done = cli("sweep", str(combo), "--root", str(root), join=head)
     assert done.returncode == 0 and "1 to run" in done.stdout and done.stdout.count("\ndone ") == 1, done.stdout[-3000:]
-    assert (
-        "smoke/meps_dist-LinearTarget-v0__ars__s1"
-        in cli("sweep", str(combo), "--root", str(root), "--dry-run", "--only", "smoke/*__ars__*").stdout
-    )
-    reported = cli("report", str(combo), "-o", str(tmp_path / "combo"), "--root", str(root))
-    assert reported.returncode == 0, reported.stderr
+    capsys.readouterr()  # (a dry run and a report start no cluster: in this process)
+    assert main(["sweep", str(combo), "--root", str(root), "--dry-run", "--only", "smoke/*__ars__*"]) == 0
+    assert "smoke/meps_dist-LinearTarget-v0__ars__s1" in capsys.readouterr().out
+    assert main(["report", str(combo), "-o", str(tmp_path / "combo"), "--root", str(root)]) == 0
     rows = list(csv.DictReader(open(tmp_path / "combo" / "summary.csv")))
     # the spec's algorithms in order, grid values as numbers (not the alphabet's 1, 10, 2)
     assert [row["run"] for row in rows] == [
@@ -382,7 +380,7 @@ def test_sweep_and_report_on_the_smoke_spec(tmp_path, capsys, head):
     assert "Rows marked (smoke) are runs of smoke.toml" in (tmp_path / "combo" / "summary.md").read_text()
 
 
-def test_a_signal_stops_the_sweep_and_a_rerun_resumes(tmp_path, head):
+def test_a_signal_stops_the_sweep_and_a_rerun_resumes(tmp_path, capsys, head):
     """Ctrl-C checkpoints the running run, starts no other and ends the sweep (it used to wait
     forever on the runs it had not started); the rerun resumes where it stopped."""
     spec = tmp_path / "long.toml"
@@ -419,8 +417,9 @@ def test_a_signal_stops_the_sweep_and_a_rerun_resumes(tmp_path, head):
         and "start     meps_dist-LinearTarget-v0__ars__s2" not in out
     )
     assert "left at this sweep's pace" not in out.split("stopping the running runs")[1]  # nothing more will run
-    dry = cli("sweep", str(spec), "--root", str(root), "--dry-run")
-    assert dry.returncode == 0 and "2 to run (1 resume from a checkpoint)" in dry.stdout, dry.stdout + dry.stderr
+    capsys.readouterr()
+    assert main(["sweep", str(spec), "--root", str(root), "--dry-run"]) == 0
+    assert "2 to run (1 resume from a checkpoint)" in capsys.readouterr().out
 
 
 def test_time_left_is_measured_per_task_and_algorithm_and_names_the_tasks_not_timed_yet():

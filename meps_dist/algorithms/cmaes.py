@@ -17,7 +17,6 @@ import math
 from dataclasses import dataclass
 from typing import Any
 
-import cma
 import numpy as np
 
 from meps_dist.algorithms.base import RolloutNeeds, Strategy
@@ -79,6 +78,8 @@ class CMAES(Strategy):
         }
         if config.population is not None:
             options["popsize"] = config.population
+        import cma  # (here, not at the top: it imports matplotlib.pyplot, most of a second a process)
+
         self.es = cma.CMAEvolutionStrategy(np.zeros(self.dim), config.sigma0, options)
 
     @property
