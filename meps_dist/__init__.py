@@ -1,10 +1,13 @@
 """meps-dist: evolution-strategies reinforcement learning on MuJoCo (MEPS, ARS, vanilla ES, CMA-ES).
 
-The Python API is one call, the same path as `meps-dist train`:
+The Python API is two calls: `train`, the same path as `meps-dist train`, and `load_policy`, a
+trained policy to run in one's own loop:
 
     import meps_dist
     result = meps_dist.train("meps", "Hopper-v5", preset="paper", timesteps=300_000, seed=1, alpha=0.05)
     result.final_eval["eval_return"], result.logdir
+    policy = meps_dist.load_policy(result.logdir)
+    action = policy.act(obs)
 """
 
 from __future__ import annotations
@@ -21,6 +24,8 @@ __version__ = "0.1.0"
 
 def _override(key: str, value: Any) -> str:
     """KEY=VALUE as --set takes it."""
+    if key == "hidden" and isinstance(value, (list, tuple)):  # hidden=(64, 64), as --set hidden=64,64
+        return f"{key}={','.join(str(int(n)) for n in value)}"
     text = value if isinstance(value, str) else "none" if value is None else json.dumps(value)
     return f"{key}={text}"
 
@@ -74,4 +79,15 @@ def train(
     return run_module.train(session, on_row=on_metrics, say=say)
 
 
-__all__ = ["train", "__version__"]
+def load_policy(path):
+    """The trained policy in `path`: a policy .npz, or a run's logdir (its policy_final.npz, else
+    policy_last.npz, else its latest checkpoint). It has `act(obs)`: the normalisation, the policy
+    (linear or MLP) and the clipping into the task's action bounds, in plain numpy, without Ray;
+    and `env_id`, `algo`, `policy` (the family and sizes), `mu`, `obs_mean`, `obs_std`. A file
+    from before policies had families loads as the linear policy it is."""
+    from meps_dist.engine.evaluation import load_policy as load
+
+    return load(path)
+
+
+__all__ = ["train", "load_policy", "__version__"]

@@ -47,11 +47,11 @@ def add_parser(sub) -> None:
     run = field_docs(RunConfig)  # defaults and help come from the config dataclass
     train = sub.add_parser(
         "train",
-        help="train a linear policy",
+        help="train a policy (linear, or an MLP)",
         epilog=EPILOG + _keys_help(),
         formatter_class=argparse.RawDescriptionHelpFormatter,
-        description="Train a static linear policy on a gymnasium task and write config.json, "
-        "metrics.jsonl and policy_final.npz into the logdir.",
+        description="Train a policy (linear, or an MLP with --set policy=mlp) on a gymnasium task and write "
+        "config.json, metrics.jsonl and policy_final.npz into the logdir.",
     )
     train.add_argument("--algo", choices=list(ALGORITHMS), help="algorithm (required unless --resume)")
     train.add_argument(

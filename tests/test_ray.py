@@ -275,6 +275,18 @@ def test_stealing_running_episodes_gives_the_serial_numbers_at_1_2_and_3_workers
     assert given[1] == 0 and given[2] + given[3] > 0, given
 
 
+def test_an_mlp_on_ray_with_stealing_gives_the_serial_numbers(monkeypatch):
+    """policy = mlp: the flat parameters of every slot, the batched forward pass and the entropy
+    term on the last layer's input, on 2 workers that hand episodes over: the serial rows and mu."""
+    monkeypatch.setattr(dealing, "STEAL_AFTER_S", 0.0)
+    overrides = [*STEAL_OVERRIDES, "policy=mlp", "hidden=16"]
+    serial = make_learner("meps", "Hopper-v5", overrides, iterations=3)
+    reference = strip_wall_clock(train_rows(serial))
+    learner = ray_learner("meps", 2, "Hopper-v5", overrides, iterations=3)
+    assert strip_wall_clock(train_rows(learner)) == reference
+    assert np.array_equal(learner.strategy.mean, serial.strategy.mean) and serial.strategy.mean.ndim == 1
+
+
 def test_a_worker_killed_while_it_runs_episodes_it_was_given_changes_nothing(monkeypatch):
     """dealing = "steal": the worker running episodes another chunk gave it is killed; they run
     again from their start elsewhere, and the rows and mu are the serial executor's."""

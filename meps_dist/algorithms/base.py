@@ -67,16 +67,23 @@ def average_draws(rollouts: Sequence[RolloutResult], draws: int) -> list[Candida
 
 
 class Strategy(ABC):
-    """Base class: holds the mean parameters mu (obs_dim x act_dim) and the run seed."""
+    """Base class: holds the mean parameters mu (the policy's, core/policy.py) and the run seed."""
 
     name: str = ""
 
-    def __init__(self, config, param_shape: tuple[int, int], run_seed: int, table: NoiseTable):
+    def __init__(
+        self, config, param_shape: tuple[int, ...], run_seed: int, table: NoiseTable, initial: np.ndarray | None = None
+    ):
         self.config = config
         self.param_shape = tuple(param_shape)
         self.run_seed = int(run_seed)
         self.table = table
-        self._mean = np.zeros(self.param_shape, dtype=np.float64)
+        # the first mean: zeros (the linear policy), or the policy's own start (core/policy.py)
+        self._mean = (
+            np.zeros(self.param_shape, dtype=np.float64)
+            if initial is None
+            else np.array(initial, dtype=np.float64).reshape(self.param_shape)
+        )
         self._dim = int(np.prod(self.param_shape))
 
     @property

@@ -56,8 +56,8 @@ class _SeededRandn:
 class CMAES(Strategy):
     name = "cmaes"
 
-    def __init__(self, config, param_shape, run_seed, table):
-        super().__init__(config, param_shape, run_seed, table)
+    def __init__(self, config, param_shape, run_seed, table, initial=None):
+        super().__init__(config, param_shape, run_seed, table, initial)
         self._randn = _SeededRandn()
         options = {
             "CMA_cmean": config.mean_lr,
@@ -80,7 +80,7 @@ class CMAES(Strategy):
             options["popsize"] = config.population
         import cma  # (here, not at the top: it imports matplotlib.pyplot, most of a second a process)
 
-        self.es = cma.CMAEvolutionStrategy(np.zeros(self.dim), config.sigma0, options)
+        self.es = cma.CMAEvolutionStrategy(self._mean.ravel().copy(), config.sigma0, options)
 
     @property
     def mean(self) -> np.ndarray:

@@ -39,7 +39,7 @@ class MEPSConfig:
     entropy: str = doc_field(
         "eq19_scalar",
         "entropy term: 'eq19' n*log(v^2 s's) as written; 'eq19_scalar' log(v^2 s's) (the authors' code); 'exact' eq. "
-        "15",
+        "15 (s: the last layer's input, h's + 1 for an MLP with biases: docs/algorithm.md)",
     )
     entropy_baseline: str = doc_field(
         "iteration_mean",

@@ -19,6 +19,7 @@ from dataclasses import dataclass, field
 from typing import Any
 
 from meps_dist.errors import ConfigError
+from meps_dist.core.policy import ACTIVATIONS, POLICIES, PolicyShape
 from meps_dist.fields import doc_field, require, require_choice
 
 
@@ -86,6 +87,15 @@ class RunConfig:
         },
     )
     clip_actions: bool = doc_field(True, "clip actions into the task's action bounds before stepping")
+    policy: str = doc_field(
+        "linear",
+        "the policy family: 'linear' (a = theta s on the normalised observation, the paper's; starts at "
+        "zero) or 'mlp' (hidden layers of `hidden` units with `activation`; the hidden weights start "
+        "N(0, 1/fan_in) from the run seed, the biases and the last layer at zero); every algorithm trains either",
+    )
+    hidden: str = doc_field("64,64", "mlp: the hidden layers' sizes, comma-separated (e.g. 64,64 or 256,256)")
+    activation: str = doc_field("tanh", "mlp: the hidden layers' activation, tanh or relu")
+    policy_bias: bool = doc_field(True, "mlp: a bias in every layer")
     obs_std_floor: float = doc_field(
         1e-8,
         "the normaliser divides by max(std, this); features whose std is below 1e-8 are constant and "
@@ -161,6 +171,14 @@ class RunConfig:
         if self.max_episode_steps is not None:
             require(self.max_episode_steps >= 1, "max_episode_steps", self.max_episode_steps, "an integer >= 1")
         require_choice("nan_policy", self.nan_policy, ("stop", "skip"))
+        require_choice("policy", self.policy, POLICIES)
+        require_choice("activation", self.activation, ACTIVATIONS)
+        require(
+            all(part.strip().isdigit() and int(part) >= 1 for part in str(self.hidden).split(",")),
+            "hidden",
+            self.hidden,
+            "layer sizes >= 1, comma-separated (e.g. 64,64)",
+        )
         require_choice("rollout_backend", self.rollout_backend, ("auto", "gymnasium"))
         require(self.checkpoint_every >= 1, "checkpoint_every", self.checkpoint_every, "an integer >= 1")
         require(self.keep_checkpoints >= 1, "keep_checkpoints", self.keep_checkpoints, "an integer >= 1")
@@ -182,6 +200,13 @@ class RunConfig:
         require_choice("dealing", self.dealing, ("static", "steal"))
         require_choice("score_on", self.score_on, ("scorer", "workers"))
 
+    def policy_shape(self, obs_dim: int, act_dim: int) -> PolicyShape:
+        """The policy this run trains on a task of these sizes."""
+        if self.policy == "linear":
+            return PolicyShape(obs_dim, act_dim)
+        hidden = tuple(int(part) for part in str(self.hidden).split(","))
+        return PolicyShape(obs_dim, act_dim, "mlp", hidden, self.activation, self.policy_bias)
+
     def budget_spent(self, counters: dict[str, int]) -> bool:
         """Whether a run with these counters (iteration, timesteps, train_timesteps) is at its budget."""
         steps = counters["train_timesteps"] if self.budget_steps == "training" else counters["timesteps"]
@@ -201,6 +226,10 @@ RUN_SETTABLE = (
     "noise_table_size",
     "noise_seed",
     "clip_actions",
+    "policy",
+    "hidden",
+    "activation",
+    "policy_bias",
     "obs_std_floor",
     "max_episode_steps",
     "rollout_backend",

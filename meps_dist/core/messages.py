@@ -12,6 +12,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from meps_dist.core.policy import PolicyShape
 from meps_dist.core.running_stats import ObsStats
 from meps_dist.core.seeding import rollout_seeds
 
@@ -60,7 +61,7 @@ class RolloutContext:
     """What every job of one executor call shares: sent per chunk or put once per call, not per job."""
 
     iteration: int
-    mu: np.ndarray  # (obs_dim, act_dim), float64
+    mu: np.ndarray  # the policy's parameters: (obs_dim, act_dim) for the linear policy, else flat; float64
     sigma: float  # the noise-table perturbation scale
     obs_mean: np.ndarray
     obs_std: np.ndarray
@@ -68,6 +69,7 @@ class RolloutContext:
     entropy_mode: str = "eq19"
     clip_actions: bool = True
     run_seed: int = 0  # for the seeds of jobs that leave theirs out
+    policy: PolicyShape | None = None  # None: the linear policy of mu's shape
 
 
 @dataclass(frozen=True)

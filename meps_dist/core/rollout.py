@@ -1,4 +1,4 @@
-"""Rollouts of linear policies, many at once, and the batch of jobs one worker runs.
+"""Rollouts of policies (linear or MLP), many at once, and the batch of jobs one worker runs.
 
 `run_jobs` is what every executor runs where the environments live: the serial executor in
 process, a Ray actor on a node. It runs a call's jobs on the slots of a `Sims` in lockstep: each
@@ -20,7 +20,7 @@ from meps_dist.core.entropy import MIN_SQ_NORM, entropy_sum
 from meps_dist.core.handover import Giving, Handover, adopt
 from meps_dist.core.messages import NO_OFFSET, RolloutContext, RolloutJob, RolloutResult
 from meps_dist.core.noise import NoiseTable
-from meps_dist.core.policy import policy_theta
+from meps_dist.core.policy import PolicyShape, policy_theta
 from meps_dist.core.running_stats import ObsStats
 from meps_dist.core.sims import SimStepError, Sims
 
@@ -73,18 +73,25 @@ class _Slots:
     """Per-slot state of the jobs in flight; the large arrays (parameters, observations) are
     kept from call to call (`_kept`), the others allocated once per call."""
 
-    def __init__(self, sims: Sims, n: int, obs_dim: int, act_dim: int, collect: bool, horizon: int):
+    def __init__(
+        self, sims: Sims, n: int, obs_dim: int, act_dim: int, collect: bool, horizon: int, policy: PolicyShape | None
+    ):
         self.sims = sims
         self.n = n
         self.job = np.full(n, -1, dtype=np.int64)  # index into the call's jobs, -1: free
-        self.theta = _kept(sims, "theta", (n, obs_dim, act_dim))
+        if policy is None:  # the linear policy: a slot's theta is its (obs_dim, act_dim) matrix
+            self.theta = _kept(sims, "theta", (n, obs_dim, act_dim))
+            feature_dim = obs_dim
+        else:  # an MLP: a slot's theta is its flat parameter vector (core/policy.py's layout)
+            self.theta = _kept(sims, "theta_flat", (n, 1, policy.size))[:, 0, :]
+            feature_dim = policy.feature_dim
         self.stochastic = np.zeros(n, dtype=bool)
         self.total = np.zeros(n)
         self.steps = np.zeros(n, dtype=np.int64)
         self.sum_log_sq = np.zeros(n)
         self.s = np.zeros((n, obs_dim))
         self.s_rows = self.s[:, None, :]  # (n, 1, obs_dim) for the row-by-row matmul
-        self.s_sq = np.zeros((n, obs_dim))
+        self.s_sq = np.zeros((n, feature_dim))  # the squares of the last layer's input (eq. 19's s)
         self.log_sq = np.zeros(n)
         # the actions of all the sims' slots; this call's jobs use the first n
         self.all_actions = np.zeros((sims.capacity, act_dim))
@@ -151,11 +158,13 @@ class Lockstep:
 
     def __init__(self, sims: Sims, table: NoiseTable, context: RolloutContext, jobs: list, handover):
         self.sims, self.table, self.context, self.jobs, self.handover = sims, table, context, jobs, handover
-        obs_dim, self.act_dim = context.mu.shape
+        self.policy = policy = context.policy  # None: the linear policy
+        obs_dim, self.act_dim = context.mu.shape if policy is None else (policy.obs_dim, policy.act_dim)
         self.n = n = min(len(jobs), sims.capacity)
         # NOTE: the buffer is for all slots, allocated when any job collects
         self.collect = any(job.collect_obs_stats for job in jobs)
-        self.b = _Slots(sims, n, obs_dim, self.act_dim, self.collect, horizon=min(sims.max_episode_steps or 1000, 1000))
+        horizon = min(sims.max_episode_steps or 1000, 1000)
+        self.b = _Slots(sims, n, obs_dim, self.act_dim, self.collect, horizon, policy)
         self.limit = sims.time_limit
         self.results: list[RolloutResult | None] = [None] * len(jobs)
         self.next_job = 0
@@ -244,10 +253,18 @@ class Lockstep:
         b, context = self.b, self.context
         np.subtract(self.obs, context.obs_mean, out=b.s)
         np.divide(b.s, context.obs_std, out=b.s)
-        np.matmul(b.s_rows, b.theta, out=b.action_rows)
+        if self.policy is None:
+            np.matmul(b.s_rows, b.theta, out=b.action_rows)
+            features = b.s
+        else:  # an MLP, every slot with its own parameters: one batched product per layer
+            b.actions[:], features = self.policy.forward(b.theta, b.s)
         if self.any_stochastic:
-            np.square(b.s, out=b.s_sq)
+            # eq. 19 on the last layer's input: given the hidden layers' draws, the action is
+            # Gaussian with variance v^2 (h's + 1 with a bias) per dimension (docs/algorithm.md)
+            np.square(features, out=b.s_sq)
             np.add.reduce(b.s_sq, axis=1, out=b.log_sq)
+            if self.policy is not None and self.policy.bias:
+                b.log_sq += 1.0
             np.maximum(b.log_sq, MIN_SQ_NORM, out=b.log_sq)
             np.log(b.log_sq, out=b.log_sq)
             np.add(b.sum_log_sq, b.log_sq, out=b.sum_log_sq, where=self.entropy_rows)

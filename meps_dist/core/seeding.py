@@ -14,6 +14,7 @@ STREAM_ASK = 0  # the strategy's own sampling: noise offsets, CMA-ES candidates
 STREAM_ROLLOUT = 1  # per training job: environment reset seed and parameter-draw seed
 STREAM_EVAL = 2  # per evaluation episode: environment reset seed (the same every iteration)
 STREAM_EVAL_EACH = 3  # per (iteration, evaluation episode): eval_seeds = "per_evaluation"
+STREAM_INIT = 4  # the first mean of a policy that does not start at zero (an MLP's hidden weights)
 
 
 def seed_sequence(run_seed: int, *keys: int) -> np.random.SeedSequence:
@@ -44,3 +45,8 @@ def evaluation_seed(run_seed: int, iteration: int, episode: int) -> int:
     eval_seeds = "per_evaluation": each evaluation plays episodes of its own, so the mean of many
     evaluations estimates the policy's return, not its return on a few fixed starts."""
     return int(seed_sequence(run_seed, STREAM_EVAL_EACH, iteration, episode).generate_state(1)[0])
+
+
+def init_seed(run_seed: int) -> int:
+    """The seed of the first mean's draws (core/policy.PolicyShape.initial)."""
+    return int(seed_sequence(run_seed, STREAM_INIT).generate_state(1)[0])

@@ -56,7 +56,11 @@ def save_checkpoint(run_path: Path, learner: Learner, config: dict[str, Any], ke
         "obs_stats": learner.obs_stats,
         "strategy": learner.strategy.state_dict(),
         # what `meps-dist eval` needs, so that a run in progress can be looked at
-        "policy": dict(zip(("obs_mean", "obs_std"), learner.normaliser()), mu=learner.strategy.mean.copy()),
+        "policy": dict(
+            zip(("obs_mean", "obs_std"), learner.normaliser()),
+            mu=learner.strategy.mean.copy(),
+            shape=learner.policy.to_json(),
+        ),
     }
     path = folder / f"ckpt_{learner.counters.iteration:08d}.pkl"
     tmp = path.with_name(path.name + ".tmp")

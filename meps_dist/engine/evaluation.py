@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import dataclasses
+import json
 import os
 import zipfile
 from dataclasses import dataclass, field
@@ -12,7 +13,7 @@ import numpy as np
 
 from meps_dist.core.envs import make_env
 from meps_dist.core.messages import RolloutContext
-from meps_dist.core.policy import act, normalise
+from meps_dist.core.policy import PolicyShape, normalise, policy_action
 from meps_dist.core.seeding import eval_seed, evaluation_seed
 from meps_dist.engine.run_dir import CONFIG, POLICY_FINAL, POLICY_LAST, RunDir
 from meps_dist.errors import LogdirError, RolloutError, TaskError
@@ -20,6 +21,10 @@ from meps_dist.errors import LogdirError, RolloutError, TaskError
 
 @dataclass(frozen=True)
 class Policy:
+    """A trained mean policy, as `meps_dist.load_policy` returns it: `act(obs)` is the action the
+    run's evaluation took at `obs` (normalised, run through the policy, clipped into the task's
+    action bounds), for a plain gymnasium loop without Ray."""
+
     mu: np.ndarray
     obs_mean: np.ndarray
     obs_std: np.ndarray
@@ -29,10 +34,27 @@ class Policy:
     run_settings: dict = field(
         default_factory=dict
     )  # seed, max_episode_steps, clip_actions, env_kwargs of the run, if known
+    shape: PolicyShape | None = None  # None: the linear policy of mu's shape (a file from before families)
+    act_low: np.ndarray | None = None  # the task's action bounds, where the file records them
+    act_high: np.ndarray | None = None
 
-    def act(self, obs: np.ndarray, low: np.ndarray, high: np.ndarray, clip: bool = True) -> np.ndarray:
-        action = act(self.mu, normalise(obs, self.obs_mean, self.obs_std))
-        return np.clip(action, low, high) if clip else action
+    @property
+    def policy(self) -> PolicyShape:
+        """The policy's family and sizes."""
+        return self.shape if self.shape is not None else PolicyShape(*self.mu.shape)
+
+    def act(
+        self, obs: np.ndarray, low: np.ndarray | None = None, high: np.ndarray | None = None, clip: bool = True
+    ) -> np.ndarray:
+        """The action at observation `obs` (or a batch of them, (..., obs_dim)); clipped into
+        [low, high], by default the task's bounds the policy file records."""
+        s = normalise(np.asarray(obs, dtype=np.float64), self.obs_mean, self.obs_std)
+        action = policy_action(self.policy, self.mu, s)
+        if not clip:
+            return action
+        low = self.act_low if low is None else low
+        high = self.act_high if high is None else high
+        return action if low is None or high is None else np.clip(action, low, high)
 
 
 def load_policy(path: str | Path) -> Policy:
@@ -49,8 +71,11 @@ def load_policy(path: str | Path) -> Policy:
         if checkpoint_files(path):
             state, ckpt, _ = load_latest_checkpoint(path)
             saved = state["policy"]
+            mu = np.asarray(saved["mu"], dtype=np.float64)
+            obs_dim = len(saved["obs_mean"])
+            shape = PolicyShape.from_json(obs_dim, _act_dim(mu, saved.get("shape"), obs_dim), saved.get("shape"))
             return Policy(
-                saved["mu"], saved["obs_mean"], saved["obs_std"], state["env_id"], state["algo"], ckpt, settings
+                mu, saved["obs_mean"], saved["obs_std"], state["env_id"], state["algo"], ckpt, settings, shape
             )
         raise LogdirError(f"{str(path)!r} holds no policy ({POLICY_FINAL}, {POLICY_LAST}) and no checkpoint")
     if not path.is_file():
@@ -62,18 +87,38 @@ def load_policy(path: str | Path) -> Policy:
         )
     try:
         with np.load(path, allow_pickle=False) as data:
+            mu = np.asarray(data["mu"], dtype=np.float64)
+            obs_mean = np.asarray(data["obs_mean"], dtype=np.float64)
+            saved = json.loads(str(data["policy"])) if "policy" in data else None
+            bounds = [np.asarray(data[k], dtype=np.float64) if k in data else None for k in ("act_low", "act_high")]
             policy = Policy(
-                np.asarray(data["mu"], dtype=np.float64),
-                np.asarray(data["obs_mean"], dtype=np.float64),
+                mu,
+                obs_mean,
                 np.asarray(data["obs_std"], dtype=np.float64),
                 str(data["env_id"]),
                 str(data["algo"]),
                 path,
+                shape=PolicyShape.from_json(len(obs_mean), _act_dim(mu, saved, len(obs_mean)), saved),
+                act_low=bounds[0],
+                act_high=bounds[1],
             )
+            if policy.policy.param_shape != mu.shape:
+                raise ValueError(f"its mu has shape {mu.shape}, not the {policy.policy.describe()} it records")
     except (OSError, ValueError, KeyError) as exc:
         raise LogdirError(f"{str(path)!r} is not a meps-dist policy file ({exc})") from None
     # a policy file in its run's logdir: the run's settings (seed, time limit, task arguments) come along
     return dataclasses.replace(policy, run_settings=_run_settings(path.parent))
+
+
+def _act_dim(mu: np.ndarray, saved: dict | None, obs_dim: int) -> int:
+    """The action size of a saved policy: the linear policy's mu is (obs_dim, act_dim); an MLP's
+    is flat, and its size less the hidden layers' gives the last layer's fan_out."""
+    if not saved or saved.get("family", "linear") == "linear":
+        return int(mu.shape[1])
+    bias = bool(saved.get("bias", False))
+    sizes = [obs_dim, *(int(n) for n in saved.get("hidden", ()))]
+    before = sum(i * o + (o if bias else 0) for i, o in zip(sizes[:-1], sizes[1:]))
+    return (mu.size - before) // (sizes[-1] + (1 if bias else 0))
 
 
 def _run_settings(logdir: Path) -> dict:
@@ -116,9 +161,10 @@ def _write_video(frames: list[np.ndarray], path: Path, fps: float) -> None:
 
 
 def _check_shape(policy: Policy, env_id: str, obs_dim: int, act_dim: int) -> None:
-    if policy.mu.shape != (obs_dim, act_dim) or policy.obs_mean.shape != (obs_dim,):
+    shape = policy.policy
+    if (shape.obs_dim, shape.act_dim) != (obs_dim, act_dim) or policy.obs_mean.shape != (obs_dim,):
         raise TaskError(
-            f"the policy in {str(policy.source)!r} maps {policy.mu.shape[0]} observations to {policy.mu.shape[1]} "
+            f"the policy in {str(policy.source)!r} maps {shape.obs_dim} observations to {shape.act_dim} "
             "actions, "
             f"but {env_id!r} observes {obs_dim} and acts with {act_dim}; it was trained on {policy.env_id!r}"
         )
@@ -158,6 +204,7 @@ def evaluate_policy(
             obs_std=policy.obs_std,
             clip_actions=clip_actions,
             run_seed=seed,
+            policy=None if policy.policy.linear else policy.policy,
         )
         results = run_jobs(
             sims, NoiseTable(0, 1), context, eval_jobs(seed, episodes, iteration=iteration), worker="this process"

@@ -18,6 +18,7 @@ from meps_dist.core.envs import TaskInfo
 from meps_dist.core.messages import NO_OFFSET, Candidate, RolloutContext, RolloutJob, RolloutResult
 from meps_dist.core.noise import NoiseTable
 from meps_dist.core.running_stats import ObsStats, merge_all
+from meps_dist.core.seeding import init_seed
 from meps_dist.core.seeding import eval_seed, evaluation_seed
 from meps_dist.core.threads import one_blas_thread
 from meps_dist.engine.executor import Executor
@@ -117,8 +118,13 @@ class Learner:
 
     def __post_init__(self):
         strategy_cls = ALGORITHMS[self.run.algo][1]
+        self.policy = self.run.policy_shape(self.task.obs_dim, self.task.act_dim)
         self.strategy = strategy_cls(
-            self.algo_config, (self.task.obs_dim, self.task.act_dim), self.run.seed, self.table
+            self.algo_config,
+            self.policy.param_shape,
+            self.run.seed,
+            self.table,
+            None if self.policy.linear else self.policy.initial(init_seed(self.run.seed)),
         )
         self.obs_stats = ObsStats.empty(self.task.obs_dim)
         self.counters = Counters()
@@ -152,6 +158,7 @@ class Learner:
             entropy_mode=needs.entropy,
             clip_actions=self.run.clip_actions,
             run_seed=self.run.seed,
+            policy=None if self.policy.linear else self.policy,
         )
 
     # --- one iteration ------------------------------------------------------------------------

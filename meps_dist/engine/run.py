@@ -211,8 +211,10 @@ class _Training:
         if not session.state:
             self.tensorboard.config(session.config)
         run = self.run
+        policy = self.learner.policy
         say(
-            f"meps-dist: {run.algo} on {run.env_id}, seed {run.seed}, preset {run.preset or 'none'}; "
+            f"meps-dist: {run.algo} on {run.env_id}, seed {run.seed}, preset {run.preset or 'none'}"
+            f"{'' if policy.linear else ', policy ' + policy.describe()}; "
             f"logdir {self.run_dir.path} (tensorboard --logdir {self.run_dir.path})"
         )
 
@@ -222,7 +224,17 @@ class _Training:
 
     def save_policy(self, name: str) -> None:
         obs_mean, obs_std = self.learner.normaliser()
-        self.run_dir.save_policy(name, self.learner.strategy.mean, obs_mean, obs_std, self.run.env_id, self.run.algo)
+        learner = self.learner
+        self.run_dir.save_policy(
+            name,
+            learner.strategy.mean,
+            obs_mean,
+            obs_std,
+            self.run.env_id,
+            self.run.algo,
+            policy=learner.policy.to_json(),
+            act_bounds=(learner.task.act_low, learner.task.act_high),
+        )
 
     def on_metrics(self, row: dict) -> None:
         self.run_dir.append_metrics(row)

@@ -101,13 +101,31 @@ def writing(run_path: Path, what: str, tmp: Path | None = None):
         ) from exc
 
 
-def save_policy(path: Path, mu: np.ndarray, obs_mean: np.ndarray, obs_std: np.ndarray, env_id: str, algo: str) -> None:
-    """An .npz a user can load without the trainer: a = mu^T ((obs - obs_mean) / obs_std).
-    Written to a temporary file first and renamed, so a reader never sees half a file."""
+def save_policy(
+    path: Path,
+    mu: np.ndarray,
+    obs_mean: np.ndarray,
+    obs_std: np.ndarray,
+    env_id: str,
+    algo: str,
+    policy: dict | None = None,
+    act_bounds: tuple[np.ndarray, np.ndarray] | None = None,
+) -> None:
+    """An .npz a user can load without the trainer (meps_dist.load_policy): the mean `mu`, the
+    normaliser, the policy's family and sizes (`policy`, JSON: core/policy.PolicyShape; a file
+    without it is the linear policy a = mu^T ((obs - obs_mean) / obs_std)) and the task's action
+    bounds. Written to a temporary file first and renamed, so a reader never sees half a file."""
     tmp = path.with_name(path.name + ".tmp")
+    extra = {}
+    if policy is not None:
+        extra["policy"] = np.array(json.dumps(policy))
+    if act_bounds is not None:
+        extra["act_low"], extra["act_high"] = (np.asarray(bound, dtype=np.float64) for bound in act_bounds)
     try:
         with open(tmp, "wb") as fh:
-            np.savez(fh, mu=mu, obs_mean=obs_mean, obs_std=obs_std, env_id=np.array(env_id), algo=np.array(algo))
+            np.savez(
+                fh, mu=mu, obs_mean=obs_mean, obs_std=obs_std, env_id=np.array(env_id), algo=np.array(algo), **extra
+            )
         os.replace(tmp, path)
     except OSError:
         tmp.unlink(missing_ok=True)
@@ -287,10 +305,10 @@ class RunDir:
                 self._metrics.flush()
                 os.fsync(self._metrics.fileno())
 
-    def save_policy(self, name: str, mu, obs_mean, obs_std, env_id: str, algo: str) -> Path:
+    def save_policy(self, name: str, mu, obs_mean, obs_std, env_id: str, algo: str, **shape) -> Path:
         target = self.path / name
         with writing(self.path, name):
-            save_policy(target, mu, obs_mean, obs_std, env_id, algo)
+            save_policy(target, mu, obs_mean, obs_std, env_id, algo, **shape)
         return target
 
     def close(self) -> None:
