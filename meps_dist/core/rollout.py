@@ -158,7 +158,8 @@ class Lockstep:
 
     def __init__(self, sims: Sims, table: NoiseTable, context: RolloutContext, jobs: list, handover):
         self.sims, self.table, self.context, self.jobs, self.handover = sims, table, context, jobs, handover
-        self.policy = policy = context.policy  # None: the linear policy
+        policy = context.policy
+        self.policy = policy = None if policy is None or policy.linear else policy  # None: the linear policy
         obs_dim, self.act_dim = context.mu.shape if policy is None else (policy.obs_dim, policy.act_dim)
         self.n = n = min(len(jobs), sims.capacity)
         # NOTE: the buffer is for all slots, allocated when any job collects
@@ -248,8 +249,8 @@ class Lockstep:
 
     def act(self) -> None:
         """Every slot's action, and its entropy term (eq. 19's log s's) where its policy is stochastic.
-        NOTE: the expressions of policy.normalise and policy.act, row by row: a row's numbers do not
-        depend on the other rows."""
+        NOTE: the expressions of policy.normalise and policy.policy_action, row by row: a row's
+        numbers do not depend on the other rows."""
         b, context = self.b, self.context
         np.subtract(self.obs, context.obs_mean, out=b.s)
         np.divide(b.s, context.obs_std, out=b.s)
