@@ -184,6 +184,7 @@ def test_a_policy_file_from_before_policy_families_loads_as_the_linear_policy(tm
         ("hidden=0", "layer sizes >= 1"),
         ("hidden=64,x", "layer sizes >= 1"),
         ("activation=sigmoid", "activation"),
+        ("hidden=32", "hidden is a setting of the mlp policy; add --set policy=mlp"),
     ],
 )
 def test_a_bad_policy_setting_is_refused_with_what_it_takes(setting, message):

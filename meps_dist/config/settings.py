@@ -171,14 +171,7 @@ class RunConfig:
         if self.max_episode_steps is not None:
             require(self.max_episode_steps >= 1, "max_episode_steps", self.max_episode_steps, "an integer >= 1")
         require_choice("nan_policy", self.nan_policy, ("stop", "skip"))
-        require_choice("policy", self.policy, POLICIES)
-        require_choice("activation", self.activation, ACTIVATIONS)
-        require(
-            all(part.strip().isdigit() and int(part) >= 1 for part in str(self.hidden).split(",")),
-            "hidden",
-            self.hidden,
-            "layer sizes >= 1, comma-separated (e.g. 64,64)",
-        )
+        self._check_policy()
         require_choice("rollout_backend", self.rollout_backend, ("auto", "gymnasium"))
         require(self.checkpoint_every >= 1, "checkpoint_every", self.checkpoint_every, "an integer >= 1")
         require(self.keep_checkpoints >= 1, "keep_checkpoints", self.keep_checkpoints, "an integer >= 1")
@@ -199,6 +192,20 @@ class RunConfig:
         )
         require_choice("dealing", self.dealing, ("static", "steal"))
         require_choice("score_on", self.score_on, ("scorer", "workers"))
+
+    def _check_policy(self) -> None:
+        require_choice("policy", self.policy, POLICIES)
+        require_choice("activation", self.activation, ACTIVATIONS)
+        require(
+            all(part.strip().isdigit() and int(part) >= 1 for part in str(self.hidden).split(",")),
+            "hidden",
+            self.hidden,
+            "layer sizes >= 1, comma-separated (e.g. 64,64)",
+        )
+        mlp_only = {"hidden": "64,64", "activation": "tanh", "policy_bias": True}  # (their defaults)
+        for name, default in mlp_only.items():
+            if self.policy == "linear" and getattr(self, name) != default:
+                raise ConfigError(f"{name} is a setting of the mlp policy; add --set policy=mlp (the linear has none)")
 
     def policy_shape(self, obs_dim: int, act_dim: int) -> PolicyShape:
         """The policy this run trains on a task of these sizes."""
