@@ -166,6 +166,50 @@ def test_a_loaded_policy_runs_in_a_plain_gymnasium_loop_and_scores_what_the_run_
     assert np.all(np.abs(policy.act(np.full(11, 1e6))) <= 1.0)  # clipped into Hopper's bounds
 
 
+def test_a_policy_read_from_a_checkpoint_keeps_its_shape_bounds_and_clipping(tmp_path):
+    """A run that has no policy file yet (in progress) is loaded from its latest checkpoint, which
+    records the family and the action bounds; act() clips as the run did (clip_actions)."""
+    for policy, clip in ((MLP, True), ([], False), ([], True)):
+        logdir = tmp_path / f"{len(policy)}-{clip}"
+        args = ["train", "--algo", "ars", "--env", "meps_dist/LinearTarget-v0", "--iterations", "2", "--quiet"]
+        sets = ["N=2", "b=1", "noise_table_size=100000", "checkpoint_every=1", f"clip_actions={clip}", *policy]
+        assert main([*args, "--logdir", str(logdir), *sum((["--set", o] for o in sets), [])]) == 0
+        final = meps_dist.load_policy(logdir)
+        (logdir / "policy_final.npz").unlink()
+        from_checkpoint = meps_dist.load_policy(logdir)
+        assert from_checkpoint.source.name.startswith("ckpt_") and from_checkpoint.policy == final.policy
+        assert np.array_equal(from_checkpoint.act_high, final.act_high) and final.act_high is not None
+        far = np.array([1e6, -1e6, 1e6, -1e6])  # (a linear policy's action there is far out of bounds)
+        assert np.array_equal(from_checkpoint.act(far), final.act(far))
+        inside = bool(np.all((final.act_low <= final.act(far)) & (final.act(far) <= final.act_high)))
+        assert inside if clip or policy else not inside
+
+
+def test_a_policy_file_that_does_not_fit_together_is_named_not_half_read(tmp_path):
+    from meps_dist.errors import LogdirError
+
+    path = tmp_path / "flat.npz"
+    task, algo = np.array("meps_dist/LinearTarget-v0"), np.array("ars")
+    np.savez(path, mu=np.zeros(8), obs_mean=np.zeros(4), obs_std=np.ones(4), env_id=task, algo=algo)
+    with pytest.raises(LogdirError, match="no action size"):  # a flat mu and no shape recorded
+        meps_dist.load_policy(path)
+    shape = PolicyShape(4, 2, "mlp", (3,), "tanh", True).to_json()
+    np.savez(path, mu=np.zeros(7), obs_mean=np.zeros(4), obs_std=np.ones(4), env_id=task, algo=algo,
+             policy=np.array(json.dumps(shape)))  # fmt: skip
+    with pytest.raises(LogdirError, match=r"its mu has shape \(7,\), not the mlp 4 -> 3 -> 2"):
+        meps_dist.load_policy(path)
+
+
+def test_cmaes_may_keep_a_diagonal_covariance_for_a_large_policy():
+    samplers = {}
+    for diagonal in ("true", "false"):
+        overrides = ["population=8", "sigma0=0.3", f"diagonal={diagonal}", *MLP]
+        learner = make_learner("cmaes", overrides=overrides, iterations=2)
+        train_rows(learner)
+        samplers[diagonal] = type(learner.strategy.es.sm).__name__  # pycma's: no full covariance kept
+    assert samplers == {"true": "GaussStandardConstant", "false": "GaussFullSampler"}
+
+
 def test_a_policy_file_from_before_policy_families_loads_as_the_linear_policy(tmp_path):
     path = tmp_path / "policy_final.npz"
     mu, mean, std = np.arange(8.0).reshape(4, 2), np.ones(4), 2 * np.ones(4)
@@ -185,6 +229,8 @@ def test_a_policy_file_from_before_policy_families_loads_as_the_linear_policy(tm
         ("hidden=64,x", "layer sizes >= 1"),
         ("activation=sigmoid", "activation"),
         ("hidden=32", "hidden is a setting of the mlp policy; add --set policy=mlp"),
+        ("activation=relu", "activation is a setting of the mlp policy"),
+        ("hidden=²", "layer sizes >= 1"),
     ],
 )
 def test_a_bad_policy_setting_is_refused_with_what_it_takes(setting, message):
@@ -193,7 +239,7 @@ def test_a_bad_policy_setting_is_refused_with_what_it_takes(setting, message):
 
 
 def test_the_policy_settings_are_documented_and_the_linear_policy_is_the_default():
-    assert RunConfig().policy == "linear"
+    assert RunConfig().policy == "linear" and RunConfig(hidden="64, 64").policy == "linear"  # (the default sizes)
     assert RunConfig(policy="mlp", hidden="32").policy_shape(3, 1).describe() == (
         "mlp 3 -> 32 -> 1 (tanh, biases; 161 parameters)"
     )

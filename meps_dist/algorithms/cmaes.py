@@ -34,6 +34,11 @@ class CMAESConfig:
     weight_decay: float = doc_field(0.0, "L2 penalty weight_decay * ||theta||^2 on the returns")
     reward_shift: float = doc_field(0.0, "subtracted from each step's reward in training")
     normalize_obs: bool = doc_field(True, "z-score observation normalisation")
+    diagonal: bool = doc_field(
+        False,
+        "pycma CMA_diagonal: a diagonal covariance only, memory and time linear in the parameter count (for an "
+        "MLP policy; the full one grows with its square)",
+    )
 
     def __post_init__(self):
         if self.population is not None:
@@ -78,6 +83,8 @@ class CMAES(Strategy):
         }
         if config.population is not None:
             options["popsize"] = config.population
+        if config.diagonal:
+            options["CMA_diagonal"] = True
         import cma  # (here, not at the top: it imports matplotlib.pyplot, most of a second a process)
 
         self.es = cma.CMAEvolutionStrategy(self._mean.ravel().copy(), config.sigma0, options)

@@ -197,22 +197,25 @@ class RunConfig:
         require_choice("policy", self.policy, POLICIES)
         require_choice("activation", self.activation, ACTIVATIONS)
         require(
-            all(part.strip().isdigit() and int(part) >= 1 for part in str(self.hidden).split(",")),
+            all(part.strip().isdecimal() and int(part) >= 1 for part in str(self.hidden).split(",")),
             "hidden",
             self.hidden,
             "layer sizes >= 1, comma-separated (e.g. 64,64)",
         )
-        mlp_only = {"hidden": "64,64", "activation": "tanh", "policy_bias": True}  # (their defaults)
-        for name, default in mlp_only.items():
-            if self.policy == "linear" and getattr(self, name) != default:
-                raise ConfigError(f"{name} is a setting of the mlp policy; add --set policy=mlp (the linear has none)")
+        if self.policy == "linear":
+            defaults = {f.name: f.default for f in dataclasses.fields(self)}
+            for name in ("hidden", "activation", "policy_bias"):
+                value, default = getattr(self, name), defaults[name]
+                if name == "hidden":  # (as sizes: 64, 64 is 64,64)
+                    value, default = _sizes(value), _sizes(default)
+                if value != default:
+                    raise ConfigError(f"{name} is a setting of the mlp policy; add --set policy=mlp")
 
     def policy_shape(self, obs_dim: int, act_dim: int) -> PolicyShape:
         """The policy this run trains on a task of these sizes."""
         if self.policy == "linear":
             return PolicyShape(obs_dim, act_dim)
-        hidden = tuple(int(part) for part in str(self.hidden).split(","))
-        return PolicyShape(obs_dim, act_dim, "mlp", hidden, self.activation, self.policy_bias)
+        return PolicyShape(obs_dim, act_dim, "mlp", _sizes(self.hidden), self.activation, self.policy_bias)
 
     def budget_spent(self, counters: dict[str, int]) -> bool:
         """Whether a run with these counters (iteration, timesteps, train_timesteps) is at its budget."""
@@ -220,6 +223,11 @@ class RunConfig:
         return (self.iterations is not None and counters["iteration"] >= self.iterations) or (
             self.timesteps is not None and steps >= self.timesteps
         )
+
+
+def _sizes(hidden: str) -> tuple[int, ...]:
+    """`hidden` (e.g. "64,64") as layer sizes."""
+    return tuple(int(part) for part in str(hidden).split(","))
 
 
 # Fields of RunConfig that --set may change (the rest have their own command-line options).

@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from functools import cached_property
 
 import numpy as np
 
@@ -31,6 +32,8 @@ class PolicyShape:
     bias: bool = False
 
     def __post_init__(self):
+        if self.obs_dim < 1 or self.act_dim < 1:
+            raise ValueError(f"a policy needs obs_dim and act_dim >= 1, not {self.obs_dim} and {self.act_dim}")
         if self.family not in POLICIES:
             raise ValueError(f"unknown policy {self.family!r}; choose one of {', '.join(POLICIES)}")
         if self.family == "linear" and (self.hidden or self.bias):
@@ -44,7 +47,7 @@ class PolicyShape:
     def linear(self) -> bool:
         return self.family == "linear"
 
-    @property
+    @cached_property
     def layers(self) -> list[tuple[int, int, int, int]]:
         """(offset of W, fan_in, fan_out, offset of b or -1) per layer, in theta's flat order."""
         sizes, out, offset = (self.obs_dim, *self.hidden, self.act_dim), [], 0
@@ -103,7 +106,14 @@ class PolicyShape:
         return f"mlp {sizes} ({self.activation}{', biases' if self.bias else ''}; {self.size:,} parameters)"
 
     def to_json(self) -> dict:
-        return {"family": self.family, "hidden": list(self.hidden), "activation": self.activation, "bias": self.bias}
+        return {
+            "family": self.family,
+            "obs_dim": self.obs_dim,
+            "act_dim": self.act_dim,
+            "hidden": list(self.hidden),
+            "activation": self.activation,
+            "bias": self.bias,
+        }
 
     @classmethod
     def from_json(cls, obs_dim: int, act_dim: int, saved: dict | None) -> "PolicyShape":

@@ -60,6 +60,7 @@ def save_checkpoint(run_path: Path, learner: Learner, config: dict[str, Any], ke
             zip(("obs_mean", "obs_std"), learner.normaliser()),
             mu=learner.strategy.mean.copy(),
             shape=learner.policy.to_json(),
+            act_bounds=(learner.task.act_low, learner.task.act_high),
         ),
     }
     path = folder / f"ckpt_{learner.counters.iteration:08d}.pkl"

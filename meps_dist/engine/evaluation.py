@@ -44,13 +44,14 @@ class Policy:
         return self.shape if self.shape is not None else PolicyShape(*self.mu.shape)
 
     def act(
-        self, obs: np.ndarray, low: np.ndarray | None = None, high: np.ndarray | None = None, clip: bool = True
+        self, obs: np.ndarray, low: np.ndarray | None = None, high: np.ndarray | None = None, clip: bool | None = None
     ) -> np.ndarray:
-        """The action at observation `obs` (or a batch of them, (..., obs_dim)); clipped into
-        [low, high], by default the task's bounds the policy file records."""
+        """The action at observation `obs` (or a batch of them, (..., obs_dim)), clipped into
+        [low, high], by default the task's bounds the policy records; `clip` by default as its run
+        did (`clip_actions`, else True)."""
         s = normalise(np.asarray(obs, dtype=np.float64), self.obs_mean, self.obs_std)
         action = policy_action(self.policy, self.mu, s)
-        if not clip:
+        if not (self.run_settings.get("clip_actions", True) if clip is None else clip):
             return action
         low = self.act_low if low is None else low
         high = self.act_high if high is None else high
@@ -70,13 +71,12 @@ def load_policy(path: str | Path) -> Policy:
 
         if checkpoint_files(path):
             state, ckpt, _ = load_latest_checkpoint(path)
-            saved = state["policy"]
-            mu = np.asarray(saved["mu"], dtype=np.float64)
-            obs_dim = len(saved["obs_mean"])
-            shape = PolicyShape.from_json(obs_dim, _act_dim(mu, saved.get("shape"), obs_dim), saved.get("shape"))
-            return Policy(
-                mu, saved["obs_mean"], saved["obs_std"], state["env_id"], state["algo"], ckpt, settings, shape
-            )
+            saved, task = state["policy"], (state["env_id"], state["algo"])
+            try:
+                policy = _policy(saved, saved.get("shape"), saved.get("act_bounds"), *task, ckpt)
+            except (ValueError, IndexError, KeyError) as exc:
+                raise LogdirError(f"the checkpoint {str(ckpt)!r} holds no policy this version reads ({exc})") from None
+            return dataclasses.replace(policy, run_settings=settings)
         raise LogdirError(f"{str(path)!r} holds no policy ({POLICY_FINAL}, {POLICY_LAST}) and no checkpoint")
     if not path.is_file():
         raise LogdirError(f"no policy at {str(path)!r}: give a policy .npz or a run's logdir")
@@ -87,38 +87,33 @@ def load_policy(path: str | Path) -> Policy:
         )
     try:
         with np.load(path, allow_pickle=False) as data:
-            mu = np.asarray(data["mu"], dtype=np.float64)
-            obs_mean = np.asarray(data["obs_mean"], dtype=np.float64)
-            saved = json.loads(str(data["policy"])) if "policy" in data else None
-            bounds = [np.asarray(data[k], dtype=np.float64) if k in data else None for k in ("act_low", "act_high")]
-            policy = Policy(
-                mu,
-                obs_mean,
-                np.asarray(data["obs_std"], dtype=np.float64),
-                str(data["env_id"]),
-                str(data["algo"]),
-                path,
-                shape=PolicyShape.from_json(len(obs_mean), _act_dim(mu, saved, len(obs_mean)), saved),
-                act_low=bounds[0],
-                act_high=bounds[1],
-            )
-            if policy.policy.param_shape != mu.shape:
-                raise ValueError(f"its mu has shape {mu.shape}, not the {policy.policy.describe()} it records")
-    except (OSError, ValueError, KeyError) as exc:
+            shape = json.loads(str(data["policy"])) if "policy" in data else None
+            bounds = (data["act_low"], data["act_high"]) if "act_low" in data and "act_high" in data else None
+            policy = _policy(data, shape, bounds, str(data["env_id"]), str(data["algo"]), path)
+    except (OSError, ValueError, KeyError, IndexError) as exc:
         raise LogdirError(f"{str(path)!r} is not a meps-dist policy file ({exc})") from None
     # a policy file in its run's logdir: the run's settings (seed, time limit, task arguments) come along
     return dataclasses.replace(policy, run_settings=_run_settings(path.parent))
 
 
-def _act_dim(mu: np.ndarray, saved: dict | None, obs_dim: int) -> int:
-    """The action size of a saved policy: the linear policy's mu is (obs_dim, act_dim); an MLP's
-    is flat, and its size less the hidden layers' gives the last layer's fan_out."""
-    if not saved or saved.get("family", "linear") == "linear":
-        return int(mu.shape[1])
-    bias = bool(saved.get("bias", False))
-    sizes = [obs_dim, *(int(n) for n in saved.get("hidden", ()))]
-    before = sum(i * o + (o if bias else 0) for i, o in zip(sizes[:-1], sizes[1:]))
-    return (mu.size - before) // (sizes[-1] + (1 if bias else 0))
+def _policy(arrays, shape: dict | None, bounds, env_id: str, algo: str, source: Path) -> Policy:
+    """A Policy from a policy file's or a checkpoint's arrays (mu, obs_mean, obs_std), the shape it
+    records (none: the linear policy of mu's shape, a file from before policy families) and the
+    action bounds it records; ValueError where they do not fit together."""
+    mu = np.asarray(arrays["mu"], dtype=np.float64)
+    obs_mean = np.asarray(arrays["obs_mean"], dtype=np.float64)
+    low, high = (None, None) if bounds is None else (np.asarray(b, dtype=np.float64) for b in bounds)
+    if shape is None or shape.get("family", "linear") == "linear":
+        act_dim = mu.shape[1] if mu.ndim == 2 else -1
+    else:  # an MLP's mu is flat: its action size is recorded (or its bounds' size)
+        act_dim = int(shape.get("act_dim", -1 if low is None else low.size))
+    if act_dim < 1:
+        raise ValueError(f"its mu of shape {mu.shape} and what it records give no action size")
+    policy = PolicyShape.from_json(len(obs_mean), act_dim, shape)
+    if policy.param_shape != mu.shape:
+        raise ValueError(f"its mu has shape {mu.shape}, not the {policy.describe()} it records")
+    std = np.asarray(arrays["obs_std"], dtype=np.float64)
+    return Policy(mu, obs_mean, std, env_id, algo, source, shape=policy, act_low=low, act_high=high)
 
 
 def _run_settings(logdir: Path) -> dict:

@@ -18,8 +18,7 @@ from meps_dist.core.envs import TaskInfo
 from meps_dist.core.messages import NO_OFFSET, Candidate, RolloutContext, RolloutJob, RolloutResult
 from meps_dist.core.noise import NoiseTable
 from meps_dist.core.running_stats import ObsStats, merge_all
-from meps_dist.core.seeding import init_seed
-from meps_dist.core.seeding import eval_seed, evaluation_seed
+from meps_dist.core.seeding import eval_seed, evaluation_seed, init_seed
 from meps_dist.core.threads import one_blas_thread
 from meps_dist.engine.executor import Executor
 from meps_dist.errors import NonFiniteReturnError

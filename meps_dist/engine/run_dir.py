@@ -305,10 +305,11 @@ class RunDir:
                 self._metrics.flush()
                 os.fsync(self._metrics.fileno())
 
-    def save_policy(self, name: str, mu, obs_mean, obs_std, env_id: str, algo: str, **shape) -> Path:
+    def save_policy(self, name: str, mu, obs_mean, obs_std, env_id: str, algo: str, **recorded) -> Path:
+        """save_policy into the logdir; `recorded`: its `policy` and `act_bounds`."""
         target = self.path / name
         with writing(self.path, name):
-            save_policy(target, mu, obs_mean, obs_std, env_id, algo, **shape)
+            save_policy(target, mu, obs_mean, obs_std, env_id, algo, **recorded)
         return target
 
     def close(self) -> None:
