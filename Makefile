@@ -26,7 +26,7 @@ lint: install
 	$(BIN)/ruff check .
 	$(BIN)/ruff format --check .
 
-## The lint, then the test suite (about 6 minutes on 2 cores, real Ray clusters included), and its 15 slowest tests.
+## The lint, then the test suite (6-7 minutes on 2 cores, real Ray clusters included), and its 15 slowest tests.
 test: install lint
 	$(BIN)/python -m pytest -q --durations=15
 
