@@ -170,12 +170,34 @@ def cmd_presets(args: argparse.Namespace) -> int:
 
     if args.preset is not None and args.preset not in PRESETS:
         raise MepsError(f"unknown preset {args.preset!r}; available: {', '.join(sorted(PRESETS))}")
-    for preset, algo, family, values, source in list_presets():
-        if (args.algo and algo != args.algo) or (args.preset and preset != args.preset):
-            continue
-        body = "  ".join(f"{k}={v}" for k, v in values.items())
-        print(f"{preset:13s} {algo:6s} {family:12s} {body}" + (f"  [{source}]" if source else ""))
+    blocks = [
+        _preset_block(preset, algo, family, values, source)
+        for preset, algo, family, values, source in list_presets()
+        if not ((args.algo and algo != args.algo) or (args.preset and preset != args.preset))
+    ]
+    print("\n\n".join(blocks))
     return 0
+
+
+def _preset_block(preset: str, algo: str, family: str, values: dict, source: str, width: int = 80) -> str:
+    """One preset for one algorithm and task, for an 80-column terminal: a line naming them and
+    the source (on lines of its own where it is long), then the values as --set takes them, wrapped."""
+    import textwrap
+
+    head = f"{preset} {algo} {family}"
+    if source and len(head) + len(source) + 4 <= width:
+        lines = [f"{head}  [{source}]"]
+    else:
+        lines = [head, *textwrap.wrap(f"[{source}]", width, initial_indent="    ", subsequent_indent="     ")]
+    line = ""
+    for item in (f"{k}={v}" for k, v in values.items()):
+        if line and 4 + len(line) + 2 + len(item) > width:
+            lines.append("    " + line)
+            line = ""
+        line += ("  " if line else "") + item
+    if line:
+        lines.append("    " + line)
+    return "\n".join(lines)
 
 
 COMMANDS = {

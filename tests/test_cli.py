@@ -85,13 +85,23 @@ def test_train_end_to_end_writes_config_metrics_and_a_usable_policy(tmp_path):
     assert len(final["eval_returns"]) == 10 and final["eval_return"] == np.mean(final["eval_returns"])
 
 
+def preset_blocks(out: str) -> dict[tuple[str, str, str], str]:
+    """`meps-dist presets`' blocks by (preset, algo, task): a line naming them, then the values."""
+    return {tuple(block.split()[:3]): block for block in out.strip().split("\n\n")}
+
+
 def test_presets_lists_every_algorithm_for_the_paper_tasks(capsys):
     assert main(["presets"]) == 0
     out = capsys.readouterr().out
+    blocks = preset_blocks(out)
     for algo in ("meps", "ars", "ves", "cmaes"):
         for task in ("HalfCheetah", "Hopper", "Swimmer", "Ant"):
-            assert any(line.split()[1:3] == [algo, task] for line in out.splitlines()), (algo, task)
-    assert "Humanoid" in out and "variant=V2" in out
+            assert ("paper", algo, task) in blocks, (algo, task)
+    assert "variant=V2 " in blocks[("paper", "ars", "Humanoid")]
+    assert max(len(line) for line in out.splitlines()) <= 80  # an 80-column terminal
+    meps = blocks[("paper", "meps", "HalfCheetah")].splitlines()
+    assert meps[0] == "paper meps HalfCheetah" and meps[1].startswith("    [MEPS paper, Table II; ")
+    assert any(line.startswith("    lr=0.02  n_directions=16  ") for line in meps)
 
 
 def test_help_documents_every_option(capsys):
@@ -241,11 +251,11 @@ def test_an_infinite_task_kwarg_survives_config_json_resume_and_eval(tmp_path, c
 def test_authors_preset_replays_the_authors_scripts(capsys):
     assert main(["presets", "--preset", "authors"]) == 0
     out = capsys.readouterr().out
-    assert {line.split()[0] for line in out.splitlines()} == {"authors"}
-    assert {line.split()[1] for line in out.splitlines()} == {"meps", "ars"}
+    blocks = preset_blocks(out)
+    assert {key[0] for key in blocks} == {"authors"} and {key[1] for key in blocks} == {"meps", "ars"}
     assert main(["presets", "--preset", "author"]) == 2
     assert "unknown preset 'author'; available: " in capsys.readouterr().err
-    hopper = next(line for line in out.splitlines() if line.split()[:3] == ["authors", "meps", "Hopper"])
+    hopper = blocks[("authors", "meps", "Hopper")]
     for value in (
         "policy_std=0.02",
         "entropy=eq19_scalar",
