@@ -34,6 +34,8 @@ def test_a_batch_of_rows_gives_each_row_what_it_gives_alone(bias, activation):
         alone, alone_features = shape.forward(theta[row : row + 1], s[row : row + 1])
         assert np.array_equal(alone[0], actions[row]) and np.array_equal(alone_features[0], features[row])
         assert np.array_equal(policy_action(shape, theta[row], s[row]), actions[row])
+    batch = s[:6].reshape(2, 3, 6)  # observations of any batch shape (..., obs_dim)
+    assert np.array_equal(policy_action(shape, theta[0], batch)[1, 2], policy_action(shape, theta[0], s[5]))
     # the layout by hand: layer after layer, weights (fan_in x fan_out) then the bias
     w1, w2, w3 = (theta[0, w : w + i * o].reshape(i, o) for w, i, o, _ in shape.layers)
     b1, b2, b3 = (theta[0, b : b + o] if b >= 0 else np.zeros(o) for _, _, o, b in shape.layers)

@@ -136,7 +136,7 @@ def policy_action(shape: PolicyShape, theta: np.ndarray, s: np.ndarray) -> np.nd
     expressions, row by row, as the rollouts' (core/rollout.py)."""
     if shape.linear:
         return act(theta, s)
-    rows = np.atleast_2d(s)
+    rows = np.reshape(s, (-1, shape.obs_dim))
     actions, _ = shape.forward(np.broadcast_to(theta.reshape(1, -1), (rows.shape[0], theta.size)), rows)
     return actions.reshape(*np.shape(s)[:-1], shape.act_dim)
 
